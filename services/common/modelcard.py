@@ -1,0 +1,106 @@
+"""The model card: what a model expects as input and what it predicts.
+
+It travels beside the ONNX file (`<model>.card.json`). Preprocessing packs Frames by its `input`
+section; the inference service refuses a model whose card does not match the preprocessing config.
+Pure module: no Zenoh, no protobuf.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.common.classes import CLASSES
+
+CHANNEL_NAMES = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
+# The paper's 8 channels: range and reflectivity, then "meta" x, y, z, nx, ny, nz. The last six are the
+# ones the network re-injects at every change of resolution, so they come last.
+DEFAULT_CHANNELS = ("range", "reflectivity", "x", "y", "z", "nx", "ny", "nz")
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class InputSpec(Strict):
+    """How the C x H x W input is packed: channel order and per-channel (value - mean) / std.
+
+    `reflectivity` enters as the sensor's calibrated uint8 value divided by `reflectivity_scale`
+    before mean/std (the authors divide by 255).
+    """
+
+    channels: tuple[str, ...] = DEFAULT_CHANNELS
+    mean: tuple[float, ...] = (0.0,) * 8
+    std: tuple[float, ...] = (1.0,) * 8
+    height: int = Field(128, gt=0)
+    width: int = Field(2048, gt=0)
+    reflectivity_scale: float = Field(255.0, gt=0)
+    normals: str = Field("forward", pattern="^(forward|scharr)$")
+
+    @model_validator(mode="after")
+    def _check(self) -> InputSpec:
+        unknown = [c for c in self.channels if c not in CHANNEL_NAMES]
+        if unknown:
+            raise ValueError(f"unknown input channels {unknown}; known: {list(CHANNEL_NAMES)}")
+        if not (len(self.channels) == len(self.mean) == len(self.std)):
+            raise ValueError("channels, mean and std must have the same length")
+        if any(s <= 0 for s in self.std):
+            raise ValueError("std must be positive")
+        return self
+
+    def sha256(self) -> str:
+        return hashlib.sha256(self.model_dump_json().encode()).hexdigest()
+
+
+class ClassEntry(Strict):
+    id: int
+    name: str
+
+
+class ModelCard(Strict):
+    name: str
+    backbone: str
+    onnx_sha256: str = ""
+    opset: int = 17
+    input: InputSpec = InputSpec()
+    classes: tuple[ClassEntry, ...] = tuple(ClassEntry(id=c.id, name=c.name) for c in CLASSES)
+    input_name: str = "input"
+    output_name: str = "logits"
+    training_data: str = ""
+    metrics: dict[str, float] = {}
+    notes: str = ""
+
+    @classmethod
+    def load(cls, path: str | Path) -> ModelCard:
+        return cls.model_validate_json(Path(path).read_text())
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.model_dump(mode="json"), indent=2) + "\n")
+
+    def mismatches(self, spec: InputSpec) -> list[str]:
+        """Differences between this card's input and a preprocessing config's, as readable lines."""
+        out = []
+        for field in InputSpec.model_fields:
+            mine, theirs = getattr(self.input, field), getattr(spec, field)
+            if mine != theirs:
+                out.append(f"{field}: model card has {mine!r}, preprocessing has {theirs!r}")
+        ours = tuple(ClassEntry(id=c.id, name=c.name) for c in CLASSES)
+        if self.classes != ours:
+            out.append("classes: model card's class table differs from services/common/classes.py")
+        return out
+
+
+def card_path(onnx_path: str | Path) -> Path:
+    p = Path(onnx_path)
+    return p.with_name(p.stem + ".card.json")
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
