@@ -1,0 +1,64 @@
+"""Zenoh session factory: every session of forksense is opened here.
+
+Reads a JSON5 file from deploy/zenoh/ and enforces the rules of this project on top of it: multicast
+scouting off, explicit listen/connect endpoints, shared memory on with a pool sized for 4-8 MB scans.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_PEER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "peer.json5"
+DEFAULT_ROUTER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "router.json5"
+
+
+class ZenohSettings(BaseModel):
+    """How a service joins the Zenoh network. Endpoints given here override those of the file."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    config_file: Path | None = None
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    shm_pool_mib: int = Field(128, ge=16)
+    shm_enabled: bool = True
+
+
+def build_config(settings: ZenohSettings) -> zenoh.Config:
+    default = DEFAULT_ROUTER_CONFIG if settings.mode == "router" else DEFAULT_PEER_CONFIG
+    path = settings.config_file or default
+    config = zenoh.Config.from_file(str(path))
+    config.insert_json5("mode", json.dumps(settings.mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if settings.connect is not None:
+        config.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.listen is not None:
+        config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    config.insert_json5("transport/shared_memory/enabled", json.dumps(settings.shm_enabled))
+    config.insert_json5(
+        "transport/shared_memory/transport_optimization/pool_size", str(settings.shm_pool_mib << 20)
+    )
+    check_loopback_only(config)
+    return config
+
+
+def check_loopback_only(config: zenoh.Config) -> None:
+    """Refuse configs that would multicast or listen on every interface."""
+    if json.loads(config.get_json("scouting/multicast/enabled")) is not False:
+        raise ValueError("zenoh config must set scouting.multicast.enabled = false")
+    listen = json.loads(config.get_json("listen/endpoints"))
+    endpoints = listen if isinstance(listen, list) else [e for v in listen.values() for e in v]
+    for e in endpoints:
+        if "0.0.0.0" in e or "[::]" in e:
+            raise ValueError(f"zenoh endpoint {e} listens on all interfaces; name an address")
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    return zenoh.open(build_config(settings))

@@ -1,0 +1,72 @@
+"""Config loading: YAML file -> strict pydantic model, with one-line errors naming the file and the key.
+
+Every service config derives from ServiceSettings (vehicle id, Zenoh settings, health period).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from services.common.bus import ZenohSettings
+
+T = TypeVar("T", bound=BaseModel)
+
+
+class ConfigError(ValueError):
+    """A config file that is missing, unreadable or invalid. The message is one line."""
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ServiceSettings(StrictModel):
+    vehicle: str = Field("fk1", pattern=r"^[A-Za-z0-9_-]+$")
+    zenoh: ZenohSettings = ZenohSettings()
+    health_period_ms: int = Field(1000, gt=0)
+    log_level: str = "INFO"
+
+
+def format_validation_error(source: str, exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+        parts.append(f"{loc}: {msg}")
+    return f"{source}: " + "; ".join(parts)
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{p}: cannot read YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level")
+    return data
+
+
+def validate(model: type[T], data: dict[str, Any], source: str) -> T:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from None
+
+
+def load(model: type[T], path: str | Path | None, overrides: dict[str, Any] | None = None) -> T:
+    """Read `path` (or start empty), apply dotted-key overrides, validate strictly."""
+    data = read_yaml(path) if path else {}
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return validate(model, data, str(path) if path else "<defaults>")

@@ -1,0 +1,434 @@
+"""The service runtime: what every forksense process shares.
+
+A service is `main()` plus one loop. `run_service()` parses the command line (--config, --set,
+--zenoh-connect/--zenoh-listen), validates the config (one-line error, exit 2), logs the effective config,
+opens the Zenoh session, declares a liveliness token, publishes Health at 1 Hz, turns SIGINT/SIGTERM
+into a clean shutdown that closes the session, and calls the service's body:
+
+    def body(svc: Service, cfg: MySettings) -> None:
+        scans = svc.subscriber("scan", sensor=cfg.sensor)        # ring channel, latest wins
+        frames = svc.publisher("frame", sensor=cfg.sensor)       # QoS from the stream table
+        while svc.running:
+            scan = scans.recv(timeout_s=0.5)                     # None on timeout or stop
+            if scan is None:
+                continue
+            with svc.stage("preprocess") as st:                 # own processing time -> Health
+                frame = Frame(header=derive_header(scan.header, frame_id="vehicle"))
+                ...
+            stamp(frame.header, "preprocess", st.start_ns, st.end_ns)
+            frames.put(frame)                                    # sets publish_ns, seq, source
+
+    def main(argv=None) -> int:
+        return run_service("preprocess", MySettings, body, argv, instance_field="sensor")
+
+Malformed payloads never reach the body: they are counted (Health `errors`, counter
+`malformed:<stream>`) and logged at most once a second per stream. Skipped messages (latest wins) are
+counted from the publishers' sequence numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+import numpy as np
+import psutil
+import zenoh
+from google.protobuf.message import Message
+
+from services.common import topics
+from services.common.bus import open_session
+from services.common.codec import PayloadError, decode
+from services.common.config import ConfigError, ServiceSettings, load
+from services.common.messages import Header, Health, StageStamp, StreamStats
+
+S = TypeVar("S", bound=ServiceSettings)
+log = logging.getLogger("forksense")
+
+_CONGESTION = {
+    topics.Qos.LATEST: zenoh.CongestionControl.DROP,
+    topics.Qos.BLOCK: zenoh.CongestionControl.BLOCK,
+    topics.Qos.BEST_EFFORT: zenoh.CongestionControl.DROP,
+}
+_PRIORITY = {
+    topics.Qos.LATEST: zenoh.Priority.DATA,
+    topics.Qos.BLOCK: zenoh.Priority.REAL_TIME,
+    topics.Qos.BEST_EFFORT: zenoh.Priority.DATA_LOW,
+}
+
+
+def now_ns() -> int:
+    return time.time_ns()
+
+
+def derive_header(parent: Header | None, frame_id: str, valid: bool = True, stamp_ns: int | None = None) -> Header:
+    """A new header that keeps the parent's capture stamp and stage stamps."""
+    h = Header(frame_id=frame_id, valid=valid)
+    if parent is not None:
+        h.stamp_ns = parent.stamp_ns
+        h.stages.extend(parent.stages)
+        h.valid = valid and parent.valid
+    if stamp_ns is not None:
+        h.stamp_ns = stamp_ns
+    return h
+
+
+def stamp(header: Header, stage: str, start_ns: int, end_ns: int | None = None) -> None:
+    header.stages.append(StageStamp(stage=stage, start_ns=start_ns, end_ns=end_ns or now_ns()))
+
+
+class StreamMeter:
+    """Rate, age, latency and loss of one stream as seen by one service."""
+
+    def __init__(self, key: str, window: int = 512) -> None:
+        self.key = key
+        self.received = 0
+        self.dropped = 0
+        self.errors = 0
+        self._arrivals: deque[int] = deque(maxlen=window)
+        self._latency_ms: deque[float] = deque(maxlen=window)
+        self._last_seq: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def message(self, header: Header | None, t_ns: int) -> None:
+        with self._lock:
+            self.received += 1
+            self._arrivals.append(t_ns)
+            if header is None:
+                return
+            if header.stamp_ns > 0:
+                self._latency_ms.append((t_ns - header.stamp_ns) / 1e6)
+            last = self._last_seq.get(header.source)
+            if last is not None and header.seq > last + 1:
+                self.dropped += header.seq - last - 1
+            self._last_seq[header.source] = header.seq
+
+    def error(self) -> None:
+        with self._lock:
+            self.errors += 1
+
+    def stats(self, t_ns: int) -> StreamStats:
+        with self._lock:
+            arrivals = [a for a in self._arrivals if t_ns - a < 5_000_000_000]
+            lat = np.array(self._latency_ms) if self._latency_ms else None
+            rate = (len(arrivals) - 1) / ((arrivals[-1] - arrivals[0]) / 1e9) if len(arrivals) > 1 else 0.0
+            return StreamStats(
+                key=self.key,
+                rate_hz=rate,
+                age_ms=(t_ns - self._arrivals[-1]) / 1e6 if self._arrivals else -1.0,
+                latency_p50_ms=float(np.percentile(lat, 50)) if lat is not None else -1.0,
+                latency_p99_ms=float(np.percentile(lat, 99)) if lat is not None else -1.0,
+                received=self.received,
+                dropped=self.dropped,
+                errors=self.errors,
+            )
+
+
+class _RateLimitedLog:
+    def __init__(self, period_s: float = 1.0) -> None:
+        self._last: dict[str, float] = {}
+        self._period = period_s
+
+    def warning(self, topic: str, msg: str) -> None:
+        t = time.monotonic()
+        if t - self._last.get(topic, -1e9) >= self._period:
+            self._last[topic] = t
+            log.warning(msg)
+
+
+class Publisher:
+    def __init__(self, svc: Service, stream: topics.Stream, key: str) -> None:
+        self.stream, self.key, self._svc = stream, key, svc
+        self._pub = svc.session.declare_publisher(
+            key,
+            congestion_control=_CONGESTION[stream.qos],
+            priority=_PRIORITY[stream.qos],
+            express=stream.qos is topics.Qos.BLOCK,
+        )
+        self.meter = StreamMeter(key)
+        self._seq = 0
+
+    def put(self, msg: Message) -> None:
+        if not isinstance(msg, self.stream.message):
+            raise TypeError(f"{self.key} carries {self.stream.message.__name__}, not {type(msg).__name__}")
+        self._seq += 1
+        h = msg.header
+        h.seq, h.source, h.publish_ns = self._seq, self._svc.service_id, now_ns()
+        self._pub.put(msg.SerializeToString())
+        self.meter.message(None, h.publish_ns)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._pub.undeclare()
+
+
+class Subscriber:
+    """A ring channel of the table's depth; decodes with counted errors; `recv` honours stop."""
+
+    def __init__(self, svc: Service, message: type[Message] | None, key: str, depth: int, name: str) -> None:
+        self._svc, self._message, self.key, self.name = svc, message, key, name
+        self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        self.meter = StreamMeter(key)
+        self.last_key = ""
+
+    def poll(self) -> Message | None:
+        """The next decoded message if one is waiting, else None (never blocks)."""
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return None
+            msg = self._decode(sample)
+            if msg is not None:
+                return msg
+
+    def recv(self, timeout_s: float = 0.5, poll_s: float = 0.001) -> Message | None:
+        deadline = time.monotonic() + timeout_s
+        while self._svc.running:
+            msg = self.poll()
+            if msg is not None or time.monotonic() >= deadline:
+                return msg
+            self._svc.wait(poll_s)
+        return None
+
+    def _decode(self, sample: zenoh.Sample) -> Message | None:
+        t = now_ns()
+        key = str(sample.key_expr)
+        message = self._message
+        if message is None:
+            hit = topics.match(key)
+            message = hit[0].message if hit else None
+        if message is None:
+            self.meter.error()
+            self._svc.count(f"unknown_key:{self.name}")
+            return None
+        try:
+            msg = decode(message, sample.payload.to_bytes())
+        except PayloadError as exc:
+            self.meter.error()
+            self._svc.count(f"malformed:{self.name}")
+            self._svc.ratelog.warning(self.name, f"dropped a malformed message on {key}: {exc}")
+            return None
+        self.last_key = key
+        self.meter.message(msg.header, t)
+        return msg
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
+class _StageTimer:
+    def __init__(self) -> None:
+        self.start_ns = now_ns()
+        self.end_ns = 0
+
+
+class Service:
+    def __init__(self, name: str, settings: ServiceSettings, instance: str | None = None) -> None:
+        self.name = name
+        self.service_id = f"{name}_{instance}" if instance else name
+        self.settings = settings
+        self.vehicle = settings.vehicle
+        self.counters: Counter[str] = Counter()
+        self.ratelog = _RateLimitedLog()
+        self.status = "starting"
+        self._stop = threading.Event()
+        self._stage_ms: deque[float] = deque(maxlen=512)
+        self._pubs: list[Publisher] = []
+        self._subs: list[Subscriber] = []
+        self._closers: list[Callable[[], None]] = []
+        self._t0 = time.monotonic()
+        self.session: zenoh.Session | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+    def open(self) -> Service:
+        self.session = open_session(self.settings.zenoh)
+        key = topics.stream("health").format(vehicle=self.vehicle, service=self.service_id)
+        self._token = self.session.liveliness().declare_token(key)
+        self._health = self.publisher("health", service=self.service_id)
+        self._health_thread = threading.Thread(target=self._health_loop, name="health", daemon=True)
+        self._health_thread.start()
+        return self
+
+    @property
+    def running(self) -> bool:
+        return not self._stop.is_set()
+
+    def stop(self, *_: Any) -> None:
+        self._stop.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to timeout_s; True if the service is stopping."""
+        return self._stop.wait(timeout_s)
+
+    def on_close(self, fn: Callable[[], None]) -> None:
+        self._closers.append(fn)
+
+    def close(self) -> None:
+        self._stop.set()
+        if getattr(self, "_health_thread", None):
+            self._health_thread.join(timeout=2)
+        for fn in reversed(self._closers):
+            with contextlib.suppress(Exception):
+                fn()
+        for x in [*self._subs, *self._pubs]:
+            x.close()
+        if self.session is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._token.undeclare()
+            self.session.close()
+            self.session = None
+
+    # -- streams -------------------------------------------------------------------------------------
+    def key(self, stream_name: str, **fields: str) -> str:
+        return topics.stream(stream_name).format(vehicle=self.vehicle, **fields)
+
+    def publisher(self, stream_name: str, **fields: str) -> Publisher:
+        s = topics.stream(stream_name)
+        pub = Publisher(self, s, s.format(vehicle=self.vehicle, **fields))
+        self._pubs.append(pub)
+        return pub
+
+    def subscriber(self, stream_name: str, depth: int | None = None, **fields: str) -> Subscriber:
+        s = topics.stream(stream_name)
+        values = {f: fields.get(f, "*") for f in s.fields if f != "vehicle"}
+        sub = Subscriber(self, s.message, s.format(vehicle=self.vehicle, **values), depth or s.depth, s.name)
+        self._subs.append(sub)
+        return sub
+
+    def tap(self, key_expr: str, depth: int = 4) -> Subscriber:
+        """Subscribe to any key expression; each sample is decoded by the stream its key matches."""
+        sub = Subscriber(self, None, key_expr, depth, key_expr)
+        self._subs.append(sub)
+        return sub
+
+    def queryable(self, key: str, reply: Callable[[], bytes | None]) -> None:
+        def handler(query: zenoh.Query) -> None:
+            payload = reply()
+            if payload is not None:
+                query.reply(key, payload)
+
+        q = self.session.declare_queryable(key, handler)
+        self._closers.append(q.undeclare)
+
+    def query(self, key: str, timeout_s: float = 2.0) -> bytes | None:
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+    # -- accounting ----------------------------------------------------------------------------------
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] += n
+
+    @contextlib.contextmanager
+    def stage(self, name: str = "") -> Iterator[_StageTimer]:
+        timer = _StageTimer()
+        try:
+            yield timer
+        finally:
+            timer.end_ns = now_ns()
+            self._stage_ms.append((timer.end_ns - timer.start_ns) / 1e6)
+
+    def health(self) -> Health:
+        t = now_ns()
+        stage = np.array(self._stage_ms) if self._stage_ms else None
+        h = Health(
+            service=self.service_id,
+            uptime_ms=int((time.monotonic() - self._t0) * 1000),
+            inputs=[s.meter.stats(t) for s in self._subs],
+            outputs=[p.meter.stats(t) for p in self._pubs if p.stream.name != "health"],
+            stage_p50_ms=float(np.percentile(stage, 50)) if stage is not None else -1.0,
+            stage_p99_ms=float(np.percentile(stage, 99)) if stage is not None else -1.0,
+            rss_bytes=psutil.Process().memory_info().rss,
+            ok=self.running,
+            status=self.status,
+        )
+        h.header.stamp_ns, h.header.valid, h.header.frame_id = t, True, ""
+        for k, v in self.counters.items():
+            h.counters[k] = v
+        return h
+
+    def _health_loop(self) -> None:
+        period = self.settings.health_period_ms / 1000
+        while not self._stop.wait(period):
+            with contextlib.suppress(Exception):
+                self._health.put(self.health())
+
+
+def _parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=f"forksense-{name}", description=f"forksense {name} service")
+    p.add_argument("--config", help="YAML config file (see deploy/config/)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (dotted; VALUE parsed as YAML)")
+    p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+    return p.parse_args(argv)
+
+
+def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        out[key] = yaml.safe_load(value)
+    if args.zenoh_connect:
+        out["zenoh.connect"] = args.zenoh_connect
+    if args.zenoh_listen:
+        out["zenoh.listen"] = args.zenoh_listen
+    return out
+
+
+def setup_logging(level: str, tag: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s %(levelname).1s [{tag}] %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def run_service(
+    name: str,
+    settings_model: type[S],
+    body: Callable[[Service, S], None],
+    argv: list[str] | None = None,
+    instance_field: str | None = None,
+) -> int:
+    args = _parse_args(name, argv)
+    try:
+        cfg = load(settings_model, args.config, overrides_from(args))
+    except ConfigError as exc:
+        print(f"forksense {name}: {exc}", file=sys.stderr)
+        return 2
+    instance = getattr(cfg, instance_field) if instance_field else None
+    svc = Service(name, cfg, instance)
+    setup_logging(cfg.log_level, svc.service_id)
+    log.info("effective config: %s", json.dumps(cfg.model_dump(mode="json"), sort_keys=True))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, svc.stop)
+    try:
+        svc.open()
+        svc.status = "running"
+        body(svc, cfg)
+        return 0
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    except Exception:
+        log.exception("service %s failed", svc.service_id)
+        return 1
+    finally:
+        svc.close()
+        log.info("stopped (pid %d)", os.getpid())

@@ -1,0 +1,110 @@
+"""The stream table (DESIGN.md section 2): every key expression, its message, rate and QoS, in one place.
+
+Health checks, the recorder, `forksense top`, the budget tests and the README's table all read STREAMS;
+nothing else spells a key template.
+"""
+
+from __future__ import annotations
+
+import enum
+import re
+import string
+from dataclasses import dataclass
+
+from google.protobuf.message import Message
+
+from services.common import messages as m
+
+
+class Qos(enum.Enum):
+    LATEST = "latest-wins"  # ring channel of `depth` per consumer, congestion control DROP
+    BLOCK = "block"  # congestion control BLOCK, high priority, express (control and safety)
+    BEST_EFFORT = "best-effort"  # default QoS, small messages (health, ground truth)
+
+
+@dataclass(frozen=True)
+class Stream:
+    name: str
+    key: str  # template with {vehicle}, {sensor}, {service}
+    message: type[Message]
+    rate_hz: float
+    qos: Qos
+    producer: str
+    record: bool
+    shm: bool = False
+    depth: int = 2  # ring-channel depth of each consumer
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        return tuple(f for _, f, _, _ in string.Formatter().parse(self.key) if f)
+
+    def format(self, **values: str) -> str:
+        missing = [f for f in self.fields if f not in values]
+        if missing:
+            raise KeyError(f"stream {self.name!r} needs {missing} to form its key {self.key!r}")
+        return self.key.format(**{f: values[f] for f in self.fields})
+
+    def wildcard(self, vehicle: str = "*") -> str:
+        """Key expression that matches this stream for every sensor/service of a vehicle."""
+        return self.key.format(**{f: ("*" if f != "vehicle" else vehicle) for f in self.fields})
+
+    def pattern(self) -> re.Pattern[str]:
+        regex = re.escape(self.key)
+        for f in self.fields:
+            regex = regex.replace(re.escape("{" + f + "}"), f"(?P<{f}>[^/]+)")
+        return re.compile(f"^{regex}$")
+
+    @property
+    def period_ms(self) -> float:
+        return 1000.0 / self.rate_hz
+
+
+STREAMS: tuple[Stream, ...] = (
+    Stream("scan", "fk/{vehicle}/lidar/{sensor}/scan", m.LidarScan, 10, Qos.LATEST, "ingest", True, True),
+    Stream("frame", "fk/{vehicle}/lidar/{sensor}/frame", m.Frame, 10, Qos.LATEST, "preprocess", False, True),
+    Stream(
+        "segmentation", "fk/{vehicle}/perception/{sensor}/segmentation", m.Segmentation, 10,
+        Qos.LATEST, "inference", True, True,
+    ),
+    Stream("safety_command", "fk/{vehicle}/safety/command", m.SafetyCommand, 50, Qos.BLOCK, "safety", True),
+    Stream("vehicle_state", "fk/{vehicle}/vehicle/state", m.VehicleState, 50, Qos.BLOCK, "safety", True),
+    Stream("health", "fk/{vehicle}/health/{service}", m.Health, 1, Qos.BEST_EFFORT, "every service", True),
+    Stream("sim_truth", "fk/{vehicle}/sim/truth/{sensor}", m.GroundTruth, 10, Qos.LATEST, "ingest", True, True),
+)
+
+BY_NAME: dict[str, Stream] = {s.name: s for s in STREAMS}
+
+# Keys that are not streams: the sensor metadata queryable, and the CAN-over-Zenoh bus of the simulator.
+SENSOR_INFO_KEY = "fk/{vehicle}/lidar/{sensor}/info"
+CAN_KEY_PREFIX = "fk/{vehicle}/can"
+
+
+def stream(name: str) -> Stream:
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise KeyError(f"unknown stream {name!r}; known: {sorted(BY_NAME)}") from None
+
+
+def match(key: str) -> tuple[Stream, dict[str, str]] | None:
+    """The stream a concrete key belongs to, with the template fields it carries."""
+    for s in STREAMS:
+        hit = s.pattern().match(key)
+        if hit:
+            return s, hit.groupdict()
+    return None
+
+
+def recorded() -> list[Stream]:
+    return [s for s in STREAMS if s.record]
+
+
+def markdown_table() -> str:
+    """The README's stream table, generated from STREAMS."""
+    rows = ["| key | message | rate | producer | QoS | recorded | SHM |", "|---|---|---|---|---|---|---|"]
+    for s in STREAMS:
+        rows.append(
+            f"| `{s.key}` | {s.message.DESCRIPTOR.name} | {s.rate_hz:g} Hz | {s.producer} | {s.qos.value} | "
+            f"{'yes' if s.record else 'no'} | {'yes' if s.shm else 'no'} |"
+        )
+    return "\n".join(rows)
