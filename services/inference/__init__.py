@@ -1,0 +1,1 @@
+"""Inference: pairs both sensors' Frames into one batch, runs the segmentation model, publishes Segmentation."""

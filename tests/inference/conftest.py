@@ -1,0 +1,54 @@
+"""Fixtures: a tiny exported ONNX segmentation net with a matching model card (no shipped model needed)."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import pytest
+
+from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
+
+H, W = 16, 64
+
+
+def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int = 0) -> Path:
+    """A small conv net (input "input" B x 8 x H x W, output "logits" B x K x H x W, dynamic batch)."""
+    import torch
+    from torch import nn
+
+    torch.manual_seed(seed)
+    net = nn.Sequential(
+        nn.Conv2d(len(spec.channels), 16, 3, padding=1),
+        nn.BatchNorm2d(16),
+        nn.ReLU(),
+        nn.Conv2d(16, 16, 3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(16, classes, 1),
+    ).eval()
+    x = torch.zeros(1, len(spec.channels), spec.height, spec.width)
+    with warnings.catch_warnings():  # the legacy exporter warns that it is legacy; onnxscript is absent
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            net,
+            (x,),
+            str(path),
+            input_names=["input"],
+            output_names=["logits"],
+            opset_version=17,
+            dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
+            dynamo=False,
+        )
+    card = ModelCard(name=path.stem, backbone="tiny-conv", onnx_sha256=file_sha256(path), input=spec)
+    card.save(card_path(path))
+    return path
+
+
+@pytest.fixture(scope="session")
+def tiny_spec() -> InputSpec:
+    return InputSpec(height=H, width=W)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory, tiny_spec) -> Path:
+    return export_tiny_model(tmp_path_factory.mktemp("model") / "tiny.onnx", tiny_spec)

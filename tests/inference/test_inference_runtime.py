@@ -1,0 +1,151 @@
+"""The ONNX Runtime wrapper: provider choice and fallback, card checks, bad model files, I/O binding."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from services.common.modelcard import InputSpec, ModelCard, card_path
+from services.inference.config import RuntimeConfig
+from services.inference.runtime import InferenceRuntime, ModelError, choose_providers, resolve_model_path
+
+
+def make(model, spec, **kw):
+    return InferenceRuntime(RuntimeConfig(model_path=model, warmup_runs=1, **kw), spec)
+
+
+def copy_model(model, tmp_path, name="m.onnx"):
+    dst = tmp_path / name
+    shutil.copy(model, dst)
+    shutil.copy(card_path(model), card_path(dst))
+    return dst
+
+
+def test_choose_providers_keeps_order_and_skips_absent():
+    chosen, skipped = choose_providers(
+        ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"),
+        ["CUDAExecutionProvider", "CPUExecutionProvider"],
+    )
+    assert chosen == ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    assert skipped == ["TensorrtExecutionProvider"]
+
+
+def test_tensorrt_falls_back_to_cpu_and_says_so(tiny_model, tiny_spec, caplog):
+    if "TensorrtExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this onnxruntime build has TensorRT; the fallback cannot be shown here")
+    with caplog.at_level(logging.INFO, logger="forksense.inference.runtime"):
+        rt = make(tiny_model, tiny_spec, providers=("TensorrtExecutionProvider", "CPUExecutionProvider"))
+    assert rt.info.providers == ("CPUExecutionProvider",)
+    text = caplog.text
+    assert "providers available" in text and "skipped: TensorrtExecutionProvider" in text
+    assert "runs on CPUExecutionProvider" in text
+
+
+def test_no_available_provider_is_a_model_error(tiny_model, tiny_spec):
+    with pytest.raises(ModelError, match="none of the requested providers"):
+        make(tiny_model, tiny_spec, providers=("NoSuchExecutionProvider",))
+
+
+@pytest.mark.parametrize("io_binding", [True, False])
+def test_run_matches_between_batches_and_binding(tiny_model, tiny_spec, io_binding):
+    rt = make(tiny_model, tiny_spec, io_binding=io_binding)
+    x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
+    two = rt.run(x).copy()
+    one = np.concatenate([rt.run(x[:1]).copy(), rt.run(x[1:]).copy()])
+    assert two.shape == (2, 10, tiny_spec.height, tiny_spec.width)
+    np.testing.assert_allclose(two, one, atol=1e-5)
+    plain = ort.InferenceSession(str(tiny_model), providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(two, plain.run(None, {"input": x})[0], atol=1e-5)
+
+
+def test_names_and_shapes_read_from_model(tiny_model, tiny_spec):
+    rt = make(tiny_model, tiny_spec)
+    assert (rt.info.input_name, rt.info.output_name) == ("input", "logits")
+    assert rt.info.input_shape[1:] == (8, tiny_spec.height, tiny_spec.width)
+    assert rt.num_classes == 10 and len(rt.info.sha256) == 64
+
+
+def test_wrong_batch_refused(tiny_model, tiny_spec):
+    rt = make(tiny_model, tiny_spec)
+    with pytest.raises(ValueError, match="float32"):
+        rt.run(np.zeros((1, 8, 3, 3), np.float32))
+
+
+@pytest.mark.parametrize(
+    "change,field",
+    [
+        ({"channels": ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")}, "channels"),
+        ({"mean": (1.0,) + (0.0,) * 7}, "mean"),
+        ({"std": (2.0,) * 8}, "std"),
+        ({"width": 128}, "width"),
+        ({"height": 32}, "height"),
+    ],
+)
+def test_card_mismatch_refused(tiny_model, tiny_spec, change, field):
+    other = InputSpec(**(tiny_spec.model_dump() | change))
+    with pytest.raises(ModelError, match=f"does not match the preprocessing: {field}"):
+        make(tiny_model, other)
+
+
+def test_card_with_other_classes_refused(tiny_model, tiny_spec, tmp_path):
+    m = copy_model(tiny_model, tmp_path)
+    card = ModelCard.load(card_path(m))
+    card.model_copy(update={"classes": card.classes[:-1]}).save(card_path(m))
+    with pytest.raises(ModelError, match="classes"):
+        make(m, tiny_spec)
+
+
+def test_missing_model(tmp_path, tiny_spec):
+    with pytest.raises(ModelError, match="model file not found"):
+        make(tmp_path / "nope.onnx", tiny_spec)
+
+
+def test_missing_card(tiny_model, tiny_spec, tmp_path):
+    m = tmp_path / "m.onnx"
+    shutil.copy(tiny_model, m)
+    with pytest.raises(ModelError, match="card m.card.json not found"):
+        make(m, tiny_spec)
+
+
+def test_corrupt_card(tiny_model, tiny_spec, tmp_path):
+    m = copy_model(tiny_model, tmp_path)
+    card_path(m).write_text("{not json")
+    with pytest.raises(ModelError, match="model card cannot be read"):
+        make(m, tiny_spec)
+
+
+def test_corrupt_model_detected_by_hash(tiny_model, tiny_spec, tmp_path):
+    m = copy_model(tiny_model, tmp_path)
+    m.write_bytes(m.read_bytes()[:200])
+    with pytest.raises(ModelError, match="differs from its card"):
+        make(m, tiny_spec)
+
+
+def test_corrupt_model_without_hash_is_a_load_error(tiny_model, tiny_spec, tmp_path):
+    m = copy_model(tiny_model, tmp_path)
+    m.write_bytes(b"this is not an onnx file")
+    card = ModelCard.load(card_path(m))
+    card.model_copy(update={"onnx_sha256": ""}).save(card_path(m))
+    with pytest.raises(ModelError, match="cannot load the model") as err:
+        make(m, tiny_spec)
+    assert "\n" not in str(err.value)
+
+
+def test_card_names_other_io_refused(tiny_model, tiny_spec, tmp_path):
+    m = copy_model(tiny_model, tmp_path)
+    card = ModelCard.load(card_path(m))
+    card.model_copy(update={"output_name": "scores"}).save(card_path(m))
+    with pytest.raises(ModelError, match="card says"):
+        make(m, tiny_spec)
+
+
+def test_shipped_model_resolution(tmp_path):
+    with pytest.raises(ModelError, match="0 shipped models"):
+        resolve_model_path(None, tmp_path)
+    (tmp_path / "net.onnx").write_bytes(b"")
+    (tmp_path / "net_int8.onnx").write_bytes(b"")
+    assert resolve_model_path(None, tmp_path).name == "net.onnx"
