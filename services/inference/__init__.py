@@ -1,1 +1,1 @@
-"""Inference: pairs both sensors' Frames into one batch, runs the segmentation model, publishes Segmentation."""
+"""Inference: pairs both sensors' Frames into one batch, runs the model, publishes Segmentation."""

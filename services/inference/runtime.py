@@ -116,7 +116,9 @@ def _check_io(model: Path, card: ModelCard, inp, out) -> None:
     want_out = (None, len(card.classes), spec.height, spec.width)
     for what, got, want in (("input", inp.shape, want_in), ("output", out.shape, want_out)):
         dims = _dims(got)
-        if len(dims) != 4 or any(isinstance(g, int) and w is not None and g != w for g, w in zip(dims, want)):
+        if len(dims) != 4 or any(
+            isinstance(g, int) and w is not None and g != w for g, w in zip(dims, want, strict=True)
+        ):
             raise ModelError(f"{model}: {what} shape {list(dims)} does not fit the card's {list(want[1:])}")
 
 
