@@ -1,0 +1,157 @@
+"""Surface normals of a destaggered point image (the paper's finite differences, and a Scharr variant).
+
+'forward' is the paper's N = (P(u+1,v) - P) x (P(u,v+1) - P) / |...| with u the column (azimuth) and
+v the row; where a forward neighbour is missing or across a depth jump, the backward neighbour in the
+same direction stands in (same orientation: P - P(u-1,v)), so a surface's edge pixels keep a normal.
+'scharr' is the authors' smoothed variant: 3x3 Scharr derivatives of the x, y, z images in u and v,
+valid only where the whole 3x3 neighbourhood is one surface.
+
+Both are oriented towards the viewpoint (the sensor), so the ground seen from a roof sensor has +z
+normals in the vehicle frame whatever the image's handedness. The azimuth wraps: column W-1's right
+neighbour is column 0. Pixels with no normal are (0, 0, 0) and False in the mask; no NaN comes out.
+
+Pure numpy + OpenCV on planar (3, H, W) float32 images; this runs on every scan.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.common.lidar.geometry import PreprocessError
+
+METHODS = ("forward", "scharr")
+MAX_JUMP_M = 0.5  # range difference always accepted between neighbours of one surface
+REL_JUMP = 0.1  # plus this fraction of the nearer range: a grazing ground plane steps ~r*0.0126/sin(a)
+
+
+def surface_normals(
+    xyz: np.ndarray,
+    valid: np.ndarray,
+    method: str = "forward",
+    max_jump_m: float = MAX_JUMP_M,
+    rel_jump: float = REL_JUMP,
+    range_m: np.ndarray | None = None,
+    viewpoint=(0.0, 0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Normals (H, W, 3) float32 and their validity (H, W) bool for points xyz (H, W, 3).
+
+    `range_m` (H, W) is the distance used for the depth-jump test (default |xyz - viewpoint|);
+    `viewpoint` is where the sensor is, in xyz's frame.
+    """
+    if xyz.ndim != 3 or xyz.shape[2] != 3 or valid.shape != xyz.shape[:2]:
+        raise PreprocessError(f"points {xyz.shape} and mask {valid.shape} must be (H, W, 3) and (H, W)")
+    planar = np.ascontiguousarray(np.moveaxis(xyz, 2, 0), dtype=np.float32)
+    ok = valid & np.isfinite(planar).all(axis=0)
+    planar = np.where(ok, planar, 0).astype(np.float32)
+    if range_m is None:
+        vp = np.asarray(viewpoint, dtype=np.float32)[:, None, None]
+        range_m = np.sqrt(((planar - vp) ** 2).sum(axis=0)) * ok
+    n, nvalid = normals_planar(
+        planar, ok, np.asarray(range_m, np.float32), method, max_jump_m, rel_jump, viewpoint
+    )
+    return np.ascontiguousarray(np.moveaxis(n, 0, 2)), nvalid
+
+
+def normals_planar(
+    p: np.ndarray,
+    valid: np.ndarray,
+    range_m: np.ndarray,
+    method: str = "forward",
+    max_jump_m: float = MAX_JUMP_M,
+    rel_jump: float = REL_JUMP,
+    viewpoint=(0.0, 0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The hot-path form: p (3, H, W) float32, zero where not valid; returns ((3, H, W), (H, W))."""
+    if method == "forward":
+        tu, tv, ok = _forward_tangents(p, valid, range_m, max_jump_m, rel_jump)
+        n = _cross(tu, tv)
+    elif method == "scharr":
+        n, ok = _scharr_normals(p, valid, range_m, max_jump_m, rel_jump)
+    else:
+        raise PreprocessError(f"unknown normals method {method!r}; known: {list(METHODS)}")
+    _normalise_towards(n, ok, p, viewpoint)
+    return n, ok
+
+
+def _edge_ok(r: np.ndarray, rn: np.ndarray, vn: np.ndarray, max_jump_m: float, rel_jump: float) -> np.ndarray:
+    """Whether a pixel and its neighbour (range r, rn; rn valid vn) lie on one surface."""
+    thr = np.minimum(r, rn)
+    thr *= rel_jump
+    thr += max_jump_m
+    diff = np.subtract(rn, r)
+    np.abs(diff, out=diff)
+    return (diff <= thr) & vn
+
+
+def _forward_tangents(p, valid, r, max_jump_m, rel_jump):
+    """Tangents along +u and +v, forward differences with a backward fallback, and their validity."""
+    _, h, w = p.shape
+    # eu[:, :, j+1] = P(u+1) - P(u) at column j (wrapping); eu[:, :, j] is then the backward one.
+    eu = np.empty((3, h, w + 1), np.float32)
+    np.subtract(p[:, :, 1:], p[:, :, :-1], out=eu[:, :, 1:w])
+    np.subtract(p[:, :, 0], p[:, :, w - 1], out=eu[:, :, w])
+    eu[:, :, 0] = eu[:, :, w]
+    ou = np.empty((h, w + 1), bool)
+    ou[:, 1:w] = _edge_ok(r[:, :-1], r[:, 1:], valid[:, 1:], max_jump_m, rel_jump) & valid[:, :-1]
+    ou[:, w] = _edge_ok(r[:, w - 1], r[:, 0], valid[:, 0], max_jump_m, rel_jump) & valid[:, w - 1]
+    ou[:, 0] = ou[:, w]
+    ev = np.zeros((3, h + 1, w), np.float32)
+    np.subtract(p[:, 1:], p[:, :-1], out=ev[:, 1:h])
+    ov = np.zeros((h + 1, w), bool)
+    ov[1:h] = _edge_ok(r[:-1], r[1:], valid[1:], max_jump_m, rel_jump) & valid[:-1]
+    tu = np.where(ou[None, :, 1:], eu[:, :, 1:], eu[:, :, :-1])
+    tv = np.where(ov[None, 1:], ev[:, 1:], ev[:, :-1])
+    ok = (ou[:, 1:] | ou[:, :-1]) & (ov[1:] | ov[:-1])
+    return tu, tv, ok
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar cross product of (3, H, W) images."""
+    n = np.empty_like(a)
+    np.multiply(a[1], b[2], out=n[0])
+    n[0] -= a[2] * b[1]
+    np.multiply(a[2], b[0], out=n[1])
+    n[1] -= a[0] * b[2]
+    np.multiply(a[0], b[1], out=n[2])
+    n[2] -= a[1] * b[0]
+    return n
+
+
+def _wrap_filter(img: np.ndarray, fn) -> np.ndarray:
+    """Apply a 3x3 cv2 filter with the azimuth wrapping (columns) and replicated rows."""
+    padded = cv2.copyMakeBorder(img, 0, 0, 1, 1, cv2.BORDER_WRAP)
+    return fn(padded)[:, 1:-1]
+
+
+def _scharr_normals(p, valid, r, max_jump_m, rel_jump):
+    """-(dP/du x dP/dv) with Scharr derivatives; valid where the 3x3 patch is one surface."""
+    du = np.stack([_wrap_filter(p[k], lambda a: cv2.Scharr(a, cv2.CV_32F, 1, 0)) for k in range(3)])
+    dv = np.stack([_wrap_filter(p[k], lambda a: cv2.Scharr(a, cv2.CV_32F, 0, 1)) for k in range(3)])
+    n = _cross(dv, du)  # = -(du x dv), the authors' sign; orientation is fixed afterwards anyway
+    kernel = np.ones((3, 3), np.uint8)
+    whole = _wrap_filter(valid.astype(np.uint8), lambda a: cv2.erode(a, kernel)).astype(bool)
+    r_hi = _wrap_filter(r, lambda a: cv2.dilate(a, kernel))
+    # Invalid pixels are excluded by `whole`; the nearest valid range bounds the threshold.
+    thr = r * rel_jump + max_jump_m
+    ok = whole & (r_hi - r <= thr) & (r - _wrap_filter(r, lambda a: cv2.erode(a, kernel)) <= thr)
+    ok[0] = ok[-1] = False  # the top and bottom rows have no rows beyond them to differentiate
+    return n, ok
+
+
+def _normalise_towards(n: np.ndarray, ok: np.ndarray, p: np.ndarray, viewpoint) -> None:
+    """Scale n in place to unit length facing the viewpoint; zero where not ok or degenerate."""
+    sq = n[0] * n[0]
+    sq += n[1] * n[1]
+    sq += n[2] * n[2]
+    ok &= sq > 1e-20  # collinear neighbours (e.g. duplicated points) have no normal
+    vx, vy, vz = (float(c) for c in viewpoint)
+    # facing = n . (viewpoint - p); the sign decides the flip, its size does not matter.
+    facing = (vx - p[0]) * n[0]
+    facing += (vy - p[1]) * n[1]
+    facing += (vz - p[2]) * n[2]
+    np.sqrt(sq, out=sq)
+    np.maximum(sq, 1e-30, out=sq)
+    scale = np.divide(ok, sq, dtype=np.float32)
+    np.copysign(scale, facing, out=scale)
+    n *= scale
