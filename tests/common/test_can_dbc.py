@@ -1,0 +1,144 @@
+"""The DBC and its codec (services/common/can/dbc.py): layout, enums, strict encode, checked decode."""
+
+import cantools
+import pytest
+
+from services.common.can import dbc, e2e
+from services.common.can.dbc import (
+    CanCodec,
+    Direction,
+    FrameError,
+    Reason,
+    SafetyFrame,
+    SafetyState,
+    VehicleFrame,
+)
+
+DB = dbc.load_database()
+CODEC = CanCodec(DB)
+
+
+def safety(**kw) -> SafetyFrame:
+    base = dict(
+        state=SafetyState.SLOW,
+        speed_cap_mps=0.5,
+        nearest_obstacle_m=3.3,
+        nearest_obstacle_class=4,
+        nearest_person_m=None,
+        reason=Reason.OBSTACLE_SLOW | Reason.RELEASE_HOLD,
+        perception_age_ms=133.0,
+        counter=6,
+    )
+    return SafetyFrame(**{**base, **kw})
+
+
+def test_messages_ids_and_cycle_times():
+    assert [(m.name, m.frame_id, m.length, m.is_extended_frame, m.cycle_time) for m in DB.messages] == [
+        ("SafetyCommand", 0x100, 8, False, 20),
+        ("VehicleState", 0x200, 8, False, 20),
+    ]
+    assert CODEC.timeout_ms(CODEC.safety) == 100
+
+
+def test_safety_roundtrip_rounds_conservatively():
+    data = CODEC.encode_safety(safety())
+    out = CODEC.decode_safety(data)
+    assert out.state is SafetyState.SLOW and out.counter == 6
+    assert out.speed_cap_mps == pytest.approx(0.5)
+    assert out.nearest_obstacle_m == pytest.approx(3.2)  # floor to 0.2 m: never reports more room
+    assert out.nearest_person_m is None and out.nearest_obstacle_class == 4
+    assert out.perception_age_ms == 140.0  # ceil to 20 ms: never reports younger data
+    assert out.reason == Reason.OBSTACLE_SLOW | Reason.RELEASE_HOLD
+    assert e2e.frame_crc(CODEC.data_id(CODEC.safety), data) == data[0]
+
+
+def test_safety_saturates_far_and_old():
+    out = CODEC.decode_safety(CODEC.encode_safety(safety(nearest_obstacle_m=80.0, perception_age_ms=9e9)))
+    assert out.nearest_obstacle_m is None and out.perception_age_ms == 1260.0
+
+
+def test_strict_encode_rejects_out_of_range():
+    with pytest.raises(cantools.database.EncodeError):
+        CODEC.encode_vehicle(VehicleFrame(speed_mps=5.5, steering_angle_rad=0.0, direction=Direction.FORWARD))
+    with pytest.raises(cantools.database.EncodeError):
+        CODEC.encode_safety(safety(reason=1 << 14))
+
+
+def test_vehicle_roundtrip():
+    f = VehicleFrame(speed_mps=1.234, steering_angle_rad=-0.3141, direction=Direction.REVERSE, counter=14)
+    out = CODEC.decode_vehicle(CODEC.encode_vehicle(f))
+    assert (out.direction, out.counter) == (Direction.REVERSE, 14)
+    assert out.speed_mps == pytest.approx(1.234) and out.steering_angle_rad == pytest.approx(-0.3141)
+
+
+def raw_vehicle(speed_raw: int, steer_raw: int, direction: int) -> bytes:
+    data = bytearray(8)
+    data[1] = direction << 4
+    data[2:4] = speed_raw.to_bytes(2, "little")
+    data[4:6] = steer_raw.to_bytes(2, "little", signed=True)
+    return e2e.protect(CODEC.data_id(CODEC.vehicle), bytes(data))
+
+
+@pytest.mark.parametrize(
+    ("speed_raw", "steer_raw", "direction", "ok"),
+    [
+        (5000, 0, 1, True),
+        (5001, 0, 1, False),  # speed one step over 5 m/s
+        (0, 16000, 3, True),
+        (0, 16001, 2, False),  # steering one step over 1.6 rad
+        (0, -16001, 2, False),
+        (0, 0, 0, False),  # direction 0 is not in the value table
+    ],
+)
+def test_decode_checks_ranges(speed_raw, steer_raw, direction, ok):
+    data = raw_vehicle(speed_raw, steer_raw, direction)
+    if ok:
+        CODEC.decode_vehicle(data)
+    else:
+        with pytest.raises(FrameError):
+            CODEC.decode_vehicle(data)
+
+
+@pytest.mark.parametrize("state_raw", [0, 5, 6, 7])
+def test_decode_rejects_invalid_state(state_raw):
+    data = bytearray(CODEC.encode_safety(safety()))
+    data[1] = (data[1] & 0x8F) | (state_raw << 4)
+    with pytest.raises(FrameError):
+        CODEC.decode_safety(bytes(data))
+
+
+def test_decode_rejects_wrong_length():
+    with pytest.raises(FrameError):
+        CODEC.decode_safety(bytes(7))
+
+
+def test_reason_enum_matches_dbc_value_table_and_proto_state():
+    from services.common.messages import SafetyState as PbState
+
+    assert len(Reason) == 14
+    for s in SafetyState:
+        assert PbState.Value(f"SAFETY_STATE_{s.name}") == int(s)
+
+
+def bad_db(tmp_path, old: str, new: str):
+    path = tmp_path / "bad.dbc"
+    path.write_text(dbc.DBC_PATH.read_text().replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ('4096 "RELEASE_HOLD"', '4096 "HOLD"'),
+        ('3 "STOP"', '3 "HALT"'),
+        ('3 "STANDSTILL"', '3 "PARKED"'),
+        (
+            'SG_ AliveCounter : 8|4@1+ (1,0) [0|14] "" forksense_safety',
+            'SG_ AliveCounter : 48|4@1+ (1,0) [0|14] "" forksense_safety',
+        ),
+        ('BA_ "E2EDataId" BO_ 512 4354;', ""),
+    ],
+)
+def test_load_rejects_a_dbc_that_drifted(tmp_path, old, new):
+    with pytest.raises(dbc.DbcError):
+        dbc.load_database(bad_db(tmp_path, old, new))
