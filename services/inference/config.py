@@ -1,4 +1,4 @@
-"""The inference service's config: one strict pydantic model, read from deploy/config/inference*.yaml.
+"""The inference service's config: strict pydantic models, read from deploy/config/inference*.yaml.
 
 Units are in the names; unknown keys are refused. The preprocessing's InputSpec is repeated here so
 that the model card can be checked at start (and each Frame's `input_spec_sha256` at run time).
@@ -9,9 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from services.common.config import ServiceSettings
 from services.common.modelcard import InputSpec
 from services.inference.pairing import PairingConfig
 
@@ -45,33 +45,13 @@ class RuntimeConfig(Strict):
     max_batch: int = Field(2, ge=1)  # output buffers are kept for batch sizes 1..max_batch
 
 
-class InferenceConfig(Strict):
-    vehicle: str = "fk1"
-    service: str = "inference"
+class InferenceConfig(ServiceSettings):
     pairing: PairingConfig = PairingConfig()
     runtime: RuntimeConfig = RuntimeConfig()
     input: InputSpec = InputSpec()  # what preprocessing packs; must equal the model card's
     predict_ignore_class: bool = False  # see postprocess.py: a valid return is never labelled 0
+    idle_poll_ms: float = Field(2.0, gt=0)  # loop sleep while no frame is waiting
 
     @property
     def sensors(self) -> tuple[str, ...]:
         return self.pairing.sensors
-
-
-class ConfigError(ValueError):
-    """A config file that cannot be read or validated; the message is one line naming the file."""
-
-
-def load_config(path: str | Path) -> InferenceConfig:
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-        return InferenceConfig.model_validate(data)
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(x) for x in first["loc"]) or "(top level)"
-        raise ConfigError(f"{p}: {where}: {first['msg']} ({exc.error_count()} error(s))") from None

@@ -6,10 +6,16 @@ the same label and confidence, so points and label image always agree (SemanticK
 
 The ignore class (0, "unlabeled") is never trained (DESIGN.md section 5), so its logit carries no
 meaning; by default a valid return can not be labelled 0, which would make safety ignore the point.
+
+`BatchRunner` stacks the paired inputs, runs the model and postprocesses each sensor; an exception in
+any of that becomes a `BatchOutcome` with `error` set, so the service publishes the batch as invalid and
+goes on with the next one.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,3 +68,54 @@ def postprocess(
         point_labels=labels[valid],
         point_confidence=confidence[valid],
     )
+
+
+@dataclass(frozen=True)
+class BatchOutcome:
+    results: tuple[SensorResult, ...]  # one per input, in order; empty when error is set
+    error: str | None  # one line: why this batch failed
+    inference_ms: float  # the model call alone
+    total_ms: float  # stacking + model + postprocess
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+class BatchRunner:
+    """Runs one batch through `run` (B x C x H x W float32 -> B x K x H x W logits) and postprocesses it."""
+
+    def __init__(self, run: Callable[[np.ndarray], np.ndarray], predict_ignore: bool = False) -> None:
+        self._run = run
+        self._predict_ignore = predict_ignore
+        self._buffers: dict[tuple[int, ...], np.ndarray] = {}
+
+    def __call__(
+        self, inputs: Sequence[np.ndarray], masks: Sequence[np.ndarray], xyzs: Sequence[np.ndarray]
+    ) -> BatchOutcome:
+        t0 = time.perf_counter_ns()
+        t_model = 0
+        try:
+            batch = self._stack(inputs)
+            t1 = time.perf_counter_ns()
+            logits = self._run(batch)
+            t_model = time.perf_counter_ns() - t1
+            if logits.shape[0] != len(inputs):
+                raise ValueError(f"model returned {logits.shape[0]} results for a batch of {len(inputs)}")
+            results = tuple(
+                postprocess(logits[i], masks[i], xyzs[i], self._predict_ignore) for i in range(len(inputs))
+            )
+            error = None
+        except Exception as exc:  # any failure of this batch: report it, keep the service alive
+            results, error = (), f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        return BatchOutcome(results, error, t_model / 1e6, (time.perf_counter_ns() - t0) / 1e6)
+
+    def _stack(self, inputs: Sequence[np.ndarray]) -> np.ndarray:
+        # A reused buffer: the 2 x 8 x 128 x 2048 batch is 16 MB, not worth allocating at 10 Hz.
+        shape = (len(inputs), *inputs[0].shape)
+        buf = self._buffers.get(shape)
+        if buf is None:
+            buf = self._buffers[shape] = np.empty(shape, np.float32)
+        for i, x in enumerate(inputs):
+            buf[i] = x  # raises on a shape mismatch, which fails this batch only
+        return buf

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.inference.postprocess import classify, postprocess
+from services.inference.postprocess import BatchRunner, classify, postprocess
 
 
 def reference_softmax(logits):
@@ -70,3 +70,61 @@ def test_shape_mismatch_is_a_clear_error(sample):
         postprocess(logits, valid[:, :-1], xyz)
     with pytest.raises(ValueError, match="K x H x W"):
         classify(logits[None])
+
+
+def test_batch_runner_runs_and_splits_per_sensor(sample):
+    logits, valid, xyz = sample
+    seen = []
+
+    def run(batch):
+        seen.append(batch.copy())
+        return np.stack([logits, logits[::-1]])  # a different result per batch item
+
+    runner = BatchRunner(run)
+    inputs = [np.full((8, 8, 32), 1.0, np.float32), np.full((8, 8, 32), 2.0, np.float32)]
+    out = runner(inputs, [valid, valid], [xyz, xyz])
+    assert out.ok and len(out.results) == 2
+    assert seen[0].shape == (2, 8, 8, 32) and (seen[0][1] == 2).all()
+    np.testing.assert_array_equal(out.results[0].labels, postprocess(logits, valid, xyz).labels)
+    np.testing.assert_array_equal(out.results[1].labels, postprocess(logits[::-1], valid, xyz).labels)
+    assert out.total_ms >= out.inference_ms >= 0
+
+
+def test_runtime_error_makes_an_invalid_batch_and_the_runner_goes_on(sample):
+    logits, valid, xyz = sample
+    calls = []
+
+    def run(batch):
+        calls.append(batch.shape[0])
+        if len(calls) == 1:
+            raise RuntimeError("CUDA failure 700: illegal address\nmore detail")
+        return logits[None].repeat(batch.shape[0], axis=0)
+
+    runner = BatchRunner(run)
+    x = [np.zeros((8, 8, 32), np.float32)]
+    bad = runner(x, [valid], [xyz])
+    assert not bad.ok and bad.results == ()
+    assert bad.error == "RuntimeError: CUDA failure 700: illegal address"
+    good = runner(x, [valid], [xyz])
+    assert good.ok and len(good.results) == 1
+
+
+@pytest.mark.parametrize(
+    "run,inputs,match",
+    [
+        (lambda b: np.zeros((1, 10, 8, 32), np.float32), 2, "1 results for a batch of 2"),
+        (lambda b: np.zeros((2, 10, 4, 32), np.float32), 2, "do not agree"),
+    ],
+)
+def test_bad_model_outputs_fail_the_batch_only(sample, run, inputs, match):
+    _, valid, xyz = sample
+    out = BatchRunner(run)([np.zeros((8, 8, 32), np.float32)] * inputs, [valid] * inputs, [xyz] * inputs)
+    assert not out.ok and match in out.error
+
+
+def test_mismatched_input_shapes_fail_the_batch(sample):
+    _, valid, xyz = sample
+    out = BatchRunner(lambda b: b)(
+        [np.zeros((8, 8, 32), np.float32), np.zeros((8, 4, 32), np.float32)], [valid] * 2, [xyz] * 2
+    )
+    assert not out.ok and out.error.startswith("ValueError")

@@ -149,3 +149,22 @@ def test_shipped_model_resolution(tmp_path):
     (tmp_path / "net.onnx").write_bytes(b"")
     (tmp_path / "net_int8.onnx").write_bytes(b"")
     assert resolve_model_path(None, tmp_path).name == "net.onnx"
+
+
+@pytest.mark.parametrize("name", ["inference.yaml", "inference_cpu.yaml"])
+def test_deploy_configs_validate(name):
+    from pathlib import Path
+
+    from services.common.config import load
+    from services.inference.config import InferenceConfig
+
+    cfg = load(InferenceConfig, Path(__file__).parents[2] / "deploy" / "config" / name)
+    assert cfg.runtime.providers[-1] == "CPUExecutionProvider" and cfg.input == InputSpec()
+
+
+def test_unknown_config_key_refused():
+    from services.common.config import ConfigError, load
+    from services.inference.config import InferenceConfig
+
+    with pytest.raises(ConfigError, match="runtime.tuning.threads: unknown key"):
+        load(InferenceConfig, None, {"runtime.tuning.threads": 2})

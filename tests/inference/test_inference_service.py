@@ -1,0 +1,196 @@
+"""The inference service as a real process on loopback: two Frame streams in, two Segmentation streams out."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from services.common.bus import ZenohSettings, open_session
+from services.common.codec import decode, from_tensor, to_tensor
+from services.common.messages import Frame, Header, Health, Segmentation
+from services.common.modelcard import file_sha256
+from services.common.runtime import now_ns
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SENSORS = ("front", "rear_down")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_frame(sensor, stamp_ns, spec, valid=True, spec_sha=None, seed=0):
+    rng = np.random.default_rng(seed)
+    h, w = spec.height, spec.width
+    mask = (rng.random((h, w)) > 0.25).astype(np.uint8)
+    f = Frame(header=Header(stamp_ns=stamp_ns, valid=valid, frame_id="vehicle"), sensor=sensor)
+    to_tensor(rng.normal(size=(len(spec.channels), h, w)).astype(np.float32), f.input)
+    to_tensor(mask, f.valid_mask)
+    to_tensor(rng.normal(0, 5, (3, h, w)).astype(np.float32), f.xyz_m)
+    f.input_spec_sha256 = spec.sha256() if spec_sha is None else spec_sha
+    return f
+
+
+def start_service(tmp_path, model, spec, port):
+    cfg = {
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "health_period_ms": 200,
+        "pairing": {"sensors": list(SENSORS), "deadline_ms": 40},
+        "runtime": {
+            "model_path": str(model),
+            "providers": ["CPUExecutionProvider"],
+            "warmup_runs": 1,
+            "tuning": {"intra_op_threads": 1},
+        },
+        "input": spec.model_dump(mode="json"),
+    }
+    path = tmp_path / "inference.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, "-m", "services.inference.service", "--config", str(path)]
+    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc) -> tuple[int, str]:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return proc.returncode, err
+
+
+@pytest.mark.integration
+def test_two_frame_streams_in_two_segmentations_out(tmp_path, tiny_model, tiny_spec):
+    import zenoh
+
+    port = free_port()
+    proc = start_service(tmp_path, tiny_model, tiny_spec, port)
+    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    try:
+        pubs = {s: session.declare_publisher(f"fk/fk1/lidar/{s}/frame") for s in SENSORS}
+        subs = {
+            s: session.declare_subscriber(
+                f"fk/fk1/perception/{s}/segmentation", zenoh.handlers.FifoChannel(64)
+            )
+            for s in SENSORS
+        }
+        health = session.declare_subscriber("fk/fk1/health/inference", zenoh.handlers.RingChannel(1))
+        got: dict[str, list[Segmentation]] = {s: [] for s in SENSORS}
+        deadline = time.monotonic() + 30
+        k = 0
+        while time.monotonic() < deadline and min(len(v) for v in got.values()) < 3:
+            assert proc.poll() is None, proc.stderr.read()
+            k += 1
+            stamp = now_ns()
+            # the ring channel (depth 2) keeps only the latest: give the service time to see each
+            pubs["front"].put(make_frame("front", stamp, tiny_spec, valid=False).SerializeToString())
+            time.sleep(0.02)
+            pubs["front"].put(
+                make_frame("front", stamp + 1, tiny_spec, spec_sha="0" * 64).SerializeToString()
+            )
+            time.sleep(0.02)
+            for s in SENSORS:
+                pubs[s].put(make_frame(s, stamp + 2 * 10**6, tiny_spec, seed=k).SerializeToString())
+            time.sleep(0.1)
+            for s in SENSORS:
+                while (sample := subs[s].try_recv()) is not None:
+                    got[s].append(decode(Segmentation, sample.payload.to_bytes()))
+        assert min(len(v) for v in got.values()) >= 3, "no segmentations received"
+        sha = file_sha256(tiny_model)
+        for s in SENSORS:
+            for msg in got[s]:
+                check_segmentation(msg, s, tiny_spec, sha)
+        assert any(m.batch_size == 2 and not m.partial_batch for m in got["front"] + got["rear_down"])
+        time.sleep(0.5)  # Health comes every 200 ms: let one carry the last counts
+        counters = latest_health(health).counters
+        assert counters["skip_invalid:front"] >= 3 and counters["skip_spec_mismatch:front"] >= 3
+    finally:
+        session.close()
+        rc, err = stop(proc)
+    assert rc == 0, err
+    assert "runs on CPUExecutionProvider" in err
+
+
+def check_segmentation(msg, sensor, spec, sha):
+    assert msg.sensor == sensor and msg.header.valid and msg.model_sha256 == sha
+    assert msg.header.stages[-1].stage == "inference"
+    assert msg.header.stages[-1].end_ns >= msg.header.stages[-1].start_ns > 0
+    labels = from_tensor(msg.labels, np.uint8, (spec.height, spec.width))
+    points = from_tensor(msg.points_xyz_m, np.float32, (None, 3))
+    assert points.shape[0] == from_tensor(msg.point_labels, np.uint8).shape[0] == np.count_nonzero(labels)
+    assert msg.inference_ms > 0 and msg.queue_age_ms >= 0
+
+
+def latest_health(sub, timeout_s=5.0) -> Health:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is not None:
+            return decode(Health, sample.payload.to_bytes())
+        time.sleep(0.05)
+    raise AssertionError("no Health received")
+
+
+@pytest.mark.integration
+def test_card_mismatch_stops_the_service_with_one_line(tmp_path, tiny_model, tiny_spec):
+    other = tiny_spec.model_copy(update={"width": tiny_spec.width * 2})
+    proc = start_service(tmp_path, tiny_model, other, free_port())
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 2
+    lines = [line for line in err.splitlines() if "card does not match the preprocessing" in line]
+    assert len(lines) == 1 and "width: model card has 64, preprocessing has 128" in lines[0]
+    assert "Traceback" not in err
+
+
+def test_failed_batch_gives_invalid_messages_that_keep_the_stamps(tiny_spec):
+    from services.inference.pairing import Batch, Pending
+    from services.inference.postprocess import BatchRunner
+    from services.inference.service import segmentation, unpack
+
+    frame = make_frame("front", 123_000_000, tiny_spec)
+    frame.header.stages.add(stage="preprocess", start_ns=1, end_ns=2)
+    item = unpack(frame, (8, tiny_spec.height, tiny_spec.width))
+
+    def broken(batch):
+        raise RuntimeError("out of memory")
+
+    outcome = BatchRunner(broken)([item.input], [item.valid_mask], [item.xyz_m])
+    batch = Batch((Pending("front", 123_000_000, 0, item),), ("rear_down",), "deadline")
+    msg = segmentation(item, "front", None, outcome, 124_000_000, batch, "ab" * 32)
+    assert not msg.header.valid and msg.header.stamp_ns == 123_000_000
+    assert [s.stage for s in msg.header.stages] == ["preprocess"]
+    assert msg.partial_batch and msg.batch_size == 1 and msg.queue_age_ms == pytest.approx(1.0)
+    assert len(msg.labels.data) == 0 and len(msg.points_xyz_m.data) == 0
+
+
+def test_invalid_parent_frame_stays_invalid(tiny_spec):
+    from services.inference.pairing import Batch, Pending
+    from services.inference.postprocess import BatchRunner
+    from services.inference.service import segmentation, unpack
+
+    frame = make_frame("front", 5, tiny_spec)
+    item = unpack(frame, (8, tiny_spec.height, tiny_spec.width))
+    k = 10
+    outcome = BatchRunner(lambda b: np.zeros((1, k, tiny_spec.height, tiny_spec.width), np.float32))(
+        [item.input], [item.valid_mask], [item.xyz_m]
+    )
+    batch = Batch((Pending("front", 5, 0, item),), (), "paired")
+    ok = segmentation(item, "front", outcome.results[0], outcome, 6, batch, "")
+    assert ok.header.valid
+    frame.header.valid = False  # derive_header ANDs the parent's flag
+    assert not segmentation(item, "front", outcome.results[0], outcome, 6, batch, "").header.valid
