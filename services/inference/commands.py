@@ -1,0 +1,51 @@
+"""`forksense quantize`: the inference area's subcommands (heavy imports inside the handler)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "quantize",
+        help="static INT8 quantisation (QDQ, per-channel) of a model, calibrated on real inputs",
+        description="Quantise MODEL.onnx to INT8 with ONNX Runtime, calibrated on frames of DATA (a "
+        "SemanticKITTI-layout folder such as `forksense sim generate` writes, or .npz files of "
+        "`forksense preprocess`); writes OUT and its model card, and compares INT8 with fp32 on held-out "
+        "frames.",
+    )
+    p.add_argument("model", type=Path, metavar="MODEL.onnx")
+    p.add_argument("--calib", type=Path, required=True, metavar="DATA", help="calibration data folder")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL_int8.onnx")
+    p.add_argument("--frames", type=int, default=16, help="calibration frames (default 16)")
+    p.add_argument("--holdout", type=int, default=8, help="held-out frames for the comparison (default 8)")
+    p.add_argument("--method", choices=("minmax", "percentile", "entropy"), default="minmax")
+    p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
+    p.set_defaults(func=_quantize)
+
+
+def _quantize(args: argparse.Namespace) -> int:
+    import logging
+
+    from services.common.modelcard import card_path
+    from services.inference.quantize import QuantizeError, quantize
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname).1s %(message)s", stream=sys.stderr)
+    if args.frames < 1 or args.holdout < 1:
+        print("forksense quantize: --frames and --holdout must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        metrics = quantize(args.model, args.calib, args.out, args.frames, args.holdout, args.method)
+    except QuantizeError as exc:
+        print(f"forksense quantize: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(metrics, sort_keys=True))
+    else:
+        print(f"wrote {args.out} and {card_path(args.out).name}")
+        for key, value in sorted(metrics.items()):
+            print(f"  {key}: {value:.2f}")
+    return 0

@@ -1,0 +1,82 @@
+"""INT8 quantisation: a loadable QDQ model with its own card, compared with fp32 on held-out frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+
+from services.common.lidar.preprocessing import NPZ_ARRAYS
+from services.common.modelcard import ModelCard, card_path
+from services.inference.config import RuntimeConfig
+from services.inference.quantize import QuantizeError, quantize
+from services.inference.runtime import InferenceRuntime
+
+
+def write_npz_frames(folder, spec, n, seed=0):
+    """Preprocessed-layout .npz frames (DESIGN.md section 7 arrays) of a ground plane with boxes."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir()
+    h, w = spec.height, spec.width
+    for i in range(n):
+        valid = rng.random((h, w)) > 0.2
+        planes = {
+            "x": rng.uniform(-20, 20, (h, w)),
+            "y": rng.uniform(-20, 20, (h, w)),
+            "z": rng.uniform(-1, 3, (h, w)),
+            "range": rng.uniform(0.5, 40, (h, w)),
+            "reflectivity": rng.uniform(0, 255, (h, w)),
+            "nx": rng.uniform(-1, 1, (h, w)),
+            "ny": rng.uniform(-1, 1, (h, w)),
+            "nz": rng.uniform(-1, 1, (h, w)),
+        }
+        arrays = {k: (v * valid).astype(np.float32) for k, v in planes.items()}
+        arrays["valid"] = valid
+        arrays["labels"] = (rng.integers(1, 10, (h, w)) * valid).astype(np.uint8)
+        assert set(NPZ_ARRAYS) <= set(arrays)
+        np.savez(folder / f"{i:06d}.npz", **arrays)
+    return folder
+
+
+@pytest.mark.slow
+def test_quantize_writes_a_qdq_model_with_a_card(tmp_path, tiny_model, tiny_spec):
+    data = write_npz_frames(tmp_path / "calib", tiny_spec, 6)
+    out = tmp_path / "tiny_int8.onnx"
+    metrics = quantize(tiny_model, data, out, calib_frames=4, holdout_frames=2)
+    ops = {n.op_type for n in onnx.load(str(out)).graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    assert metrics["heldout_frames"] == 2
+    assert 50.0 <= metrics["int8_argmax_agreement_pct"] <= 100.0
+    assert "int8_accuracy_pct" in metrics
+    card = ModelCard.load(card_path(out))
+    assert card.name == "tiny_int8" and "QDQ" in card.notes
+    assert card.metrics["int8_argmax_agreement_pct"] == metrics["int8_argmax_agreement_pct"]
+    rt = InferenceRuntime(RuntimeConfig(model_path=out, warmup_runs=1), tiny_spec)  # card and hash check out
+    assert rt.run(np.zeros((2, *rt.input_shape), np.float32)).shape == (
+        2,
+        10,
+        tiny_spec.height,
+        tiny_spec.width,
+    )
+
+
+def test_quantize_bad_inputs_are_one_line_errors(tmp_path, tiny_model, tiny_spec):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(QuantizeError, match="neither a SemanticKITTI-layout folder"):
+        quantize(tiny_model, empty, tmp_path / "o.onnx")
+    with pytest.raises(QuantizeError, match="model file not found"):
+        quantize(tmp_path / "none.onnx", empty, tmp_path / "o.onnx")
+    wrong = write_npz_frames(tmp_path / "wrong", tiny_spec.model_copy(update={"width": 32}), 2)
+    with pytest.raises(QuantizeError, match="input spec wants"):
+        quantize(tiny_model, wrong, tmp_path / "o.onnx")
+
+
+def test_cli_exit_code_2_on_bad_data(tmp_path, tiny_model, capsys):
+    from services.cli import main
+
+    assert (
+        main(["quantize", str(tiny_model), "--calib", str(tmp_path), "--out", str(tmp_path / "o.onnx")]) == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("forksense quantize:")
