@@ -138,7 +138,7 @@ def quantize(
     except (OSError, ValueError) as exc:
         raise QuantizeError(
             f"{card_path(model)}: model card missing or unreadable: {str(exc).splitlines()[0]}"
-        )
+        ) from None
     calib, held = split_samples(data, card.input, calib_frames, holdout_frames)
     log.info("calibrating on %d frames, %d held out, method %s", len(calib), len(held), method)
     methods = {
