@@ -1,0 +1,50 @@
+"""`forksense recorder run|snapshot`: the recorder service, and a PNG of what an .rrd holds.
+
+rerun, zenoh and matplotlib are imported inside the handlers so `forksense --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from services.recorder.service import main
+
+    return main(args.service_args)
+
+
+def _snapshot(args: argparse.Namespace) -> int:
+    from services.recorder import snapshot
+
+    missing = [p for p in args.rrd if not Path(p).is_file()]
+    if missing:
+        print(f"forksense recorder snapshot: {missing[0]}: no such file", file=sys.stderr)
+        return 2
+    try:
+        out = snapshot.render(args.rrd, args.out, extent_m=args.extent_m)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"forksense recorder snapshot: {args.rrd[0]}: cannot read: {exc}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("recorder", help="record streams to rerun (.rrd / live viewer), render .rrd")
+    sub = p.add_subparsers(dest="recorder_command", metavar="ACTION", required=True)
+    run = sub.add_parser(
+        "run",
+        help="run the recorder service",
+        description="Run the recorder service. Arguments after `run` go to the service: --config FILE "
+        "(deploy/config/recorder.yaml), --set KEY=VALUE, --zenoh-connect/--zenoh-listen ENDPOINT.",
+    )
+    run.add_argument("service_args", nargs=argparse.REMAINDER)
+    run.set_defaults(func=_run)
+    snap = sub.add_parser("snapshot", help="render an .rrd (points top-down, images, series) to PNG")
+    snap.add_argument("rrd", nargs="+", help="one or more .rrd files (rotated parts of one recording)")
+    snap.add_argument("--out", default="snapshot.png", help="PNG to write")
+    snap.add_argument("--extent-m", type=float, default=20.0, help="half width of the top-down view")
+    snap.set_defaults(func=_snapshot)

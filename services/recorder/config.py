@@ -1,0 +1,104 @@
+"""Recorder config: which keys to tap, where to write (rotated .rrd files, a live viewer on 127.0.0.1),
+how much to decimate, and the display geometry of the truck. Strict pydantic (unknown keys rejected).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from urllib.parse import urlparse
+
+from pydantic import Field, field_validator, model_validator
+
+from services.common.config import ServiceSettings, StrictModel
+
+LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
+
+
+class FileSinkConfig(StrictModel):
+    """Rotated .rrd files: recording.rrd, recording.001.rrd, ... each one complete (static data re-logged)."""
+
+    path: Path = Path("recording.rrd")
+    rotate_mb: float | None = Field(512.0, gt=0)  # new file past this size; None = never by size
+    rotate_s: float | None = Field(None, gt=0)  # new file after this much capture time; None = never
+    min_free_mb: float = Field(256.0, ge=0)  # refuse to start / stop writing below this free space
+    check_period_s: float = Field(1.0, gt=0)  # how often (capture time) size and free space are checked
+
+
+class GrpcSinkConfig(StrictModel):
+    """Live viewer over gRPC, loopback only.
+
+    `connect`: stream to a viewer or proxy already listening at `url`.
+    `serve`: start `rerun --serve-grpc --bind 127.0.0.1 --port PORT` as a child and stream to it
+    (rerun-sdk 0.31.4's own serve_grpc binds 0.0.0.0, which this project does not allow).
+    """
+
+    mode: str = Field("connect", pattern=r"^(connect|serve)$")
+    url: str = "rerun+http://127.0.0.1:9876/proxy"
+    memory_limit: str = "512MiB"  # of the served proxy
+
+    @field_validator("url")
+    @classmethod
+    def _loopback_only(cls, url: str) -> str:
+        host = urlparse(url).hostname
+        if host not in LOOPBACK_HOSTS:
+            raise ValueError(f"live viewer url must be on 127.0.0.1, got host {host!r}")
+        return url
+
+    @property
+    def port(self) -> int:
+        return urlparse(self.url).port or 9876
+
+
+class DecimationConfig(StrictModel):
+    """Every Nth message per stream name of the stream table (1 = every one), and spatial strides."""
+
+    every_nth: dict[str, int] = {
+        "scan": 5,
+        "frame": 5,
+        "segmentation": 2,
+        "sim_truth": 5,
+        "safety_command": 5,
+        "vehicle_state": 5,
+        "health": 1,
+    }
+    points_every_nth: int = Field(4, ge=1)  # of a segmentation's points
+    image_columns_every_nth: int = Field(1, ge=1)  # of each H x W image
+
+    @field_validator("every_nth")
+    @classmethod
+    def _positive(cls, v: dict[str, int]) -> dict[str, int]:
+        bad = {k: n for k, n in v.items() if n < 1}
+        if bad:
+            raise ValueError(f"decimation factors must be >= 1: {bad}")
+        return v
+
+
+class TruckGeometry(StrictModel):
+    """Where the displayed fields start (vehicle frame: origin rear axle centre, x forward)."""
+
+    front_x_m: float = 2.3
+    rear_x_m: float = -0.6
+    wheelbase_m: float = Field(1.6, gt=0)
+
+
+class RecorderConfig(ServiceSettings):
+    keys: list[str] | None = None  # None = every stream the table marks as recorded, for this vehicle
+    ring_depth: int = Field(8, ge=1)  # per given key; default keys use the table's depth (16 for control)
+    sensors: list[str] = ["front", "rear_down"]  # for the viewer layout and the metadata queries
+    file: FileSinkConfig | None = FileSinkConfig()
+    grpc: GrpcSinkConfig | None = None
+    decimation: DecimationConfig = DecimationConfig()
+    truck: TruckGeometry = TruckGeometry()
+    # sensor id -> 4 x 4 sensor-to-vehicle pose (row-major), logged once as static transforms
+    extrinsics: dict[str, list[list[float]]] = {}
+    application_id: str = "forksense"
+    recording_id: str | None = None  # None = a fresh one per run; a shared id lets `rerun rrd merge` join
+
+    @model_validator(mode="after")
+    def _some_sink(self) -> RecorderConfig:
+        if self.file is None and self.grpc is None:
+            raise ValueError("no sink: set file, grpc or both")
+        for sensor, pose in self.extrinsics.items():
+            if len(pose) != 4 or any(len(row) != 4 for row in pose):
+                raise ValueError(f"extrinsics.{sensor} must be a 4 x 4 matrix")
+        return self

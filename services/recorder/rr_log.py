@@ -1,0 +1,245 @@
+"""One small rerun logging function per stream: numpy in, rerun calls out (no Zenoh, no protobuf).
+
+Entity tree (the blueprint in blueprint.py shows it):
+  /                                   AnnotationContext of the class table (static, once)
+  vehicle                             ISO 8855 vehicle frame (x forward, y left, z up), static
+  vehicle/sensors/<sensor>            sensor extrinsics, Transform3D (static)
+  vehicle/points/<sensor>             labelled points (class ids), vehicle frame
+  vehicle/fields/{stop,slow}          active safety fields, LineStrips3D polygons in the vehicle frame
+  images/<sensor>/{labels,truth,range,reflectivity,normals}
+  safety/log, recorder/log            TextLog
+  plots/...                           Scalars time series (speed, speed cap, latency per stage, ...)
+
+Time always comes from the message: a "capture" timeline (header.stamp_ns) and a "seq" sequence
+timeline (header.seq). rerun also stamps its own log_time; nothing in the layout uses it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+import rerun as rr
+
+from services.common.classes import CLASSES
+
+STATE_COLORS = {"DRIVE": (0, 200, 0), "SLOW": (255, 200, 0), "STOP": (255, 0, 0), "FAULT": (255, 0, 255)}
+FIELD_COLORS = {"stop": (255, 40, 40), "slow": (255, 200, 0)}
+TIMELINE = "capture"
+SEQ_TIMELINE = "seq"
+
+
+def class_annotation() -> rr.AnnotationContext:
+    """The AnnotationContext of the class table (services/common/classes.py), the only class list."""
+    return rr.AnnotationContext([rr.AnnotationInfo(id=c.id, label=c.name, color=c.color) for c in CLASSES])
+
+
+def log_static(
+    rec: rr.RecordingStream, extrinsics: Mapping[str, np.ndarray], config_json: str | None = None
+) -> None:
+    """Class table, vehicle frame axes, sensor mounting poses and the effective recorder config:
+    logged once per file, static."""
+    rec.log("/", class_annotation(), static=True)
+    if config_json is not None:
+        rec.log("recorder/config", rr.TextDocument(config_json, media_type="text/plain"), static=True)
+    rec.log("vehicle", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    for sensor, pose in extrinsics.items():
+        log_extrinsics(rec, sensor, pose)
+
+
+def log_extrinsics(rec: rr.RecordingStream, sensor: str, pose: np.ndarray) -> None:
+    """Sensor-to-vehicle 4 x 4 pose as a static Transform3D, plus a marker at the sensor origin."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"extrinsics of {sensor!r} must be 4 x 4, got {pose.shape}")
+    path = f"vehicle/sensors/{sensor}"
+    rec.log(path, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]), static=True)
+    rec.log(f"{path}/origin", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.08, labels=[sensor]), static=True)
+
+
+def set_time(rec: rr.RecordingStream, stamp_ns: int, seq: int) -> None:
+    """Put the following calls on the data's own time: capture stamp (s since epoch) and sequence."""
+    rec.set_time(TIMELINE, timestamp=int(stamp_ns) * 1e-9)
+    rec.set_time(SEQ_TIMELINE, sequence=int(seq))
+
+
+def decimate_points(xyz_m: np.ndarray, labels: np.ndarray, every_nth: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every Nth point (a plain stride keeps the scan pattern and costs nothing)."""
+    if xyz_m.ndim != 2 or xyz_m.shape[1] != 3 or len(labels) != len(xyz_m):
+        raise ValueError(f"points must be N x 3 with N labels, got {xyz_m.shape} and {labels.shape}")
+    step = max(1, int(every_nth))
+    return xyz_m[::step], labels[::step]
+
+
+def log_points(
+    rec: rr.RecordingStream, sensor: str, xyz_m: np.ndarray, labels: np.ndarray, every_nth: int = 1
+) -> int:
+    """Labelled points in the vehicle frame, coloured by the AnnotationContext. Returns points logged."""
+    xyz, ids = decimate_points(np.asarray(xyz_m), np.asarray(labels), every_nth)
+    rec.log(
+        f"vehicle/points/{sensor}",
+        rr.Points3D(xyz.astype(np.float32, copy=False), class_ids=ids.astype(np.uint16), radii=0.03),
+    )
+    return len(xyz)
+
+
+def stride_image(image: np.ndarray, every_nth: int) -> np.ndarray:
+    """Spatial decimation of an image: every Nth column (rows are few: 128 beams)."""
+    step = max(1, int(every_nth))
+    return image[:, ::step] if step > 1 else image
+
+
+def log_label_image(rec: rr.RecordingStream, sensor: str, labels: np.ndarray, name: str = "labels") -> None:
+    """H x W class ids (prediction `labels`, or ground truth `truth`) as a SegmentationImage."""
+    rec.log(f"images/{sensor}/{name}", rr.SegmentationImage(np.asarray(labels, dtype=np.uint8)))
+
+
+def log_range(rec: rr.RecordingStream, sensor: str, range_m: np.ndarray) -> None:
+    """H x W range in metres (0 = no return) as a DepthImage."""
+    rec.log(
+        f"images/{sensor}/range",
+        rr.DepthImage(np.asarray(range_m, dtype=np.float32), meter=1.0, colormap="turbo"),
+    )
+
+
+def log_reflectivity(rec: rr.RecordingStream, sensor: str, reflectivity: np.ndarray) -> None:
+    """H x W calibrated reflectivity (uint8) as a greyscale Image."""
+    refl = np.clip(np.asarray(reflectivity), 0, 255).astype(np.uint8)
+    rec.log(f"images/{sensor}/reflectivity", rr.Image(refl, color_model="L"))
+
+
+def normals_to_rgb(normals: np.ndarray) -> np.ndarray:
+    """3 x H x W unit normals to H x W x 3 uint8 colours ((n + 1) / 2, the usual normal map)."""
+    n = np.nan_to_num(np.asarray(normals, dtype=np.float32))
+    if n.ndim != 3 or n.shape[0] != 3:
+        raise ValueError(f"normals must be 3 x H x W, got {n.shape}")
+    return np.clip((np.moveaxis(n, 0, -1) + 1.0) * 127.5, 0, 255).astype(np.uint8)
+
+
+def log_normals(rec: rr.RecordingStream, sensor: str, normals: np.ndarray) -> None:
+    rec.log(f"images/{sensor}/normals", rr.Image(normals_to_rgb(normals), color_model="RGB"))
+
+
+def field_polygon(
+    length_m: float,
+    width_m: float,
+    steering_angle_rad: float,
+    start_x_m: float,
+    wheelbase_m: float,
+    reverse: bool = False,
+    samples: int = 16,
+) -> np.ndarray:
+    """Closed outline (N x 3, z = 0) of a field swept along the arc the steering angle predicts.
+
+    Display geometry only (the safety stage owns the real fields): curvature tan(delta) / wheelbase,
+    positive = turning left, starting at the truck's face `start_x_m` and mirrored behind when reversing.
+    """
+    if length_m <= 0 or width_m <= 0:
+        return np.zeros((0, 3), dtype=np.float32)
+    k = float(np.tan(steering_angle_rad)) / float(wheelbase_m)
+    s = np.linspace(0.0, float(length_m), samples)
+    if abs(k) < 1e-6:
+        cx, cy, heading = s, np.zeros_like(s), np.zeros_like(s)
+    else:
+        cx, cy, heading = np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k, k * s
+    nx, ny = -np.sin(heading), np.cos(heading)
+    half = width_m / 2.0
+    left = np.stack([cx + half * nx, cy + half * ny], axis=1)
+    right = np.stack([cx - half * nx, cy - half * ny], axis=1)
+    outline = np.concatenate([left, right[::-1], left[:1]])
+    outline[:, 0] = start_x_m - outline[:, 0] if reverse else start_x_m + outline[:, 0]
+    return np.column_stack([outline, np.zeros(len(outline))]).astype(np.float32)
+
+
+def log_fields(rec: rr.RecordingStream, fields: Mapping[str, np.ndarray], active: str | None = None) -> None:
+    """Field polygons (name -> N x 3, vehicle frame); the active one (the one that fired) drawn thicker."""
+    for name, poly in fields.items():
+        color = FIELD_COLORS.get(name, (200, 200, 200))
+        radius = 0.05 if name == active else 0.02
+        strips = [np.asarray(poly, dtype=np.float32)] if len(poly) else []
+        rec.log(f"vehicle/fields/{name}", rr.LineStrips3D(strips, colors=[color], radii=radius))
+
+
+def log_safety(
+    rec: rr.RecordingStream,
+    state: str,
+    speed_cap_mps: float,
+    nearest_obstacle_m: float,
+    nearest_person_m: float,
+    perception_age_ms: float,
+    reason: str | None = None,
+) -> None:
+    """Safety command as time series; `reason` given (a state change) also writes a TextLog line."""
+    rec.log("plots/speed/speed_cap_mps", rr.Scalars(float(speed_cap_mps)))
+    rec.log(
+        "plots/safety/state",
+        rr.Scalars(float(list(STATE_COLORS).index(state) if state in STATE_COLORS else -1)),
+    )
+    rec.log("plots/perception_age_ms", rr.Scalars(float(perception_age_ms)))
+    for name, value in (("nearest_obstacle_m", nearest_obstacle_m), ("nearest_person_m", nearest_person_m)):
+        if value >= 0:  # negative = none in the message
+            rec.log(f"plots/distance/{name}", rr.Scalars(float(value)))
+    if reason is not None:
+        level = "INFO" if state == "DRIVE" else "WARN" if state == "SLOW" else "ERROR"
+        rec.log("safety/log", rr.TextLog(f"{state}: {reason}", level=level, color=STATE_COLORS.get(state)))
+
+
+def log_vehicle(rec: rr.RecordingStream, speed_mps: float, steering_angle_rad: float) -> None:
+    rec.log("plots/speed/speed_mps", rr.Scalars(float(speed_mps)))
+    rec.log("plots/steering_angle_rad", rr.Scalars(float(steering_angle_rad)))
+
+
+def stage_latencies_ms(stamp_ns: int, stages: Iterable[tuple[str, int, int]]) -> dict[str, float]:
+    """Per-stage processing time, and capture-to-end of the last stage as `end_to_end`."""
+    out: dict[str, float] = {}
+    last_end = None
+    for name, start_ns, end_ns in stages:
+        out[name] = (end_ns - start_ns) * 1e-6
+        last_end = end_ns
+    if last_end is not None and stamp_ns > 0:
+        out["end_to_end"] = (last_end - stamp_ns) * 1e-6
+    return out
+
+
+def log_latency(rec: rr.RecordingStream, stream: str, latencies_ms: Mapping[str, float]) -> None:
+    for stage, value in latencies_ms.items():
+        rec.log(f"plots/latency_ms/{stream}/{stage}", rr.Scalars(float(value)))
+
+
+def log_health(
+    rec: rr.RecordingStream, service: str, stage_p50_ms: float, stage_p99_ms: float, ok: bool
+) -> None:
+    rec.log(f"plots/health/{service}/stage_p50_ms", rr.Scalars(float(stage_p50_ms)))
+    rec.log(f"plots/health/{service}/stage_p99_ms", rr.Scalars(float(stage_p99_ms)))
+    rec.log(f"plots/health/{service}/ok", rr.Scalars(1.0 if ok else 0.0))
+
+
+def log_scalar(rec: rr.RecordingStream, path: str, value: float) -> None:
+    rec.log(path, rr.Scalars(float(value)))
+
+
+def log_event(rec: rr.RecordingStream, text: str, level: str = "WARN") -> None:
+    """The recorder's own notes (undecodable payloads, sink errors) on recorder/log."""
+    rec.log("recorder/log", rr.TextLog(text, level=level))
+
+
+def destagger(image: np.ndarray, pixel_shift_by_row: np.ndarray) -> np.ndarray:
+    """Staggered H x W sensor image to destaggered (each row rolled by its pixel shift, as ouster does)."""
+    shifts = np.asarray(pixel_shift_by_row, dtype=np.int64)
+    if len(shifts) != image.shape[0]:
+        raise ValueError(f"{len(shifts)} pixel shifts for an image of {image.shape[0]} rows")
+    width = image.shape[1]
+    cols = (np.arange(width)[None, :] - shifts[:, None]) % width
+    return np.take_along_axis(image, cols.reshape(image.shape[0], width, *([1] * (image.ndim - 2))), axis=1)
+
+
+def unnormalize_channels(
+    packed: np.ndarray, channels: Iterable[str], mean: Iterable[float], std: Iterable[float]
+) -> dict[str, np.ndarray]:
+    """C x H x W model input back to named physical channels: value * std + mean."""
+    names = list(channels)
+    mean_a = np.asarray(list(mean) or [0.0] * len(names), dtype=np.float32)
+    std_a = np.asarray(list(std) or [1.0] * len(names), dtype=np.float32)
+    if packed.ndim != 3 or not (packed.shape[0] == len(names) == len(mean_a) == len(std_a)):
+        raise ValueError(f"input {packed.shape} does not match {len(names)} channels / mean / std")
+    return {n: packed[i] * std_a[i] + mean_a[i] for i, n in enumerate(names)}

@@ -1,0 +1,112 @@
+"""The recorder service: taps key expressions on Zenoh and writes them to rerun. Thin glue.
+
+In: any key expressions (default: every stream services/common/topics.py marks as recorded, for this
+vehicle), each through its own ring channel (latest wins) so the recorder never back-pressures the
+pipeline; what a ring channel or the network skipped is counted from the publishers' sequence numbers.
+Out: rotated .rrd files and/or a live viewer on 127.0.0.1 (sinks.py), Health at 1 Hz with the counters.
+The decoding, decimation and logging are in dispatch.py / rr_log.py and are tested without Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import uuid
+
+import numpy as np
+import rerun as rr
+import zenoh
+
+from services.common import topics
+from services.common.config import ConfigError
+from services.common.runtime import Service, run_service
+from services.recorder import blueprint
+from services.recorder.config import RecorderConfig
+from services.recorder.dispatch import MessageLogger
+from services.recorder.sinks import SinkError, Sinks
+
+log = logging.getLogger("forksense")
+CONTROL_DEPTH = 16  # small 50 Hz messages: a few hundred ms of them survive a slow frame
+
+
+def tap_keys(cfg: RecorderConfig) -> list[tuple[str, int]]:
+    """(key expression, ring depth): the given keys, or every recorded stream of this vehicle."""
+    if cfg.keys:
+        return [(k, cfg.ring_depth) for k in cfg.keys]
+    return [(s.wildcard(cfg.vehicle), s.depth if s.shm else CONTROL_DEPTH) for s in topics.recorded()]
+
+
+def pixel_shifts(svc: Service, vehicle: str, sensor: str) -> np.ndarray | None:
+    """pixel_shift_by_row from the sensor metadata JSON served on .../info (to destagger scans)."""
+    key = topics.SENSOR_INFO_KEY.format(vehicle=vehicle, sensor=sensor)
+    try:
+        payload = svc.query(key, timeout_s=1.0)
+        doc = json.loads(payload) if payload else {}
+    except (zenoh.ZError, ValueError) as exc:
+        log.warning("no sensor metadata on %s: %s", key, exc)
+        return None
+    fmt = doc.get("lidar_data_format") or doc.get("data_format") or {}
+    shifts = fmt.get("pixel_shift_by_row")
+    return np.asarray(shifts, dtype=np.int64) if shifts else None
+
+
+def open_recording(svc: Service, cfg: RecorderConfig) -> tuple[MessageLogger, Sinks]:
+    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or str(uuid.uuid4()))
+    logger = MessageLogger(rec, cfg)
+    sinks = Sinks(rec, cfg.file, cfg.grpc, blueprint.build(cfg.sensors), logger.log_static)
+    logger.tick = sinks.tick
+    try:
+        sinks.open()
+    except SinkError as exc:
+        raise ConfigError(str(exc)) from None  # one line, exit code 2, before any data is taken
+    svc.on_close(sinks.close)
+    return logger, sinks
+
+
+def sync_counters(svc: Service, logger: MessageLogger, sinks: Sinks) -> None:
+    for text in sinks.notes:
+        logger.note(text, "ERROR")
+        log.error("%s", text)
+    sinks.notes.clear()
+    for k, v in {**logger.counters, **{f"sink:{k}": v for k, v in sinks.counters.items()}}.items():
+        svc.counters[k] = v
+
+
+def poll(sub: zenoh.Subscriber, logger: MessageLogger, sinks: Sinks, svc: Service) -> int:
+    """Take at most one sample from a ring channel (round robin keeps one busy key from starving)."""
+    sample = sub.try_recv()
+    if sample is None:
+        return 0
+    if not sinks.active:
+        logger.counters["sink_paused"] += 1  # nowhere to write: counted, not queued
+        return 1
+    with svc.stage("record"):
+        logger.handle(str(sample.key_expr), sample.payload.to_bytes())
+    return 1
+
+
+def body(svc: Service, cfg: RecorderConfig) -> None:
+    logger, sinks = open_recording(svc, cfg)
+    logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
+    subs = [svc.session.declare_subscriber(k, zenoh.handlers.RingChannel(d)) for k, d in tap_keys(cfg)]
+    svc.on_close(lambda: [s.undeclare() for s in subs])
+    log.info("recording %s to %s", [k for k, _ in tap_keys(cfg)], sinks.current or cfg.grpc.url)
+    handled = 0
+    while svc.running:
+        got = sum(poll(sub, logger, sinks, svc) for sub in subs)
+        handled += got
+        if got == 0 or handled % 64 < got:  # counters and notes to Health about every 64 messages
+            sync_counters(svc, logger, sinks)
+        if got == 0:
+            svc.wait(0.002)
+    sync_counters(svc, logger, sinks)
+    log.info("recorded: %s", dict(sorted(logger.counters.items())))
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("recorder", RecorderConfig, body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

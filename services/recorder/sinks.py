@@ -1,0 +1,192 @@
+"""Where a recording goes: rotated .rrd files, a live viewer on 127.0.0.1 over gRPC, or both.
+
+Files rotate by size or by capture time: recording.rrd, recording.001.rrd, recording.002.rrd, ... Each
+file is complete on its own (the static data and the blueprint are re-logged into it) and all share one
+recording id, so `rerun rrd merge` joins them. An unwritable folder or too little free space is a
+`SinkError` (one line) at start; running low on space later pauses the file sink (counted, noted on
+recorder/log) and resumes in a fresh file when space is back. The pipeline never waits on any of it.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from services.recorder.config import FileSinkConfig, GrpcSinkConfig
+
+MIB = 1 << 20
+
+
+class SinkError(RuntimeError):
+    """A sink that cannot be opened. The message is one line naming the path or url."""
+
+
+def rotated_path(path: Path, index: int) -> Path:
+    """recording.rrd for index 0, then recording.001.rrd, recording.002.rrd, ..."""
+    return path if index == 0 else path.with_name(f"{path.stem}.{index:03d}{path.suffix}")
+
+
+def free_mb(folder: Path) -> float:
+    return shutil.disk_usage(folder).free / MIB
+
+
+def check_writable(path: Path, min_free_mb: float) -> None:
+    """Fail early, in one line, on a folder that cannot be created or written, or a disk that is full."""
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".{path.name}.probe"
+        probe.write_bytes(b"x")
+        probe.unlink()
+    except OSError as exc:
+        raise SinkError(f"{path}: cannot write recordings there: {exc.strerror or exc}") from None
+    free = free_mb(folder)
+    if free < min_free_mb:
+        raise SinkError(f"{path}: only {free:.0f} MiB free, below min_free_mb={min_free_mb:g}")
+
+
+def rerun_executable() -> str:
+    beside = Path(sys.executable).with_name("rerun")
+    found = str(beside) if beside.exists() else shutil.which("rerun")
+    if not found:
+        raise SinkError("rerun executable not found (needed for grpc.mode=serve)")
+    return found
+
+
+def start_proxy(cfg: GrpcSinkConfig, wait_s: float = 10.0) -> subprocess.Popen:
+    """`rerun --serve-grpc` bound to 127.0.0.1 (the SDK's serve_grpc binds 0.0.0.0 on 0.31.4)."""
+    cmd = [rerun_executable(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(cfg.port)]
+    cmd += ["--server-memory-limit", cfg.memory_limit]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+            raise SinkError(
+                f"rerun --serve-grpc on port {cfg.port} exited: {err[-1] if err else proc.returncode}"
+            )
+        if _port_open(cfg.port):
+            return proc
+        time.sleep(0.1)
+    proc.kill()
+    raise SinkError(f"rerun --serve-grpc did not listen on 127.0.0.1:{cfg.port} within {wait_s:g} s")
+
+
+def _port_open(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+class Sinks:
+    """Owns the recording stream's sinks. `on_new_file` re-logs the static data into each new file."""
+
+    def __init__(
+        self,
+        rec: rr.RecordingStream,
+        file: FileSinkConfig | None,
+        grpc: GrpcSinkConfig | None,
+        blueprint: rrb.Blueprint | None = None,
+        on_new_file: Callable[[], None] | None = None,
+    ) -> None:
+        self.rec, self.file, self.grpc, self.blueprint = rec, file, grpc, blueprint
+        self.on_new_file = on_new_file or (lambda: None)
+        self.counters: Counter[str] = Counter()
+        self.index = 0
+        self.paths: list[Path] = []
+        self.paused = False
+        self.notes: list[str] = []  # for recorder/log: the caller drains and logs them
+        self._proxy: subprocess.Popen | None = None
+        self._file_start_s: float | None = None
+        self._last_check_s: float | None = None
+
+    @property
+    def current(self) -> Path | None:
+        return self.paths[-1] if self.paths else None
+
+    @property
+    def active(self) -> bool:
+        """False while nothing would receive data (file paused and no live viewer): skip logging."""
+        return not self.paused or self.grpc is not None
+
+    def open(self) -> None:
+        if self.file is not None:
+            check_writable(self.file.path, self.file.min_free_mb)
+        if self.grpc is not None and self.grpc.mode == "serve":
+            self._proxy = start_proxy(self.grpc)
+        self._attach(self.file.path if self.file is not None else None)
+
+    def _attach(self, path: Path | None) -> None:
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
+        if path is not None:
+            sinks.append(rr.FileSink(str(path)))
+            self.paths.append(path)
+            self.counters["files"] += 1
+        if self.grpc is not None:
+            sinks.append(rr.GrpcSink(self.grpc.url))
+        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        if self.blueprint is not None:
+            self.rec.send_blueprint(self.blueprint)
+        self._file_start_s = None
+        self.on_new_file()
+
+    def tick(self, capture_s: float) -> None:
+        """Called with each message's capture time: rotate, pause or resume the file sink as needed."""
+        f = self.file
+        if f is None:
+            return
+        if self._file_start_s is None:
+            self._file_start_s = capture_s
+        if self._last_check_s is not None and abs(capture_s - self._last_check_s) < f.check_period_s:
+            return
+        self._last_check_s = capture_s
+        low = free_mb(f.path.parent) < f.min_free_mb
+        if low and not self.paused:
+            self._pause(f"disk below min_free_mb={f.min_free_mb:g} at {f.path.parent}: file sink paused")
+        elif self.paused and not low:
+            self.rotate()
+        elif not self.paused and self._due(capture_s):
+            self.rotate()
+
+    def _due(self, capture_s: float) -> bool:
+        f = self.file
+        assert f is not None and self.current is not None
+        size_mb = self.current.stat().st_size / MIB if self.current.exists() else 0.0
+        by_size = f.rotate_mb is not None and size_mb >= f.rotate_mb
+        by_time = f.rotate_s is not None and capture_s - (self._file_start_s or capture_s) >= f.rotate_s
+        return by_size or by_time
+
+    def rotate(self) -> None:
+        assert self.file is not None
+        self.index += 1
+        self.paused = False
+        self._attach(rotated_path(self.file.path, self.index))
+        self.counters["rotations"] += 1
+
+    def _pause(self, note: str) -> None:
+        self.paused = True
+        self.counters["sink_errors"] += 1
+        self.notes.append(note)
+        # Keep the live viewer if there is one; otherwise detach so nothing piles up in memory.
+        self.rec.set_sinks(*([rr.GrpcSink(self.grpc.url)] if self.grpc is not None else []))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+        if self._proxy is not None:
+            self._proxy.terminate()
+            try:
+                self._proxy.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._proxy.kill()
+            self._proxy = None
