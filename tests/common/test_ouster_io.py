@@ -19,34 +19,6 @@ OSF = "pose_delta_1_128.osf"
 PCAP = "OS-0-128-U1_v2.3.0_1024x10.pcap"
 
 
-def synthetic_metadata(mode=core.LidarMode._1024x10, sn=992200000001, port=7502) -> str:
-    info = core.SensorInfo.from_default(mode)
-    info.format.udp_profile_lidar = core.UDPProfileLidar.RNG19_RFL8_SIG16_NIR16
-    info.sn = sn
-    info.config.udp_port_lidar, info.config.udp_port_imu = port, port + 1
-    return info.to_json_string()
-
-
-def synthetic_scan(metadata_json: str, frame_id: int, labels=True, seed=0) -> RawScan:
-    info = core.SensorInfo(metadata_json)
-    rng = np.random.default_rng(seed + frame_id)
-    shape = (info.h, info.w)
-    rng_mm = rng.integers(500, 1 << 19, shape, dtype=np.uint32)
-    rng_mm[rng.random(shape) < 0.4] = 0
-    return ouster_io.OusterScan(
-        sensor="front",
-        frame_counter=frame_id,
-        stamp_ns=10**18 + frame_id * 10**8,
-        reflectivity=rng.integers(0, 256, shape, dtype=np.uint8),
-        column_timestamp_ns=(10**18 + frame_id * 10**8 + np.arange(info.w) * 97_656).astype(np.uint64),
-        range_mm=rng_mm,
-        signal=rng.integers(0, 1 << 16, shape, dtype=np.uint16),
-        labels=rng.integers(0, 10, shape, dtype=np.uint8) if labels else None,
-        instances=rng.integers(0, 1 << 16, shape, dtype=np.uint16) if labels else None,
-        column_status=np.ones(info.w, np.uint32),
-    )
-
-
 def assert_same_scan(a: RawScan, b: RawScan, labels=True) -> None:
     assert a.frame_counter == b.frame_counter and a.stamp_ns == b.stamp_ns
     for name in ("range_mm", "reflectivity", "signal", "column_timestamp_ns", "column_status"):
@@ -104,9 +76,10 @@ def test_genuine_pcap_low_data_1024(shared_data):
 # ---- synthetic round trips ----------------------------------------------------------------------------
 
 
-def test_osf_round_trip_with_labels(tmp_path):
-    meta = synthetic_metadata()
-    scans = [synthetic_scan(meta, k) for k in range(3)]
+def test_osf_round_trip_with_labels(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    meta = so.metadata()
+    scans = [so.scan(meta, k) for k in range(3)]
     path = tmp_path / "s.osf"
     with ouster_io.OsfWriter(path, [meta]) as writer:
         for scan in scans:
@@ -118,22 +91,24 @@ def test_osf_round_trip_with_labels(tmp_path):
         assert_same_scan(scan, got)
 
 
-def test_osf_two_sensors_keep_their_index(tmp_path):
-    metas = [synthetic_metadata(sn=1001), synthetic_metadata(mode=core.LidarMode._512x10, sn=1002)]
+def test_osf_two_sensors_keep_their_index(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    metas = [so.metadata(sn=1001), so.metadata(columns=512, sn=1002)]
     path = tmp_path / "two.osf"
     with ouster_io.OsfWriter(path, metas) as writer:
         for k in range(2):
             for idx, meta in enumerate(metas):
-                writer.write(idx, synthetic_scan(meta, k, seed=idx))
+                writer.write(idx, so.scan(meta, k, seed=idx))
     with ouster_io.open_recording(path) as rec:
         back = list(rec)
         assert rec.sensor_names == ["1001", "1002"]
     assert sorted((i, s.shape[1]) for i, s in back) == [(0, 1024), (0, 1024), (1, 512), (1, 512)]
 
 
-def test_pcap_round_trip(tmp_path):
-    meta = synthetic_metadata()
-    scans = [synthetic_scan(meta, k, labels=False) for k in range(3)]
+def test_pcap_round_trip(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    meta = so.metadata()
+    scans = [so.scan(meta, k, labels=False) for k in range(3)]
     path = tmp_path / "s.pcap"
     assert ouster_io.write_pcap(path, meta, scans) == 3 * 1024 // 16
     with ouster_io.open_recording(path) as rec:
@@ -143,10 +118,11 @@ def test_pcap_round_trip(tmp_path):
         assert got.labels is None
 
 
-def test_destaggered_scan_is_staggered_on_write(tmp_path):
-    meta = synthetic_metadata()
+def test_destaggered_scan_is_staggered_on_write(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    meta = so.metadata()
     info = core.SensorInfo(meta)
-    scan = synthetic_scan(meta, 0)
+    scan = so.scan(meta, 0)
     flat = RawScan(
         sensor="front",
         frame_counter=0,
@@ -165,34 +141,34 @@ def test_destaggered_scan_is_staggered_on_write(tmp_path):
 # ---- broken inputs ------------------------------------------------------------------------------------
 
 
-def _write_synthetic_pcap(tmp_path, name="s.pcap"):
-    meta = synthetic_metadata()
+def _write_synthetic_pcap(so, tmp_path, name="s.pcap"):
+    meta = so.metadata()
     path = tmp_path / name
-    ouster_io.write_pcap(path, meta, [synthetic_scan(meta, 0, labels=False)])
+    ouster_io.write_pcap(path, meta, [so.scan(meta, 0, labels=False)])
     return path
 
 
-def _broken(tmp_path, kind):
+def _broken(so, tmp_path, kind):
     if kind == "truncated_pcap":
-        path = _write_synthetic_pcap(tmp_path)
+        path = _write_synthetic_pcap(so, tmp_path)
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     elif kind == "garbage_pcap":
-        path = _write_synthetic_pcap(tmp_path)
+        path = _write_synthetic_pcap(so, tmp_path)
         path.write_bytes(os.urandom(4096))
     elif kind == "missing_json":
-        path = _write_synthetic_pcap(tmp_path)
+        path = _write_synthetic_pcap(so, tmp_path)
         path.with_suffix(".json").unlink()
     elif kind == "bad_json":
-        path = _write_synthetic_pcap(tmp_path)
+        path = _write_synthetic_pcap(so, tmp_path)
         path.with_suffix(".json").write_text("{not json")
     elif kind == "mismatched_json":  # metadata of another mode: no packet fits
-        path = _write_synthetic_pcap(tmp_path)
-        path.with_suffix(".json").write_text(synthetic_metadata(mode=core.LidarMode._2048x10))
+        path = _write_synthetic_pcap(so, tmp_path)
+        path.with_suffix(".json").write_text(so.metadata(columns=2048))
     elif kind in ("truncated_osf", "garbage_osf"):
         path = tmp_path / "s.osf"
-        meta = synthetic_metadata()
+        meta = so.metadata()
         with ouster_io.OsfWriter(path, [meta]) as writer:
-            writer.write(0, synthetic_scan(meta, 0))
+            writer.write(0, so.scan(meta, 0))
         data = path.read_bytes()
         path.write_bytes(data[:5000] if kind == "truncated_osf" else os.urandom(len(data)))
     elif kind == "missing_file":
@@ -208,8 +184,8 @@ def _broken(tmp_path, kind):
     ["truncated_pcap", "garbage_pcap", "missing_json", "bad_json", "mismatched_json", "truncated_osf",
      "garbage_osf", "missing_file", "wrong_extension"],
 )  # fmt: skip
-def test_broken_inputs_give_one_line_errors(tmp_path, kind):
-    path = _broken(tmp_path, kind)
+def test_broken_inputs_give_one_line_errors(tmp_path, kind, synthetic_ouster):
+    path = _broken(synthetic_ouster, tmp_path, kind)
     with pytest.raises(ouster_io.RecordingError) as err:
         with ouster_io.open_recording(path) as rec:
             list(rec)
@@ -217,9 +193,10 @@ def test_broken_inputs_give_one_line_errors(tmp_path, kind):
     assert "\n" not in text and (str(path) in text or str(path.with_suffix(".json")) in text), text
 
 
-def test_writer_rejects_point_sources(tmp_path):
-    meta = synthetic_metadata()
-    scan = synthetic_scan(meta, 0)
+def test_writer_rejects_point_sources(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    meta = so.metadata()
+    scan = so.scan(meta, 0)
     scan.range_mm = None
     with (
         ouster_io.OsfWriter(tmp_path / "x.osf", [meta]) as writer,
@@ -237,12 +214,12 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _send(meta, frame_ids, port):
+def _send(so, meta, frame_ids, port):
     info = core.SensorInfo(meta)
     fmt = core.PacketFormat(info)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         for fid in frame_ids:
-            frame = ouster_io.scan_to_frame(synthetic_scan(meta, fid, labels=False), info)
+            frame = ouster_io.scan_to_frame(so.scan(meta, fid, labels=False), info)
             for packet in core.frame_to_packets(frame, fmt, info.init_id, info.sn):
                 sock.sendto(bytes(packet.buf), ("127.0.0.1", port))
             time.sleep(0.02)  # the SDK's receive buffer is finite
@@ -260,18 +237,19 @@ def _read_until(live, count, tries=40):
 
 
 @pytest.mark.integration
-def test_live_sensor_times_out_and_recovers():
+def test_live_sensor_times_out_and_recovers(synthetic_ouster):
+    so = synthetic_ouster
     port = _free_udp_port()
-    meta = synthetic_metadata(port=port)
+    meta = so.metadata(port=port)
     live = ouster_io.open_live("127.0.0.1", port, _free_udp_port(), meta, timeout_s=0.2, sensor="front")
     try:
         assert live.read() is None and live.timeouts == 1  # nothing sent yet: returns, never hangs
-        sender = threading.Thread(target=_send, args=(meta, [1, 2, 3], port))
+        sender = threading.Thread(target=_send, args=(so, meta, [1, 2, 3], port))
         sender.start()
         assert _read_until(live, 3) == [1, 2, 3]
         sender.join()
         assert live.read() is None  # the sensor went quiet
-        sender = threading.Thread(target=_send, args=(meta, [7, 8], port))
+        sender = threading.Thread(target=_send, args=(so, meta, [7, 8], port))
         sender.start()
         assert _read_until(live, 2) == [7, 8]  # and came back
         sender.join()
