@@ -1,0 +1,97 @@
+"""RawScan <-> LidarScan / GroundTruth messages (DESIGN.md section 3), with checked shapes and dtypes.
+
+Used by the ingest service (publish), `forksense record` (subscribe, write OSF) and `replay`. No Zenoh;
+protobuf only through services/common/messages and codec. Bad payloads raise codec.PayloadError.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from services.common import codec
+from services.common.lidar.scan import RawScan
+from services.common.messages import GroundTruth, Header, LidarScan
+
+
+def metadata_sha256(metadata_json: str) -> str:
+    return hashlib.sha256(metadata_json.encode()).hexdigest()
+
+
+def sensor_frame_id(sensor: str) -> str:
+    return f"os_sensor/{sensor}"
+
+
+def scan_to_message(scan: RawScan, metadata_sha: str, valid: bool = True) -> LidarScan:
+    """A LidarScan with the scan's images; header stamp = capture time of the first column."""
+    msg = LidarScan(
+        header=Header(stamp_ns=int(scan.stamp_ns), frame_id=sensor_frame_id(scan.sensor), valid=valid),
+        sensor=scan.sensor,
+        metadata_sha256=metadata_sha,
+        frame_counter=int(scan.frame_counter),
+        destaggered=bool(scan.destaggered),
+    )
+    codec.to_tensor(np.asarray(scan.reflectivity, np.uint8), msg.reflectivity)
+    codec.to_tensor(np.asarray(scan.column_timestamp_ns, np.uint64), msg.column_timestamp_ns)
+    if scan.range_mm is not None:
+        codec.to_tensor(np.asarray(scan.range_mm, np.uint32), msg.range_mm)
+    if scan.xyz_m is not None:
+        codec.to_tensor(np.asarray(scan.xyz_m, np.float32), msg.xyz_m)
+    if scan.signal is not None:
+        codec.to_tensor(np.asarray(scan.signal, np.uint16), msg.signal)
+    status = getattr(scan, "column_status", None)  # OusterScan until RawScan carries it
+    if status is not None:
+        codec.to_tensor(np.asarray(status, np.uint32), msg.column_status)
+    return msg
+
+
+def _optional(t, dtype, shape) -> np.ndarray | None:
+    return None if codec.is_empty(t) else codec.from_tensor(t, dtype, shape)
+
+
+def message_to_scan(msg: LidarScan) -> RawScan:
+    """The RawScan a LidarScan carries (arrays are read-only views of the message's bytes)."""
+    refl = codec.from_tensor(msg.reflectivity, np.uint8, (None, None))
+    h, w = refl.shape
+    range_mm = _optional(msg.range_mm, np.uint32, (h, w))
+    xyz = _optional(msg.xyz_m, np.float32, (h, w, 3))
+    if range_mm is None and xyz is None:
+        raise codec.PayloadError(f"LidarScan of {msg.sensor!r} has neither range_mm nor xyz_m")
+    scan = RawScan(
+        sensor=msg.sensor,
+        frame_counter=int(msg.frame_counter),
+        stamp_ns=int(msg.header.stamp_ns),
+        reflectivity=refl,
+        column_timestamp_ns=codec.from_tensor(msg.column_timestamp_ns, np.uint64, (w,)),
+        range_mm=range_mm,
+        xyz_m=xyz,
+        signal=_optional(msg.signal, np.uint16, (h, w)),
+        destaggered=bool(msg.destaggered),
+    )
+    return scan
+
+
+def column_status(msg: LidarScan) -> np.ndarray | None:
+    """The message's per-column status (uint32 W), if the source had one."""
+    w = int(msg.reflectivity.shape[1]) if len(msg.reflectivity.shape) == 2 else None
+    return _optional(msg.column_status, np.uint32, (w,))
+
+
+def truth_message(scan: RawScan) -> GroundTruth:
+    """Ground truth of a labelled (simulated) scan, same stamp and layout as its LidarScan."""
+    if scan.labels is None:
+        raise ValueError(f"scan of {scan.sensor} has no labels")
+    gt = GroundTruth(
+        header=Header(stamp_ns=int(scan.stamp_ns), frame_id=sensor_frame_id(scan.sensor), valid=True),
+        sensor=scan.sensor,
+    )
+    codec.to_tensor(np.asarray(scan.labels, np.uint8), gt.labels)
+    if scan.instances is not None:
+        codec.to_tensor(np.asarray(scan.instances, np.uint16), gt.instances)
+    return gt
+
+
+def truth_arrays(gt: GroundTruth, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+    """(labels uint8, instances uint16 or None) of a GroundTruth, checked against the scan's shape."""
+    return codec.from_tensor(gt.labels, np.uint8, shape), _optional(gt.instances, np.uint16, shape)

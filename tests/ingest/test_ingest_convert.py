@@ -1,0 +1,69 @@
+"""RawScan <-> LidarScan / GroundTruth: exact round trips through serialised bytes, checked errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common import codec
+from services.common.lidar.scan import RawScan
+from services.common.messages import LidarScan
+from services.ingest import convert
+
+
+def _through_bytes(msg):
+    return type(msg).FromString(msg.SerializeToString())
+
+
+def test_ouster_scan_round_trip(synthetic_ouster):
+    meta = synthetic_ouster.metadata(columns=512)
+    scan = synthetic_ouster.scan(meta, 3)
+    sha = convert.metadata_sha256(meta)
+    msg = _through_bytes(convert.scan_to_message(scan, sha))
+    assert msg.header.stamp_ns == scan.stamp_ns and msg.header.valid and msg.metadata_sha256 == sha
+    assert msg.header.frame_id == "os_sensor/front" and not msg.destaggered
+    back = convert.message_to_scan(msg)
+    for name in ("range_mm", "reflectivity", "signal", "column_timestamp_ns"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(scan, name), err_msg=name)
+    assert back.xyz_m is None and back.frame_counter == 3
+    np.testing.assert_array_equal(convert.column_status(msg), scan.column_status)
+
+
+def test_point_scan_round_trip():
+    rng = np.random.default_rng(1)
+    scan = RawScan(
+        sensor="velodyne", frame_counter=9, stamp_ns=123, reflectivity=rng.integers(0, 255, (4, 6), np.uint8),
+        column_timestamp_ns=np.full(6, 123, np.uint64), xyz_m=rng.normal(size=(4, 6, 3)).astype(np.float32),
+        destaggered=True,
+    )  # fmt: skip
+    back = convert.message_to_scan(_through_bytes(convert.scan_to_message(scan, "")))
+    np.testing.assert_array_equal(back.xyz_m, scan.xyz_m)
+    assert back.range_mm is None and back.signal is None and back.destaggered
+
+
+def test_truth_round_trip(synthetic_ouster):
+    scan = synthetic_ouster.scan(synthetic_ouster.metadata(columns=512), 0)
+    gt = _through_bytes(convert.truth_message(scan))
+    labels, inst = convert.truth_arrays(gt, scan.shape)
+    np.testing.assert_array_equal(labels, scan.labels)
+    np.testing.assert_array_equal(inst, scan.instances)
+    assert gt.header.stamp_ns == scan.stamp_ns
+    with pytest.raises(codec.PayloadError):
+        convert.truth_arrays(gt, (scan.shape[0], scan.shape[1] + 1))
+
+
+def test_bad_messages_raise_payload_error(synthetic_ouster):
+    scan = synthetic_ouster.scan(synthetic_ouster.metadata(columns=512), 0)
+    msg = convert.scan_to_message(scan, "")
+    wrong_shape = LidarScan()
+    wrong_shape.CopyFrom(msg)
+    codec.to_tensor(np.zeros((3, 3), np.uint32), wrong_shape.range_mm)
+    no_points = LidarScan()
+    no_points.CopyFrom(msg)
+    no_points.ClearField("range_mm")
+    wrong_dtype = LidarScan()
+    wrong_dtype.CopyFrom(msg)
+    codec.to_tensor(np.zeros(scan.shape, np.float32), wrong_dtype.reflectivity)
+    for bad in (wrong_shape, no_points, wrong_dtype):
+        with pytest.raises(codec.PayloadError):
+            convert.message_to_scan(bad)
