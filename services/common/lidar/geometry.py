@@ -15,6 +15,7 @@ import hashlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 
@@ -85,6 +86,7 @@ class SensorGeometry:
     offset_sq: np.ndarray
     metadata_sha256: str = ""
     _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
 
     @property
     def height(self) -> int:
@@ -129,6 +131,7 @@ class SensorGeometry:
             offset_sq=np.einsum("hwj,hwj->hw", o, o).astype(np.float32),
             metadata_sha256=metadata_sha256,
         )
+        geo._two_ray_dot_offset = 2.0 * geo.ray_dot_offset
         geo._index = _destagger_index(tuple(int(s) for s in shifts), geo.width, False)
         return geo
 
@@ -161,21 +164,22 @@ class SensorGeometry:
             )
         return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
 
-    def points(self, range_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def points(self, range_m: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """Vehicle-frame points (3, H, W) float32 for a destaggered range image in metres (0 stays 0)."""
-        if out is None:
-            out = np.empty((3, self.height, self.width), dtype=np.float32)
+        mask = (range_m > 0 if valid is None else valid).view(np.uint8)
+        out = np.zeros((3, self.height, self.width), dtype=np.float32)
         for k in range(3):
-            np.multiply(self.direction[k], range_m, out=out[k])
-            out[k] += self.offset[k]
-        out *= range_m > 0  # no return: the all-zero point, not the beam origin
+            # two fused passes: out = d r, then out += o where there is a return (no return stays 0)
+            cv2.accumulateProduct(self.direction[k], range_m, out[k])
+            cv2.accumulate(self.offset[k], out[k], mask)
         return out
 
-    def sensor_range(self, range_m: np.ndarray) -> np.ndarray:
+    def sensor_range(self, range_m: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """Euclidean distance (m) of each point from the sensor frame's origin, 0 where range is 0."""
-        r2 = range_m * range_m
-        r2 += 2.0 * self.ray_dot_offset * range_m
-        r2 += self.offset_sq
-        out = np.sqrt(r2, out=r2)
-        out *= range_m > 0
+        mask = (range_m > 0 if valid is None else valid).view(np.uint8)
+        r2 = cv2.multiply(range_m, range_m)
+        cv2.accumulateProduct(self._two_ray_dot_offset, range_m, r2)
+        cv2.accumulate(self.offset_sq, r2, mask)
+        out = np.zeros_like(r2)
+        cv2.copyTo(np.sqrt(r2, out=r2), mask, out)
         return out

@@ -61,60 +61,75 @@ def normals_planar(
     max_jump_m: float = MAX_JUMP_M,
     rel_jump: float = REL_JUMP,
     viewpoint=(0.0, 0.0, 0.0),
+    rays: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The hot-path form: p (3, H, W) float32, zero where not valid; returns ((3, H, W), (H, W))."""
+    """The hot-path form: p (3, H, W) float32, zero where not valid; returns ((3, H, W), (H, W)).
+
+    `rays` (3, H, W), if given, are the viewing directions (sensor to point; any length), used
+    instead of p - viewpoint to orient the normals (a sensor's lookup has them for free).
+    """
     if method == "forward":
         tu, tv, ok = _forward_tangents(p, valid, range_m, max_jump_m, rel_jump)
-        n = _cross(tu, tv)
+        n = _cross(tu, tv, out=tu)
     elif method == "scharr":
         n, ok = _scharr_normals(p, valid, range_m, max_jump_m, rel_jump)
     else:
         raise PreprocessError(f"unknown normals method {method!r}; known: {list(METHODS)}")
-    _normalise_towards(n, ok, p, viewpoint)
+    if rays is None:
+        rays = p - np.asarray(viewpoint, dtype=np.float32)[:, None, None]
+    _normalise_facing(n, ok, rays)
     return n, ok
 
 
-def _edge_ok(r: np.ndarray, rn: np.ndarray, vn: np.ndarray, max_jump_m: float, rel_jump: float) -> np.ndarray:
-    """Whether a pixel and its neighbour (range r, rn; rn valid vn) lie on one surface."""
-    thr = np.minimum(r, rn)
-    thr *= rel_jump
-    thr += max_jump_m
-    diff = np.subtract(rn, r)
-    np.abs(diff, out=diff)
-    return (diff <= thr) & vn
+def _edge_ok(r: np.ndarray, rn: np.ndarray, thr: np.ndarray, both: np.ndarray) -> np.ndarray:
+    """Whether pixels and their neighbours (ranges r, rn) lie on one surface: |rn - r| <= thr."""
+    return (cv2.absdiff(r, rn) <= thr) & both
+
+
+def _pick(fwd: np.ndarray, bwd: np.ndarray, use_fwd: np.ndarray) -> np.ndarray:
+    """Per pixel the forward difference where usable, else the backward one ((3, H, W) views)."""
+    out = np.array(bwd, dtype=np.float32, order="C")
+    mask = use_fwd.view(np.uint8)
+    for k in range(3):
+        cv2.copyTo(np.ascontiguousarray(fwd[k]), mask, out[k])
+    return out
 
 
 def _forward_tangents(p, valid, r, max_jump_m, rel_jump):
     """Tangents along +u and +v, forward differences with a backward fallback, and their validity."""
     _, h, w = p.shape
+    thr = cv2.addWeighted(r, rel_jump, r, 0.0, max_jump_m)  # threshold of the edge's first pixel
     # eu[:, :, j+1] = P(u+1) - P(u) at column j (wrapping); eu[:, :, j] is then the backward one.
     eu = np.empty((3, h, w + 1), np.float32)
     np.subtract(p[:, :, 1:], p[:, :, :-1], out=eu[:, :, 1:w])
     np.subtract(p[:, :, 0], p[:, :, w - 1], out=eu[:, :, w])
     eu[:, :, 0] = eu[:, :, w]
     ou = np.empty((h, w + 1), bool)
-    ou[:, 1:w] = _edge_ok(r[:, :-1], r[:, 1:], valid[:, 1:], max_jump_m, rel_jump) & valid[:, :-1]
-    ou[:, w] = _edge_ok(r[:, w - 1], r[:, 0], valid[:, 0], max_jump_m, rel_jump) & valid[:, w - 1]
+    ou[:, 1:w] = _edge_ok(r[:, :-1], r[:, 1:], thr[:, :-1], valid[:, 1:] & valid[:, :-1])
+    ou[:, w] = _edge_ok(r[:, w - 1], r[:, 0], thr[:, w - 1], valid[:, 0] & valid[:, w - 1])
     ou[:, 0] = ou[:, w]
     ev = np.zeros((3, h + 1, w), np.float32)
     np.subtract(p[:, 1:], p[:, :-1], out=ev[:, 1:h])
     ov = np.zeros((h + 1, w), bool)
-    ov[1:h] = _edge_ok(r[:-1], r[1:], valid[1:], max_jump_m, rel_jump) & valid[:-1]
-    tu = np.where(ou[None, :, 1:], eu[:, :, 1:], eu[:, :, :-1])
-    tv = np.where(ov[None, 1:], ev[:, 1:], ev[:, :-1])
-    ok = (ou[:, 1:] | ou[:, :-1]) & (ov[1:] | ov[:-1])
+    ov[1:h] = _edge_ok(r[:-1], r[1:], thr[:-1], valid[1:] & valid[:-1])
+    fu, fv = np.ascontiguousarray(ou[:, 1:]), ov[1:]
+    tu = _pick(eu[:, :, 1:], eu[:, :, :-1], fu)
+    tv = _pick(ev[:, 1:], ev[:, :-1], fv)
+    ok = (fu | ou[:, :-1]) & (fv | ov[:-1])
     return tu, tv, ok
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Planar cross product of (3, H, W) images."""
-    n = np.empty_like(a)
-    np.multiply(a[1], b[2], out=n[0])
-    n[0] -= a[2] * b[1]
-    np.multiply(a[2], b[0], out=n[1])
-    n[1] -= a[0] * b[2]
-    np.multiply(a[0], b[1], out=n[2])
-    n[2] -= a[1] * b[0]
+def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Planar cross product of (3, H, W) images; `out` may be `a` (its rows are read first)."""
+    t = np.empty((4, *a.shape[1:]), np.float32)
+    np.multiply(a[1], b[2], out=t[0])
+    t[0] -= np.multiply(a[2], b[1], out=t[3])
+    np.multiply(a[2], b[0], out=t[1])
+    t[1] -= np.multiply(a[0], b[2], out=t[3])
+    np.multiply(a[0], b[1], out=t[2])
+    t[2] -= np.multiply(a[1], b[0], out=t[3])
+    n = np.empty_like(a) if out is None else out
+    n[...] = t[:3]
     return n
 
 
@@ -139,19 +154,16 @@ def _scharr_normals(p, valid, r, max_jump_m, rel_jump):
     return n, ok
 
 
-def _normalise_towards(n: np.ndarray, ok: np.ndarray, p: np.ndarray, viewpoint) -> None:
-    """Scale n in place to unit length facing the viewpoint; zero where not ok or degenerate."""
-    sq = n[0] * n[0]
-    sq += n[1] * n[1]
-    sq += n[2] * n[2]
-    ok &= sq > 1e-20  # collinear neighbours (e.g. duplicated points) have no normal
-    vx, vy, vz = (float(c) for c in viewpoint)
-    # facing = n . (viewpoint - p); the sign decides the flip, its size does not matter.
-    facing = (vx - p[0]) * n[0]
-    facing += (vy - p[1]) * n[1]
-    facing += (vz - p[2]) * n[2]
-    np.sqrt(sq, out=sq)
-    np.maximum(sq, 1e-30, out=sq)
-    scale = np.divide(ok, sq, dtype=np.float32)
+def _normalise_facing(n: np.ndarray, ok: np.ndarray, rays: np.ndarray) -> None:
+    """Scale n in place to unit length, facing against the rays (towards the sensor); 0 where not ok."""
+    mag = cv2.magnitude(cv2.magnitude(n[0], n[1]), n[2])
+    ok &= mag > 1e-10  # collinear neighbours (e.g. duplicated points) have no normal
+    # facing = n . ray; the normal must point against the ray, so flip where facing > 0.
+    facing = np.multiply(n[0], rays[0])
+    cv2.accumulateProduct(n[1], rays[1], facing)
+    cv2.accumulateProduct(n[2], rays[2], facing)
+    np.negative(facing, out=facing)
+    np.maximum(mag, 1e-30, out=mag)
+    scale = np.divide(ok, mag, dtype=np.float32)
     np.copysign(scale, facing, out=scale)
     n *= scale

@@ -113,8 +113,10 @@ def _finite_ranges_m(range_mm: np.ndarray) -> tuple[np.ndarray, int]:
     return r, bad
 
 
-def _assemble(xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, viewpoint) -> Preprocessed:
-    n, nvalid = normals_planar(xyz, valid, rng, normals, max_jump_m, rel_jump, viewpoint)
+def _assemble(
+    xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, viewpoint, rays=None
+) -> Preprocessed:
+    n, nvalid = normals_planar(xyz, valid, rng, normals, max_jump_m, rel_jump, viewpoint, rays)
     return Preprocessed(
         x=xyz[0], y=xyz[1], z=xyz[2], range=rng, reflectivity=refl,
         nx=n[0], ny=n[1], nz=n[2], valid=valid, invalid_returns=bad, normal_valid=nvalid,
@@ -135,11 +137,13 @@ def preprocess_ranges(
     _check_image("reflectivity image", reflectivity, shape)
     r_m, bad = _finite_ranges_m(geometry.destagger(range_mm))
     valid = r_m > 0
-    xyz = geometry.points(r_m)
-    rng = geometry.sensor_range(r_m)
+    xyz = geometry.points(r_m, valid)
+    rng = geometry.sensor_range(r_m, valid)
     refl = geometry.destagger(reflectivity).astype(np.float32)
     refl *= valid
-    return _assemble(xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, geometry.sensor_origin)
+    return _assemble(
+        xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, geometry.sensor_origin, geometry.direction
+    )
 
 
 def preprocess_points(
