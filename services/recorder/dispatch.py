@@ -61,6 +61,7 @@ class MessageLogger:
         # queries the sensor metadata on Zenoh; tests set pixel_shifts directly)
         self.shift_source: Callable[[str], np.ndarray | None] = lambda sensor: None
         self._asked: set[str] = set()
+        self._staggered: dict[str, bool] = {}  # sensor -> its scans arrive staggered (truth follows them)
         self._reasons = reason_names()
         self._last_state: int | None = None
         self._last_seq: dict[tuple[str, str], int] = {}
@@ -140,7 +141,7 @@ class MessageLogger:
     # -- one handler per stream ------------------------------------------------------------------------
     def _scan(self, msg: m.LidarScan, fields: dict[str, str]) -> None:
         sensor = msg.sensor or fields["sensor"]
-        staggered = not msg.destaggered
+        staggered = self._staggered[sensor] = not msg.destaggered
         if not is_empty(msg.range_mm):
             range_m = from_tensor(msg.range_mm, np.uint32, (None, None)).astype(np.float32) * 1e-3
         else:
@@ -208,7 +209,8 @@ class MessageLogger:
     def _truth(self, msg: m.GroundTruth, fields: dict[str, str]) -> None:
         sensor = msg.sensor or fields["sensor"]
         labels = from_tensor(msg.labels, np.uint8, (None, None))
-        rr_log.log_label_image(self.rec, sensor, self._image(labels, sensor, staggered=True), name="truth")
+        staggered = self._staggered.get(sensor, True)  # "staggered like the LidarScan it belongs to"
+        rr_log.log_label_image(self.rec, sensor, self._image(labels, sensor, staggered), name="truth")
 
     def _latency(self, stream: str, header: m.Header) -> None:
         stages = [(s.stage, s.start_ns, s.end_ns) for s in header.stages]

@@ -59,7 +59,8 @@ def log_extrinsics(rec: rr.RecordingStream, sensor: str, pose: np.ndarray) -> No
 
 def set_time(rec: rr.RecordingStream, stamp_ns: int, seq: int) -> None:
     """Put the following calls on the data's own time: capture stamp (s since epoch) and sequence."""
-    rec.set_time(TIMELINE, timestamp=int(stamp_ns) * 1e-9)
+    # datetime64[ns] keeps the stamp exact (stamp_ns * 1e-9 as a float loses ~256 ns at today's epoch)
+    rec.set_time(TIMELINE, timestamp=np.datetime64(int(stamp_ns), "ns"))
     rec.set_time(SEQ_TIMELINE, sequence=int(seq))
 
 

@@ -134,8 +134,8 @@ class Sinks:
             self.counters["files"] += 1
         if self.grpc is not None:
             sinks.append(rr.GrpcSink(self.grpc.url))
-        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
-        if self.blueprint is not None:
+        self.rec.set_sinks(*sinks)
+        if self.blueprint is not None:  # once per file (~60 kB), active and default
             self.rec.send_blueprint(self.blueprint)
         self._file_start_s = None
         self.on_new_file()

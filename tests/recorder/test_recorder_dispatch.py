@@ -1,0 +1,146 @@
+"""Payloads as they come off Zenoh -> MessageLogger -> .rrd, read back with rerun's reader."""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+
+from services.common import messages as m
+from services.common import topics
+from services.common.codec import decode
+from services.recorder import sample, snapshot
+from services.recorder.config import RecorderConfig
+from services.recorder.dispatch import MessageLogger, reason_names, reason_text
+
+FRAMES = 6
+
+
+def small_sequence(frames: int = FRAMES) -> list[tuple[str, bytes]]:
+    return list(sample.sequence(frames=frames, rows=16, cols=64, safety_per_frame=5))
+
+
+def run_logger(path, payloads, **cfg_fields):
+    cfg = RecorderConfig(extrinsics={k: v.tolist() for k, v in sample.EXTRINSICS.items()}, **cfg_fields)
+    rec = rr.RecordingStream("forksense_test", recording_id="dispatch")
+    rec.save(str(path))
+    logger = MessageLogger(rec, cfg)
+    logger.log_static()
+    results = [logger.handle(k, p) for k, p in payloads]
+    rec.flush()
+    rec.disconnect()
+    return logger, results, snapshot.read(path)
+
+
+def test_every_stream_lands_on_its_entities_at_its_capture_time(tmp_path):
+    payloads = small_sequence()
+    full = {"every_nth": dict.fromkeys(topics.BY_NAME, 1), "points_every_nth": 1}
+    logger, results, ent = run_logger(tmp_path / "r.rrd", payloads, decimation=full)
+    assert all(results)
+    for sensor in ("front", "rear_down"):
+        for kind in ("labels", "truth", "range", "reflectivity", "normals"):
+            assert len(ent[f"/images/{sensor}/{kind}"]) == FRAMES, (sensor, kind)
+        points = ent[f"/vehicle/points/{sensor}"]
+        stamps = [
+            decode(m.Segmentation, p).header.stamp_ns
+            for k, p in payloads
+            if k == topics.stream("segmentation").format(vehicle="fk1", sensor=sensor)
+        ]
+        assert [r.capture_ns for r in points] == stamps
+        seg = decode(
+            m.Segmentation,
+            payloads[[k for k, _ in payloads].index(f"fk/fk1/perception/{sensor}/segmentation")][1],
+        )
+        assert len(points[0].values["Points3D:positions"]) == seg.point_labels.shape[0]
+    assert len(ent["/plots/speed/speed_mps"]) == FRAMES * 5
+    assert len(ent["/vehicle/fields/stop"]) == FRAMES * 5
+    assert "/recorder/config" in ent and "/recorder/log" not in ent
+    assert logger.counters["logged:safety_command"] == FRAMES * 5
+
+
+def test_images_read_back_equal_to_what_was_sent(tmp_path):
+    payloads = small_sequence(1)
+    _, _, ent = run_logger(tmp_path / "r.rrd", payloads)
+    seg = decode(m.Segmentation, dict(payloads)["fk/fk1/perception/front/segmentation"])
+    labels = np.frombuffer(seg.labels.data, np.uint8).reshape(16, 64)
+    np.testing.assert_array_equal(snapshot.image(ent["/images/front/labels"][0], "SegmentationImage"), labels)
+    scan = decode(m.LidarScan, dict(payloads)["fk/fk1/lidar/front/scan"])
+    range_mm = np.frombuffer(scan.range_mm.data, np.uint32).reshape(16, 64)
+    np.testing.assert_allclose(snapshot.image(ent["/images/front/range"][0], "DepthImage"), range_mm * 1e-3)
+
+
+def test_default_decimation_thins_streams_but_keeps_every_safety_state_change(tmp_path):
+    payloads = small_sequence()
+    logger, _, ent = run_logger(tmp_path / "r.rrd", payloads)
+    states = [decode(m.SafetyCommand, p).state for k, p in payloads if k.endswith("/safety/command")]
+    changes = 1 + sum(a != b for a, b in zip(states, states[1:], strict=False))
+    assert changes >= 3  # the sample walks a person in: DRIVE -> SLOW -> STOP
+    log_lines = [r.values["TextLog:text"][0] for r in ent["/safety/log"]]
+    assert len(log_lines) == changes
+    assert log_lines[0].startswith("DRIVE") and log_lines[-1].startswith("STOP: PERSON_STOP")
+    assert len(ent["/vehicle/points/front"]) == FRAMES // 2  # segmentation every 2nd
+    assert logger.counters["decimated:segmentation"] == FRAMES  # both sensors, every other one
+    n_front = len(ent["/vehicle/points/front"][0].values["Points3D:positions"])
+    seg = decode(m.Segmentation, dict(payloads)["fk/fk1/perception/front/segmentation"])
+    assert n_front == -(-seg.point_labels.shape[0] // 4)
+
+
+def test_undecodable_payload_is_a_textlog_line_and_a_counter(tmp_path):
+    good = small_sequence(1)
+    bad = [("fk/fk1/safety/command", b"\x0a\xff\xff\xff"), ("fk/fk1/unknown/thing", b"x")]
+    logger, results, ent = run_logger(tmp_path / "r.rrd", good[:3] + bad + good[3:])
+    assert results.count(False) == 2
+    assert logger.counters["malformed:safety_command"] == 1
+    assert logger.counters["unknown_key"] == 1
+    lines = [r.values["TextLog:text"][0] for r in ent["/recorder/log"]]
+    assert any(line.startswith("fk/fk1/safety/command: cannot decode SafetyCommand") for line in lines)
+    assert any(line.startswith("fk/fk1/unknown/thing: no stream") for line in lines)
+    assert len(ent["/images/front/labels"]) == 1  # the good ones after it still logged
+
+
+def test_wrong_tensor_shape_is_counted_not_raised(tmp_path):
+    seg = m.Segmentation(header=sample.header(sample.T0_NS, 1, "inference"), sensor="front")
+    seg.labels.dtype, seg.labels.data = m.pb.DTYPE_UINT8, b"\x00" * 5
+    seg.labels.shape.extend([2, 3])  # 6 bytes promised, 5 given
+    logger, results, ent = run_logger(
+        tmp_path / "r.rrd", [("fk/fk1/perception/front/segmentation", seg.SerializeToString())]
+    )
+    assert results == [False] and logger.counters["malformed:segmentation"] == 1
+    assert "needs 6 bytes" in ent["/recorder/log"][0].values["TextLog:text"][0]
+
+
+def test_gaps_in_publisher_sequence_are_counted_as_drops(tmp_path):
+    msgs = []
+    for seq in (1, 2, 5, 6, 9):
+        vs = m.VehicleState(header=sample.header(sample.T0_NS + seq, seq, "vehicle_sim"), speed_mps=1.0)
+        msgs.append(("fk/fk1/vehicle/state", vs.SerializeToString()))
+    logger, _, _ = run_logger(tmp_path / "r.rrd", msgs)
+    assert logger.counters["dropped:vehicle_state"] == 4
+
+
+def test_staggered_scan_is_destaggered_with_the_pixel_shifts(tmp_path):
+    rows, cols = 4, 8
+    range_mm = np.arange(rows * cols, dtype=np.uint32).reshape(rows, cols) * 10 + 1000
+    scan = m.LidarScan(
+        header=sample.header(sample.T0_NS, 1, "ingest_front"), sensor="front", destaggered=False
+    )
+    scan.range_mm.dtype = m.pb.DTYPE_UINT32
+    scan.range_mm.shape.extend([rows, cols])
+    scan.range_mm.data = range_mm.tobytes()
+    cfg = RecorderConfig()
+    rec = rr.RecordingStream("t", recording_id="s")
+    rec.save(str(tmp_path / "s.rrd"))
+    logger = MessageLogger(rec, cfg)
+    logger.shift_source = lambda sensor: np.array([0, 2, 4, 6])
+    assert logger.handle("fk/fk1/lidar/front/scan", scan.SerializeToString())
+    rec.flush()
+    rec.disconnect()
+    got = snapshot.image(snapshot.read(tmp_path / "s.rrd")["/images/front/range"][0], "DepthImage")
+    for r, shift in enumerate([0, 2, 4, 6]):
+        np.testing.assert_allclose(got[r], np.roll(range_mm[r], shift) * 1e-3)
+
+
+def test_reason_bits_are_named_from_the_dbc():
+    names = reason_names()
+    assert names[1024] == "PERSON_STOP"
+    assert reason_text(1024 | 1, names) == "NO_INPUT|PERSON_STOP"
+    assert reason_text(0, names) == "none"

@@ -1,0 +1,138 @@
+"""Sinks: rotation (each file complete), clear errors at start, pause/resume on a full disk, loopback only."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+
+import numpy as np
+import pytest
+import rerun as rr
+from pydantic import ValidationError
+
+from services.recorder import blueprint, rr_log, sample, snapshot
+from services.recorder.config import FileSinkConfig, GrpcSinkConfig, RecorderConfig
+from services.recorder.sinks import SinkError, Sinks, check_writable, rotated_path
+
+T0 = sample.T0_NS
+
+
+def make_sinks(file_cfg, grpc_cfg=None):
+    rec = rr.RecordingStream("forksense_test", recording_id="rot")
+    sinks = Sinks(rec, file_cfg, grpc_cfg, blueprint.build(["front"]), lambda: rr_log.log_static(rec, {}))
+    sinks.open()
+    return rec, sinks
+
+
+def log_seconds(rec, sinks, seconds, hz=10, start_s=0.0):
+    xyz = np.zeros((100, 3), np.float32)
+    for i in range(int(seconds * hz)):
+        stamp = T0 + int((start_s + i / hz) * 1e9)
+        rr_log.set_time(rec, stamp, i)
+        sinks.tick(stamp * 1e-9)
+        rr_log.log_points(rec, "front", xyz, np.zeros(100, np.uint8))
+
+
+def test_rotated_names():
+    p = rotated_path
+    from pathlib import Path
+
+    assert [p(Path("d/recording.rrd"), i).name for i in (0, 1, 12)] == [
+        "recording.rrd",
+        "recording.001.rrd",
+        "recording.012.rrd",
+    ]
+
+
+def test_rotation_by_capture_time_gives_complete_files(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "rec" / "recording.rrd", rotate_mb=None, rotate_s=1.0, min_free_mb=0)
+    cfg.check_period_s = 0.2
+    rec, sinks = make_sinks(cfg)
+    log_seconds(rec, sinks, 3.0)
+    sinks.close()
+    names = sorted(p.name for p in (tmp_path / "rec").glob("*.rrd"))
+    assert names == ["recording.001.rrd", "recording.002.rrd", "recording.rrd"]
+    assert sinks.counters["rotations"] == 2
+    total = 0
+    for path in sinks.paths:
+        ent = snapshot.read(path)
+        assert "/" in ent, f"{path.name} lacks the static class table"
+        total += len(ent["/vehicle/points/front"])
+    assert total == 30  # nothing lost at the seams
+    merged = snapshot.read(sinks.paths)["/vehicle/points/front"]
+    assert [r.seq for r in merged] == list(range(30))
+
+
+def test_rotation_by_size(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=0.3, min_free_mb=0, check_period_s=0.1)
+    rec, sinks = make_sinks(cfg)
+    xyz = np.random.default_rng(0).normal(size=(5000, 3)).astype(np.float32)
+    for i in range(20):
+        rr_log.set_time(rec, T0 + i * 100_000_000, i)
+        sinks.tick((T0 + i * 100_000_000) * 1e-9)
+        rr_log.log_points(rec, "front", xyz, np.zeros(5000, np.uint8))
+        rec.flush()  # make the file size visible to the size check in this short test
+    sinks.close()
+    assert sinks.counters["rotations"] >= 2
+    assert all(p.stat().st_size >= 0.3 * 2**20 for p in sinks.paths[:-1])  # rotated once past the size
+    assert sum(len(snapshot.read(p)["/vehicle/points/front"]) for p in sinks.paths) == 20
+
+
+def test_unwritable_folder_is_a_one_line_error(tmp_path):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("a file where the folder should be")
+    with pytest.raises(SinkError) as err:
+        check_writable(blocker / "recording.rrd", 0)
+    assert str(blocker) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_too_little_free_space_is_an_error_at_start(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=1e12)
+    rec = rr.RecordingStream("t")
+    with pytest.raises(SinkError, match="MiB free, below min_free_mb"):
+        Sinks(rec, cfg, None).open()
+
+
+def test_full_disk_during_the_run_pauses_then_resumes_in_a_new_file(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=None, min_free_mb=0, check_period_s=0.1)
+    rec, sinks = make_sinks(cfg)
+    log_seconds(rec, sinks, 1.0)
+    cfg.min_free_mb = 1e12  # the disk "fills up"
+    log_seconds(rec, sinks, 0.5, start_s=1.0)
+    assert sinks.paused and not sinks.active
+    assert sinks.counters["sink_errors"] == 1 and "file sink paused" in sinks.notes[0]
+    cfg.min_free_mb = 0  # space is back
+    log_seconds(rec, sinks, 1.0, start_s=2.0)
+    sinks.close()
+    assert not sinks.paused and [p.name for p in sinks.paths] == ["recording.rrd", "recording.001.rrd"]
+    assert "/" in snapshot.read(sinks.paths[1])
+
+
+def test_live_viewer_must_be_on_loopback():
+    with pytest.raises(ValidationError, match="127.0.0.1"):
+        GrpcSinkConfig(url="rerun+http://10.0.0.5:9876/proxy")
+    with pytest.raises(ValidationError, match="no sink"):
+        RecorderConfig(file=None, grpc=None)
+    assert GrpcSinkConfig(url="rerun+http://localhost:9999/proxy").port == 9999
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.integration
+def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_path):
+    port = free_port()
+    grpc = GrpcSinkConfig(mode="serve", url=f"rerun+http://127.0.0.1:{port}/proxy", memory_limit="64MiB")
+    rec, sinks = make_sinks(FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0), grpc)
+    try:
+        listening = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout
+        lines = [line for line in listening.splitlines() if f":{port} " in line]
+        assert lines and all("127.0.0.1:" in line for line in lines), lines
+        log_seconds(rec, sinks, 0.5)
+    finally:
+        sinks.close()
+    assert sinks._proxy is None
+    assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
