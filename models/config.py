@@ -1,0 +1,117 @@
+"""Training configuration: one pydantic model per section, unknown keys rejected, loaded from YAML.
+
+`load_config(path)` turns every problem (missing file, YAML syntax, unknown or invalid key) into one
+`ConfigError` line that names the file, before anything is trained. The effective config is saved
+beside the checkpoints (`OUT/config.yaml`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from models.network import ATTENTION_MODES, BACKBONES, resolve_backbone
+from services.common.classes import NUM_CLASSES
+
+
+class ConfigError(ValueError):
+    """A config problem; the message is one line naming the file."""
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DataConfig(Strict):
+    root: Path  # SemanticKITTI-layout folder (dataset.yaml with a split)
+    train_split: str = "train"
+    valid_split: str = "valid"
+    cache_dir: Path | None = None  # None: ROOT/.forksense_cache
+    normals: Literal["forward", "scharr"] = "forward"
+    crop_width: int | None = Field(512, gt=0)  # azimuth crop for training; None = full scans
+    roll: bool = True
+    flip_probability: float = Field(0.5, ge=0, le=1)
+    stats_frames: int = Field(64, gt=0)  # frames used for the input mean/std
+    valid_max_frames: int | None = Field(None, gt=0)  # cap on validation frames per epoch
+
+
+class LossConfig(Strict):
+    ce_weight: float = Field(1.0, ge=0)
+    tversky_weight: float = Field(1.0, ge=0)
+    alpha: float = Field(0.3, ge=0)  # weight of false positives
+    beta: float = Field(0.7, ge=0)  # weight of false negatives (0.7 favours recall: persons)
+    class_weights: list[float] | None = None  # per class id for the cross-entropy
+
+
+class OptimConfig(Strict):
+    lr: float = Field(1e-3, gt=0)
+    batch_size: int = Field(8, gt=0)
+    epochs: int = Field(30, gt=0)
+    max_steps_per_epoch: int | None = Field(None, gt=0)
+    plateau_patience: int = Field(3, ge=0)
+    plateau_factor: float = Field(0.5, gt=0, lt=1)
+    weight_decay: float = Field(0.0, ge=0)
+
+
+class InitConfig(Strict):
+    checkpoint: Path | None = None  # pretrain-then-fine-tune: start from this checkpoint
+    backbone_weights: Path | None = None  # a torchvision state dict file (no downloads here)
+
+
+class TrainConfig(Strict):
+    name: str = "model"
+    backbone: str = "shufflenet_xs"
+    attention: str = "normalised"
+    num_classes: int = Field(NUM_CLASSES, gt=1)
+    height: int = Field(128, gt=0)
+    width: int = Field(2048, gt=0)
+    out_dir: Path = Path("runs/model")
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = Field(2, gt=0)
+    seed: int = 0
+    data: DataConfig
+    loss: LossConfig = LossConfig()
+    optim: OptimConfig = OptimConfig()
+    init: InitConfig = InitConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> TrainConfig:
+        self.backbone = resolve_backbone(self.backbone)
+        if self.attention not in ATTENTION_MODES:
+            raise ValueError(f"attention must be one of {ATTENTION_MODES}")
+        if self.loss.class_weights is not None and len(self.loss.class_weights) != self.num_classes:
+            raise ValueError(f"loss.class_weights needs {self.num_classes} entries")
+        stride = BACKBONES[self.backbone].deep_stride
+        crop = self.data.crop_width or self.width
+        if self.height % stride or crop % stride or self.width % stride:
+            raise ValueError(
+                f"height, width and crop_width must be multiples of {stride} for {self.backbone}"
+            )
+        return self
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """The validated config; paths in it are taken relative to the working directory."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: the config must be a mapping of keys")
+    try:
+        return TrainConfig.model_validate(doc)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or '(top)'}: {e['msg']}" for e in exc.errors()
+        )
+        raise ConfigError(f"{path}: {problems}") from None
+
+
+def save_config(cfg: TrainConfig, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
