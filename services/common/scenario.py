@@ -1,0 +1,165 @@
+"""Scenario files (deploy/scenarios/*.yaml): the yard, the truck's route and scripted actors.
+
+Shared by the yard simulator (services/ingest/sim) and the vehicle simulator: both read the route and the
+planned speed from here. Pure pydantic + PyYAML; no numpy, no Zenoh.
+
+Coordinates are the yard frame (metres, x east, y north, z up). The procedural yard always lays its main
+aisle along the x axis centred on y = 0, so a route along y = -2 drives on the right-hand lane of it.
+
+A place is either absolute (`x_m`, `y_m`) or relative to the route (`route_s_m` along the route polyline,
+`lateral_m` to the left of its direction). "A person 6 m ahead of the truck at t = 4 s" on a 1.5 m/s
+route is `route_s_m: 12` (1.5 * 4 + 6).
+
+Example:
+
+    name: person_crossing
+    duration_s: 12
+    yard: {seed: 3}
+    route: {waypoints_m: [[-30, -2], [30, -2]], planned_speed_mps: 1.5}
+    actors:
+      - kind: person
+        path: [{route_s_m: 12, lateral_m: 4}, {route_s_m: 12, lateral_m: -4}]
+        speed_mps: 1.4
+        start_t_s: 4
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+ActorKind = Literal[
+    "person",  # walking person (legs and arms swing when moving), optional hi-vis vest tape
+    "forklift",
+    "car",
+    "rack",  # one outdoor pallet rack row, 4 bays along the heading
+    "pallet",  # a loaded pallet on the ground
+    "test_piece_standing",  # ISO 3691-4 cylinder 200 mm x 600 mm, upright
+    "test_piece_lying",  # the same cylinder lying on the ground, axis across the heading
+    "test_piece_leg",  # ISO 3691-4 cylinder 70 mm x 400 mm, upright
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be read; the message names the file and the problem in one line."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Place(_Strict):
+    """A point in the yard: absolute (x_m, y_m) or along the route (route_s_m, lateral_m to the left)."""
+
+    x_m: float | None = None
+    y_m: float | None = None
+    route_s_m: float | None = None
+    lateral_m: float = 0.0
+
+    @model_validator(mode="after")
+    def _one_form(self) -> Place:
+        absolute = self.x_m is not None and self.y_m is not None
+        if absolute == (self.route_s_m is not None) or (self.x_m is None) != (self.y_m is None):
+            raise ValueError("a place needs either x_m and y_m, or route_s_m (with optional lateral_m)")
+        return self
+
+
+class YardSpec(_Strict):
+    """The procedural yard. Counts left at None are drawn from the seed."""
+
+    seed: int = 0
+    size_m: tuple[float, float] = (90.0, 60.0)
+    procedural: bool = True  # False: only the ground, the perimeter and the scripted actors
+    racks: int | None = Field(default=None, ge=0, le=12)
+    parked_forklifts: int | None = Field(default=None, ge=0, le=12)
+    moving_forklifts: int | None = Field(default=None, ge=0, le=8)
+    cars: int | None = Field(default=None, ge=0, le=30)
+    persons: int | None = Field(default=None, ge=0, le=30)
+    test_pieces: int | None = Field(default=None, ge=0, le=10)
+    clear_route_m: float = Field(default=2.5, ge=0.0)  # procedural content keeps this far off the route
+
+
+class RouteSpec(_Strict):
+    """The truck's path: a polyline driven at the planned speed (the vehicle simulator may slow down)."""
+
+    waypoints_m: list[tuple[float, float]] = Field(min_length=2)
+    planned_speed_mps: float = Field(default=1.5, ge=0.0, le=3.0)
+    loop: bool = False  # drive back to the first waypoint and around again
+
+    def points(self) -> list[tuple[float, float]]:
+        pts = list(self.waypoints_m)
+        return pts + [pts[0]] if self.loop else pts
+
+    def length_m(self) -> float:
+        pts = self.points()
+        return sum(math.dist(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True))
+
+    def pose_at(self, s_m: float) -> tuple[float, float, float]:
+        """(x_m, y_m, yaw_rad) at arc length s_m; clamped at the end, wrapped when looping."""
+        pts = self.points()
+        total = self.length_m()
+        s = s_m % total if self.loop and total > 0 else min(max(s_m, 0.0), total)
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            seg = math.dist(a, b)
+            if s <= seg or b is pts[-1]:
+                f = 0.0 if seg == 0 else min(s / seg, 1.0)
+                yaw = math.atan2(b[1] - a[1], b[0] - a[0])
+                return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), yaw)
+            s -= seg
+        raise AssertionError("unreachable")
+
+    def place(self, p: Place) -> tuple[float, float]:
+        """The yard position of a place."""
+        if p.route_s_m is None:
+            return (float(p.x_m), float(p.y_m))  # type: ignore[arg-type]
+        x, y, yaw = self.pose_at(p.route_s_m)
+        return (x - math.sin(yaw) * p.lateral_m, y + math.cos(yaw) * p.lateral_m)
+
+
+class ActorSpec(_Strict):
+    """A scripted actor: waits at path[0] until start_t_s, then follows the path at speed_mps."""
+
+    kind: ActorKind
+    path: list[Place] = Field(min_length=1)
+    speed_mps: float = Field(default=0.0, ge=0.0, le=10.0)
+    start_t_s: float = 0.0
+    yaw_deg: float | None = None  # heading while standing; default: along the path (or the route)
+    loop: bool = False
+    vest: bool = False  # persons: retroreflective vest tape
+
+
+class Scenario(_Strict):
+    name: str
+    description: str = ""
+    duration_s: float = Field(default=20.0, gt=0.0)
+    yard: YardSpec = YardSpec()
+    route: RouteSpec | None = None  # None: the simulator draws a route along the yard's aisles
+    actors: list[ActorSpec] = []
+
+    @model_validator(mode="after")
+    def _route_places_need_route(self) -> Scenario:
+        uses_route = any(p.route_s_m is not None for a in self.actors for p in a.path)
+        if uses_route and self.route is None:
+            raise ValueError("actors use route_s_m but the scenario has no route")
+        return self
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML; any problem raises ScenarioError naming the file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ScenarioError(f"{path}: cannot read scenario: {str(exc).splitlines()[0]}") from exc
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: a scenario is a mapping, got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+        raise ScenarioError(f"{path}: {where}: {first['msg']} ({exc.error_count()} error(s))") from exc

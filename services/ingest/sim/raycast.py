@@ -1,0 +1,160 @@
+"""Ray casting against yard primitives: embree (embreex) on triangles, or exact numpy as a fallback.
+
+Both casters answer `cast(origins, directions) -> Hits` (distance, primitive index, unit normal). The
+embree caster builds its BVH once per primitive set (the static yard once; the few moving actors per
+frame, cast only with the rays of their azimuth sectors). The numpy caster intersects each primitive
+analytically with the rays of its azimuth sector. The ground plane z = 0 is `cast_ground`, shared.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.ingest.sim.prims import Prim, intersect, tessellate
+
+CULL_MARGIN_M = 0.1  # beam origins spread about 27 mm around the sensor centre; a generous margin
+
+
+@dataclass
+class Hits:
+    t_m: np.ndarray  # (N,) float64, inf = miss
+    prim: np.ndarray  # (N,) int32, -1 = miss
+    normal: np.ndarray  # (N, 3) float32 unit (sign arbitrary)
+
+    @classmethod
+    def empty(cls, n: int) -> Hits:
+        return cls(np.full(n, np.inf), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32))
+
+    def take_nearer(self, other: Hits, idx: np.ndarray | None = None, offset: int = 0) -> np.ndarray:
+        """Keep the other's hits (for rays idx, primitive ids shifted by offset) where they are nearer."""
+        idx = np.arange(len(self.t_m)) if idx is None else idx
+        better = other.t_m < self.t_m[idx]
+        sel = idx[better]
+        self.t_m[sel] = other.t_m[better]
+        self.prim[sel] = other.prim[better] + offset
+        self.normal[sel] = other.normal[better]
+        return sel
+
+
+def cast_ground(origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Distance to the plane z = 0 (inf for rays that do not go down to it)."""
+    dz = directions[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -origins[:, 2] / dz
+    return np.where((dz < -1e-9) & (t > 0), t, np.inf)
+
+
+def sector_rays(prims_spheres: list[tuple[np.ndarray, float]], centre: np.ndarray, az_sorted, order) -> list:
+    """For each bounding sphere, the ray indices whose yard azimuth can reach it (None: all rays)."""
+    out = []
+    for c, r in prims_spheres:
+        v = c[:2] - centre[:2]
+        dist = math.hypot(v[0], v[1])
+        reach = r + CULL_MARGIN_M
+        if dist <= reach * 1.05:
+            out.append(None)
+            continue
+        a0, half = math.atan2(v[1], v[0]), math.asin(reach / dist)
+        out.append(_azimuth_window(az_sorted, order, a0 - half, a0 + half))
+    return out
+
+
+def _azimuth_window(az_sorted, order, lo, hi) -> np.ndarray:
+    pieces = []
+    for a, b in ((lo, hi), (lo - 2 * math.pi, hi - 2 * math.pi), (lo + 2 * math.pi, hi + 2 * math.pi)):
+        if b < -math.pi or a > math.pi:
+            continue
+        i0, i1 = np.searchsorted(az_sorted, [a, b])
+        if i1 > i0:
+            pieces.append(order[i0:i1])
+    return np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
+
+
+class RayAzimuths:
+    """Yard-frame azimuths of a ray set, sorted once, for sector culling."""
+
+    def __init__(self, origins: np.ndarray, directions: np.ndarray) -> None:
+        az = np.arctan2(directions[:, 1], directions[:, 0])
+        self.order = np.argsort(az, kind="stable")
+        self.az_sorted = az[self.order]
+        self.centre = origins.mean(0)
+
+    def window(self, spheres: list[tuple[np.ndarray, float]]) -> list:
+        return sector_rays(spheres, self.centre, self.az_sorted, self.order)
+
+
+class NumpyCaster:
+    """Exact analytic intersection, primitive by primitive, over the rays of each one's sector."""
+
+    def __init__(self, prims: list[Prim]) -> None:
+        self.prims = prims
+        self.spheres = [p.bounding_sphere() for p in prims]
+
+    def cast(self, origins, directions, azimuths: RayAzimuths | None = None) -> Hits:
+        hits = Hits.empty(len(origins))
+        if not self.prims:
+            return hits
+        azimuths = azimuths or RayAzimuths(origins, directions)
+        for i, (p, idx) in enumerate(zip(self.prims, azimuths.window(self.spheres), strict=True)):
+            idx = np.arange(len(origins)) if idx is None else idx
+            if idx.size == 0:
+                continue
+            t, n = intersect(p, origins[idx], directions[idx])
+            hit = np.isfinite(t)
+            better = hit & (t < hits.t_m[idx])
+            sel = idx[better]
+            hits.t_m[sel] = t[better]
+            hits.prim[sel] = i
+            hits.normal[sel] = n[better]
+        return hits
+
+
+class EmbreeCaster:
+    """Triangle BVH of the primitives (built once), intersected with embree through embreex."""
+
+    def __init__(self, prims: list[Prim]) -> None:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.prims = prims
+        tris, self.owner = tessellate(prims)
+        self.scene = None
+        if len(tris):
+            n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+            self.tri_normal = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(
+                np.float32
+            )
+            self.scene = rtcore_scene.EmbreeScene()
+            TriangleMesh(self.scene, tris.astype(np.float32))
+
+    def cast(self, origins, directions, azimuths: RayAzimuths | None = None) -> Hits:
+        hits = Hits.empty(len(origins))
+        if self.scene is None or not len(origins):
+            return hits
+        res = self.scene.run(
+            np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32), output=1
+        )
+        tri = res["primID"]
+        hit = res["geomID"] >= 0
+        hits.t_m[hit] = res["tfar"][hit]
+        hits.prim[hit] = self.owner[tri[hit]]
+        hits.normal[hit] = self.tri_normal[tri[hit]]
+        return hits
+
+
+def make_caster(backend: str, prims: list[Prim]):
+    if backend == "embree":
+        return EmbreeCaster(prims)
+    if backend == "numpy":
+        return NumpyCaster(prims)
+    raise ValueError(f"unknown ray-casting backend {backend!r} (embree or numpy)")
+
+
+def actor_sphere(prims: list[Prim]) -> tuple[np.ndarray, float]:
+    """One bounding sphere around a group of primitives (an actor)."""
+    spheres = [p.bounding_sphere() for p in prims]
+    centre = np.mean([c for c, _ in spheres], 0)
+    return centre, max(float(np.linalg.norm(c - centre)) + r for c, r in spheres)

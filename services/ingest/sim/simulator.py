@@ -1,0 +1,225 @@
+"""YardSimulator: labelled synthetic OS0 scans of a procedural yard, for any truck pose and time.
+
+    sim = YardSimulator(SimConfig(), seed=3, scenario=load_scenario("deploy/scenarios/default.yaml"))
+    scan = sim.render("front", truck_pose=(x_m, y_m, yaw_rad), t_s=1.2)  # -> RawScan (staggered)
+
+A frame is: rays of the sensor (XYZLut, staggered) moved by the mount pose and the truck pose; the
+static yard's BVH (built once) and the moving actors at t (built per frame, cast only with the rays of
+their azimuth sectors) and the ground plane; the truck's own body masked; the return model. The
+per-pixel class and instance ids are those of the surface the ray hit (0 where there is no return).
+Deterministic: the same (seed, sensor, t_s, pose) gives the same scan, whatever the call order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.common.lidar.scan import RawScan
+from services.common.scenario import Scenario, YardSpec
+from services.ingest.sim.prims import Prim, box
+from services.ingest.sim.raycast import (
+    Hits,
+    NumpyCaster,
+    RayAzimuths,
+    actor_sphere,
+    cast_ground,
+    make_caster,
+)
+from services.ingest.sim.returns import SurfaceSamples, detect
+from services.ingest.sim.sensor import (
+    SensorRays,
+    load_metadata,
+    mount_transform,
+    nominal_metadata,
+    pose2d_transform,
+    sensor_rays,
+)
+from services.ingest.sim.yard import Yard, build_yard
+
+FRAME_PERIOD_NS = 100_000_000  # 10 Hz
+
+
+class MountSpec(BaseModel):
+    """Where a sensor sits on the truck (sensor -> vehicle, ISO 8855: origin rear axle centre)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    sensor_id: str
+    xyz_m: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # +pitch tilts the sensor's x axis down
+
+    def transform(self) -> np.ndarray:
+        return mount_transform(self.xyz_m, self.rpy_deg)
+
+
+DEFAULT_MOUNTS = (
+    MountSpec(sensor_id="front", xyz_m=(1.3, 0.0, 2.3), rpy_deg=(0.0, 0.0, 0.0)),
+    MountSpec(sensor_id="rear_down", xyz_m=(-0.7, 0.0, 2.3), rpy_deg=(0.0, 35.0, 180.0)),
+)
+
+
+class SimConfig(BaseModel):
+    """Simulator settings; a smaller resolution (e.g. 32 x 512) keeps tests fast."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    columns: Literal[512, 1024, 2048] = 2048
+    rows: Literal[32, 64, 128] = 128
+    metadata_path: str | None = None  # a real Ouster metadata JSON instead of the nominal OS0
+    sensors: tuple[MountSpec, ...] = DEFAULT_MOUNTS
+    backend: Literal["embree", "numpy"] = "embree"
+    noise: bool = True  # False: noise-free ranges, no dropouts (geometry checks)
+    # The truck's own body (vehicle frame boxes: x0, x1, half width, height): its returns are masked.
+    # Overhead guard and body, mast, forks: the sensors sit 0.2-0.3 m above them on brackets.
+    ego_boxes_m: tuple[tuple[float, float, float, float], ...] = (
+        (-0.8, 1.2, 0.6, 2.1),
+        (1.2, 1.45, 0.45, 2.0),
+        (1.45, 2.7, 0.45, 0.15),
+    )
+    stamp0_ns: int = Field(default=1_800_000_000_000_000_000, ge=0)
+
+
+@dataclass
+class _Sensor:
+    index: int
+    mount: MountSpec
+    extrinsics: np.ndarray
+    rays: SensorRays
+    metadata_json: str
+    ego_t_m: np.ndarray  # distance at which each ray enters the truck's own body (inf: never)
+
+
+class YardSimulator:
+    """Renders labelled scans of one yard (scenario) for each configured sensor."""
+
+    def __init__(self, config: SimConfig, seed: int, scenario: Scenario | None = None) -> None:
+        self.config, self.seed = config, seed
+        self.scenario = scenario or Scenario(name=f"procedural-{seed}", yard=YardSpec(seed=seed))
+        self.yard: Yard = build_yard(self.scenario)
+        # One metadata per sensor (distinct serial numbers); the same beam table, so the same rays.
+        self.metadata = {m.sensor_id: _metadata(config, i) for i, m in enumerate(config.sensors)}
+        rays = sensor_rays(next(iter(self.metadata.values())))
+        self.sensors = {m.sensor_id: self._sensor(i, m, rays) for i, m in enumerate(config.sensors)}
+        self.static_caster = make_caster(config.backend, self.yard.static)
+
+    def _sensor(self, index: int, mount: MountSpec, rays: SensorRays) -> _Sensor:
+        ext = mount.transform()
+        o, d = rays.in_frame(ext)
+        ego = [
+            box((x0 + x1) / 2, 0, 0, x1 - x0, 2 * hw, h, 0, 0, None)
+            for x0, x1, hw, h in self.config.ego_boxes_m
+        ]
+        ego_t = NumpyCaster(ego).cast(o, d).t_m
+        return _Sensor(index, mount, ext, rays, self.metadata[mount.sensor_id], ego_t)
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        return list(self.sensors)
+
+    def truck_pose_at(self, t_s: float) -> tuple[float, float, float]:
+        """The planned pose: along the route at the planned speed."""
+        route = self.yard.route
+        return route.pose_at(route.planned_speed_mps * t_s)
+
+    def sensor_to_yard(self, sensor_id: str, truck_pose: tuple[float, float, float]) -> np.ndarray:
+        return pose2d_transform(*truck_pose) @ self.sensors[sensor_id].extrinsics
+
+    def render(
+        self, sensor_id: str, truck_pose: tuple[float, float, float] | None = None, t_s: float = 0.0
+    ) -> RawScan:
+        """One labelled frame of a sensor; truck_pose (x_m, y_m, yaw_rad) defaults to the route's."""
+        sensor = self.sensors[sensor_id]
+        pose = self.truck_pose_at(t_s) if truck_pose is None else truck_pose
+        origins, directions = sensor.rays.in_frame(self.sensor_to_yard(sensor_id, pose))
+        hits, prims = self._cast(origins, directions, t_s)
+        samples, cls, inst = self._surfaces(hits, prims, origins, directions)
+        samples.t_m[samples.t_m >= sensor.ego_t_m] = np.inf  # the truck's own body
+        rng = (
+            None
+            if not self.config.noise
+            else np.random.default_rng([self.seed, sensor.index, round(t_s * 1e3)])
+        )
+        ret = detect(samples, rng)
+        return self._scan(sensor, ret, cls, inst, t_s)
+
+    def _rng(self, sensor_index: int, t_s: float) -> np.random.Generator:
+        """Noise depends on (seed, sensor, time) only, so frames can be rendered in any order."""
+        return np.random.default_rng([self.seed, sensor_index, int(round(t_s * 1e3)) % (1 << 32)])
+
+    def _cast(self, origins, directions, t_s) -> tuple[Hits, list[Prim]]:
+        """Nearest hit over the static yard, the actors at t_s and the ground (prim index -1 - 1 = ground)."""
+        az = RayAzimuths(origins, directions)
+        hits = self.static_caster.cast(origins, directions, az)
+        prims = list(self.yard.static)
+        groups = [a.prims_at(t_s) for a in self.yard.actors]
+        if groups:
+            moving = [p for g in groups for p in g]
+            windows = az.window([actor_sphere(g) for g in groups])
+            if any(w is None for w in windows):
+                idx = np.arange(len(origins))
+            else:
+                idx = np.unique(np.concatenate(windows)) if windows else np.zeros(0, np.int64)
+            if idx.size:
+                dyn = make_caster(self.config.backend, moving).cast(origins[idx], directions[idx])
+                hits.take_nearer(dyn, idx, offset=len(prims))
+            prims += moving
+        t_ground = cast_ground(origins, directions)
+        ground = t_ground < hits.t_m
+        hits.t_m[ground] = t_ground[ground]
+        hits.prim[ground] = -2
+        hits.normal[ground] = (0.0, 0.0, 1.0)
+        return hits, prims
+
+    def _surfaces(self, hits: Hits, prims: list[Prim], origins, directions):
+        n = len(hits.t_m)
+        albedo, retro = np.zeros(n), np.zeros(n)
+        leafy = np.zeros(n, bool)
+        cls, inst = np.zeros(n, np.uint8), np.zeros(n, np.uint16)
+        table = _material_table(prims)
+        on_prim = hits.prim >= 0
+        k = hits.prim[on_prim]
+        albedo[on_prim], retro[on_prim] = table["albedo"][k], table["retro"][k]
+        leafy[on_prim], cls[on_prim], inst[on_prim] = table["leafy"][k], table["cls"][k], table["inst"][k]
+        on_ground = hits.prim == -2
+        hit_xy = origins[on_ground, :2] + hits.t_m[on_ground, None] * directions[on_ground, :2]
+        g = self.yard.ground
+        mat = g.lookup(hit_xy[:, 0], hit_xy[:, 1])
+        albedo[on_ground], retro[on_ground], cls[on_ground] = g.albedo[mat], g.retro[mat], g.cls[mat]
+        cos = np.abs((hits.normal * directions).sum(1))
+        return SurfaceSamples(hits.t_m, cos, albedo, retro, leafy), cls, inst
+
+    def _scan(self, sensor: _Sensor, ret, cls, inst, t_s: float) -> RawScan:
+        h, w = sensor.rays.h, sensor.rays.w
+        stamp = self.config.stamp0_ns + int(round(t_s * 1e9))
+        valid = ret.valid.reshape(h, w)
+        return RawScan(
+            sensor=sensor.mount.sensor_id,
+            frame_counter=int(round(t_s * 1e9)) // FRAME_PERIOD_NS,
+            stamp_ns=stamp,
+            reflectivity=ret.reflectivity.reshape(h, w),
+            column_timestamp_ns=(stamp + np.arange(w, dtype=np.uint64) * (FRAME_PERIOD_NS // w)).astype(
+                np.uint64
+            ),
+            range_mm=np.rint(ret.range_m * 1000.0).astype(np.uint32).reshape(h, w),
+            signal=ret.signal.reshape(h, w),
+            labels=np.where(valid, cls.reshape(h, w), 0).astype(np.uint8),
+            instances=np.where(valid, inst.reshape(h, w), 0).astype(np.uint16),
+        )
+
+
+def _metadata(config: SimConfig, index: int) -> str:
+    if config.metadata_path is not None:
+        return load_metadata(config.metadata_path)
+    return nominal_metadata(config.columns, config.rows, serial=f"99240000{index + 1:04d}")
+
+
+def _material_table(prims: list[Prim]) -> dict[str, np.ndarray]:
+    return {
+        "albedo": np.array([p.material.albedo for p in prims] or [0.0]),
+        "retro": np.array([p.material.retro for p in prims] or [0.0], float),
+        "leafy": np.array([p.material.leafy for p in prims] or [False]),
+        "cls": np.array([p.cls for p in prims] or [0], np.uint8),
+        "inst": np.array([p.inst for p in prims] or [0], np.uint16),
+    }
