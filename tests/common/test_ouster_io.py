@@ -255,3 +255,23 @@ def test_live_sensor_times_out_and_recovers(synthetic_ouster):
         sender.join()
     finally:
         live.close()
+
+
+def test_osf_fields_fixed_per_stream_and_sensor_names_kept(tmp_path, synthetic_ouster):
+    so = synthetic_ouster
+    meta = so.metadata(columns=512)
+    unlabeled = so.scan(meta, 1, labels=False)
+    labelled = so.scan(meta, 2)
+    path = tmp_path / "mixed.osf"
+    with ouster_io.OsfWriter(path, [meta], labels=True, sensor_names=["rear_down"]) as writer:
+        writer.write(0, unlabeled)  # zeros = unlabeled, so every frame of the stream has label fields
+        writer.write(0, labelled)
+    with ouster_io.open_recording(path) as rec:
+        (_, a), (_, b) = list(rec)
+        assert rec.sensor_names == ["rear_down"] and a.sensor == "rear_down"
+    assert not a.labels.any() and not a.instances.any()
+    np.testing.assert_array_equal(b.labels, labelled.labels)
+    with ouster_io.OsfWriter(tmp_path / "first.osf", [meta]) as writer:
+        writer.write(0, unlabeled)  # labels=None: the first scan decides (none)
+        writer.write(0, labelled)
+    assert all(s.labels is None for _, s in ouster_io.open_recording(tmp_path / "first.osf"))

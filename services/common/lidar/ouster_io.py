@@ -11,6 +11,7 @@ one line naming the file. Imports ouster-sdk (not Zenoh, not protobuf).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from services.common.lidar.scan import RawScan
 
 LABEL_FIELD = "FORKSENSE_LABEL"  # uint8 class ids (services/common/classes.py), survives OSF only
 INSTANCE_FIELD = "FORKSENSE_INSTANCE"  # uint16 instance ids
+SENSOR_NAME_KEY = "forksense_sensor"  # in SensorInfo.user_data of what forksense records
 
 
 class RecordingError(RuntimeError):
@@ -97,34 +99,47 @@ def frame_to_scan(frame: core.LidarFrame, sensor: str) -> OusterScan:
 
 
 def scan_to_frame(
-    scan: RawScan, info: core.SensorInfo, column_status: np.ndarray | None = None
+    scan: RawScan,
+    info: core.SensorInfo,
+    column_status: np.ndarray | None = None,
+    with_signal: bool | None = None,
+    with_labels: bool | None = None,
 ) -> core.LidarFrame:
-    """A LidarFrame (staggered) holding the scan's range, reflectivity, signal, labels and instances."""
+    """A LidarFrame (staggered) holding the scan's range, reflectivity, signal, labels and instances.
+
+    with_signal / with_labels: None keeps what the scan has; True writes the field (zeros where the
+    scan has none: 0 = unlabeled); False leaves it out. Writers fix them so every frame of a stream
+    has the same fields, which OSF requires.
+    """
     if scan.range_mm is None:
         raise ValueError(
             f"scan of {scan.sensor} has no range_mm (a point source cannot become an Ouster frame)"
         )
     if scan.shape != (info.h, info.w):
         raise ValueError(f"scan {scan.shape} does not match the metadata's {info.h}x{info.w} image")
+    with_signal = scan.signal is not None if with_signal is None else with_signal
+    with_labels = scan.labels is not None if with_labels is None else with_labels
 
-    def staggered(image: np.ndarray) -> np.ndarray:
+    def staggered(image: np.ndarray | None, dtype) -> np.ndarray:
+        if image is None:
+            return np.zeros((info.h, info.w), dtype)
+        image = np.ascontiguousarray(image, dtype)
         return destagger(info, image, inverse=True) if scan.destaggered else image
 
     types = [
         core.FieldType(core.ChanField.RANGE, np.uint32),
         core.FieldType(core.ChanField.REFLECTIVITY, np.uint8),
     ]
-    if scan.signal is not None:
+    if with_signal:
         types.append(core.FieldType(core.ChanField.SIGNAL, np.uint16))
     frame = core.LidarFrame(info, types)
-    frame.field(core.ChanField.RANGE)[:] = staggered(scan.range_mm)
-    frame.field(core.ChanField.REFLECTIVITY)[:] = staggered(scan.reflectivity)
-    if scan.signal is not None:
-        frame.field(core.ChanField.SIGNAL)[:] = staggered(scan.signal)
-    if scan.labels is not None:
-        frame.add_field(LABEL_FIELD, np.ascontiguousarray(staggered(scan.labels), np.uint8))
-    if scan.instances is not None:
-        frame.add_field(INSTANCE_FIELD, np.ascontiguousarray(staggered(scan.instances), np.uint16))
+    frame.field(core.ChanField.RANGE)[:] = staggered(scan.range_mm, np.uint32)
+    frame.field(core.ChanField.REFLECTIVITY)[:] = staggered(scan.reflectivity, np.uint8)
+    if with_signal:
+        frame.field(core.ChanField.SIGNAL)[:] = staggered(scan.signal, np.uint16)
+    if with_labels:
+        frame.add_field(LABEL_FIELD, staggered(scan.labels, np.uint8))
+        frame.add_field(INSTANCE_FIELD, staggered(scan.instances, np.uint16))
     frame.timestamp[:] = scan.column_timestamp_ns
     status = column_status if column_status is not None else getattr(scan, "column_status", None)
     frame.status[:] = 1 if status is None else status
@@ -132,14 +147,32 @@ def scan_to_frame(
     return frame
 
 
+def with_sensor_name(metadata_json: str, sensor: str) -> str:
+    """The metadata with our sensor id in its user_data (when that is free), so recordings keep it."""
+    info = parse_sensor_info(metadata_json)
+    if info.user_data and _forksense_name(info) is None:
+        return metadata_json  # the integrator's own user_data wins; names then default to serials
+    info.user_data = json.dumps({SENSOR_NAME_KEY: sensor})
+    return info.to_json_string()
+
+
+def _forksense_name(info: core.SensorInfo) -> str | None:
+    try:
+        doc = json.loads(info.user_data) if info.user_data else None
+    except ValueError:
+        return None
+    return str(doc[SENSOR_NAME_KEY]) if isinstance(doc, dict) and SENSOR_NAME_KEY in doc else None
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Recordings
 
 
 def _sensor_name(info: core.SensorInfo, index: int, names: list[str] | None) -> str:
+    """Given names, else the id forksense recorded in user_data, else the serial number."""
     if names is not None:
         return names[index]
-    return str(info.sn) if info.sn else f"sensor{index}"
+    return _forksense_name(info) or (str(info.sn) if info.sn else f"sensor{index}")
 
 
 class Recording:
@@ -307,21 +340,34 @@ def open_live(
 class OsfWriter:
     """Write RawScans of one or more sensors to an OSF file (labels/instances as custom fields).
 
-    The fields of each sensor's stream are those of its first scan (ouster-sdk behaviour).
+    OSF needs the same fields in every frame of a stream: `labels` True/False fixes whether label and
+    instance fields are written (zeros for a scan without them), None takes it from each stream's first
+    scan; signal likewise follows the first scan. `sensor_names` go into each sensor's user_data.
     """
 
-    def __init__(self, path: str | Path, metadata_json_per_sensor: list[str]) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        metadata_json_per_sensor: list[str],
+        labels: bool | None = None,
+        sensor_names: list[str] | None = None,
+    ) -> None:
         self.path = Path(path)
-        self.infos = [
-            parse_sensor_info(m, f"{self.path} (metadata {k})")
-            for k, m in enumerate(metadata_json_per_sensor)
-        ]
+        metas = list(metadata_json_per_sensor)
+        if sensor_names is not None:
+            metas = [with_sensor_name(m, n) for m, n in zip(metas, sensor_names, strict=True)]
+        self.infos = [parse_sensor_info(m, f"{self.path} (metadata {k})") for k, m in enumerate(metas)]
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = osf.Writer(str(self.path), self.infos)
+        self._labels = labels
+        self._fields: dict[int, tuple[bool, bool]] = {}  # sensor index -> (signal, labels)
         self.frames_written = 0
 
     def write(self, sensor_index: int, scan: RawScan) -> None:
-        self._writer.save(sensor_index, scan_to_frame(scan, self.infos[sensor_index]))
+        labels = scan.labels is not None if self._labels is None else self._labels
+        signal, labels = self._fields.setdefault(sensor_index, (scan.signal is not None, labels))
+        frame = scan_to_frame(scan, self.infos[sensor_index], with_signal=signal, with_labels=labels)
+        self._writer.save(sensor_index, frame)
         self.frames_written += 1
 
     def close(self) -> None:
