@@ -1,0 +1,127 @@
+"""The recorder service as a real process on loopback: Segmentation + SafetyCommand in, an .rrd out.
+
+This test process publishes (through a real Zenoh session); the recorder runs as its own process; the
+.rrd is read back with rerun's reader and checked with the `rerun rrd` CLI.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from services.common.bus import ZenohSettings, open_session
+from services.common.codec import decode
+from services.common.messages import Health, Segmentation
+from services.recorder import sample, snapshot
+
+REPO = Path(__file__).resolve().parents[2]
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_recorder(tmp_path: Path, port: int, **extra) -> subprocess.Popen:
+    cfg = {
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "health_period_ms": 200,
+        "file": {"path": str(tmp_path / "out" / "recording.rrd"), "min_free_mb": 0},
+        "decimation": {"every_nth": {"segmentation": 1, "safety_command": 1}, "points_every_nth": 2},
+        **extra,
+    }
+    path = tmp_path / "recorder.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, "-m", "services.recorder.service", "--config", str(path)]
+    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen) -> tuple[int, str]:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return proc.returncode, err
+
+
+def wait_until_up(session, proc, timeout_s: float = 20.0) -> None:
+    """The recorder's liveliness token, then its first Health (its body and subscribers are up)."""
+    import zenoh
+
+    health = session.declare_subscriber("fk/fk1/health/recorder", zenoh.handlers.RingChannel(1))
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.stderr.read()
+        if health.try_recv() is not None:
+            time.sleep(0.3)  # the body declares its subscribers right after the sinks open
+            return
+        time.sleep(0.05)
+    raise AssertionError("recorder never published Health")
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
+    import zenoh
+
+    port = free_port()
+    proc = start_recorder(tmp_path, port)
+    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    sent = [
+        (k, p)
+        for k, p in sample.sequence(frames=6, rows=16, cols=128)
+        if "segmentation" in k or "safety" in k
+    ]
+    try:
+        wait_until_up(session, proc)
+        health = session.declare_subscriber("fk/fk1/health/recorder", zenoh.handlers.RingChannel(1))
+        pubs = {k: session.declare_publisher(k) for k in {k for k, _ in sent}}
+        for key, payload in sent:
+            pubs[key].put(payload)
+            time.sleep(0.02)  # about the real rates; the ring channels keep only the latest
+        session.put("fk/fk1/safety/command", b"\x0a\xff\xff\xff")  # undecodable, on a tapped key
+        time.sleep(0.6)
+        counters = decode(Health, health.try_recv().payload.to_bytes()).counters
+    finally:
+        session.close()
+        rc, err = stop(proc)
+    assert rc == 0, err
+    files = sorted((tmp_path / "out").glob("*.rrd"))
+    assert [f.name for f in files] == ["recording.rrd"]
+    ent = snapshot.read(files)
+    sent_seg = [decode(Segmentation, p) for k, p in sent if k == "fk/fk1/perception/front/segmentation"]
+    rows = ent["/vehicle/points/front"]
+    assert len(rows) == len(sent_seg) == 6
+    assert [r.capture_ns for r in rows] == [s.header.stamp_ns for s in sent_seg]
+    assert len(rows[0].values["Points3D:positions"]) == -(-sent_seg[0].point_labels.shape[0] // 2)
+    assert len(ent["/vehicle/fields/stop"]) == sum("safety" in k for k, _ in sent)
+    assert any(t.startswith("STOP") for r in ent["/safety/log"] for t in r.values["TextLog:text"])
+    assert any("cannot decode SafetyCommand" in r.values["TextLog:text"][0] for r in ent["/recorder/log"])
+    assert counters["malformed:safety_command"] == 1 and counters["logged:segmentation"] == 12
+    verify = subprocess.run([str(RERUN), "rrd", "verify", str(files[0])], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    printed = subprocess.run([str(RERUN), "rrd", "print", str(files[0])], capture_output=True, text=True)
+    assert "Blueprint" in printed.stdout  # the layout travels with the file
+
+
+@pytest.mark.integration
+def test_unwritable_recording_path_stops_at_start_with_one_line(tmp_path):
+    blocker = tmp_path / "blocker"
+    blocker.write_text("not a folder")
+    proc = start_recorder(tmp_path, free_port(), file={"path": str(blocker / "recording.rrd")})
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    lines = [line for line in err.splitlines() if "cannot write recordings" in line]
+    assert len(lines) == 1 and str(blocker) in lines[0]
+    assert "Traceback" not in err
