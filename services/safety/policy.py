@@ -1,0 +1,379 @@
+"""The safety decision: `decide(inputs, state, limits, now_ns) -> (Decision, new_state)`. Pure.
+
+No I/O, no clock, no globals: the caller passes the time and the previous state in, and gets the new
+state back. Called at 50 Hz by services/safety/service.py; tested against tests/safety/
+expected_outcomes.csv and property tests.
+
+Rules:
+- Fail safe, STOP: no input yet; a sensor stale (age > max(stale_periods x period, floor)), invalid
+  (`valid` false, malformed arrays, capture stamp in the future) or missing, when no other fresh sensor
+  covers the sector of travel (forward / reverse; both at standstill); SLOW instead when another one
+  does. Vehicle state missing, invalid, or older than vehicle_timeout_ms; speed above the last band;
+  an upstream service reporting unhealthy.
+- Fields (services/safety/fields.py) of the band the measured speed falls in, on the predicted path.
+  Points count by their class's safety role (services/common/classes.py): obstacle classes and persons
+  inside the height band, other_ground when raised, and any point (ground included) whose confidence is
+  below min_confidence when it is above obstacle height. min_points_* points in a field trigger it.
+- Escalation is immediate. Release (to a less restrictive state) happens only when the inputs have
+  asked for less for hold_ms without a break, judged on fields grown by hysteresis_m in length and width.
+- FAULT latches on INTERNAL_ERROR (an exception here) and CONFIG_ERROR (the service could not load its
+  limits, see `fault_decision`). It stays until the process restarts (which starts in STOP) or a reset
+  request arrives while the vehicle state is fresh, valid and at standstill; a reset goes to STOP, and
+  the normal release rules apply from there. The vehicle treats FAULT as STOP.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from services.common.can.dbc import Direction, Reason, SafetyState
+from services.common.classes import CLASSES, SafetyRole
+from services.safety import fields as F
+from services.safety.config import SafetyLimits
+
+NS_PER_MS = 1_000_000
+NONE = Reason(0)
+HEALTH_BITS = Reason.NO_INPUT | Reason.STALE_INPUT | Reason.INVALID_INPUT | Reason.SENSOR_UNCOVERED
+
+# point roles for counting, from the class table (never literal ids); unknown ids count as uncertain
+_OBSTACLE, _PERSON, _RAISED, _FREE, _UNCERTAIN = 0, 1, 2, 3, 4
+_ROLE_CODE = {
+    SafetyRole.OBSTACLE: _OBSTACLE,
+    SafetyRole.PERSON: _PERSON,
+    SafetyRole.NOT_DRIVEABLE: _RAISED,
+    SafetyRole.FREE: _FREE,
+    SafetyRole.IGNORED: _UNCERTAIN,
+}
+ROLE_LUT = np.full(256, _UNCERTAIN, dtype=np.uint8)
+for _c in CLASSES:
+    ROLE_LUT[_c.id] = _ROLE_CODE[_c.safety]
+
+
+@dataclass(frozen=True)
+class SensorInput:
+    points_xyz_m: np.ndarray  # N x 3 float32, vehicle frame
+    labels: np.ndarray  # N uint8 class ids
+    confidence: np.ndarray  # N float16/float32
+    stamp_ns: int  # capture time
+    valid: bool
+
+
+@dataclass(frozen=True)
+class VehicleInput:
+    speed_mps: float  # magnitude, front axle centre
+    steering_angle_rad: float  # > 0 turns left (services/safety/fields.py)
+    direction: Direction
+    stamp_ns: int  # receipt time
+    valid: bool
+
+
+@dataclass(frozen=True)
+class Inputs:
+    sensors: Mapping[str, SensorInput] = field(default_factory=dict)  # latest per sensor; absent: none yet
+    vehicle: VehicleInput | None = None
+    unhealthy_upstream: frozenset[str] = frozenset()
+    reset_fault: bool = False
+
+
+@dataclass(frozen=True)
+class Decision:
+    state: SafetyState
+    speed_cap_mps: float
+    reason: Reason
+    nearest_obstacle_m: float | None = None
+    nearest_obstacle_class: int = 0
+    nearest_person_m: float | None = None
+    perception_age_ms: float = math.inf
+    stop_field_length_m: float = 0.0
+    slow_field_length_m: float = 0.0
+    field_width_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class PolicyState:
+    state: SafetyState = SafetyState.STOP
+    reason: Reason = Reason.NO_INPUT
+    clear_since_ns: int | None = None  # since when the inputs ask for less than `state`
+
+
+INITIAL_STATE = PolicyState()
+
+
+@dataclass(frozen=True)
+class _Assessment:
+    """What the inputs ask for, before the hold/hysteresis rules."""
+
+    level: SafetyState  # with the normal fields
+    release_level: SafetyState  # with the grown fields
+    reason: Reason
+    decision: Decision
+
+
+def fault_decision(reason: Reason) -> tuple[Decision, PolicyState]:
+    """FAULT, latched: for an exception here and for a config the service could not load."""
+    decision = Decision(SafetyState.FAULT, 0.0, reason)
+    return decision, PolicyState(SafetyState.FAULT, reason, None)
+
+
+def decide(
+    inputs: Inputs, state: PolicyState, limits: SafetyLimits, now_ns: int
+) -> tuple[Decision, PolicyState]:
+    try:
+        return _decide(inputs, state, limits, now_ns)
+    except Exception:  # noqa: BLE001 -- whatever went wrong, the output must be a latched safe state
+        return fault_decision(Reason.INTERNAL_ERROR)
+
+
+def _decide(
+    inputs: Inputs, state: PolicyState, limits: SafetyLimits, now_ns: int
+) -> tuple[Decision, PolicyState]:
+    if state.state is SafetyState.FAULT:
+        if not _reset_allowed(inputs, limits, now_ns):
+            return Decision(SafetyState.FAULT, 0.0, state.reason), state
+        state = PolicyState(SafetyState.STOP, state.reason, None)
+    assessed = _assess(inputs, limits, now_ns)
+    new_state = _transition(state, assessed, limits, now_ns)
+    cap = _cap(new_state.state, limits)
+    return replace(assessed.decision, state=new_state.state, speed_cap_mps=cap, reason=new_state.reason), (
+        new_state
+    )
+
+
+def _reset_allowed(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> bool:
+    vehicle = inputs.vehicle
+    return (
+        inputs.reset_fault
+        and _vehicle_reason(vehicle, limits, now_ns) == NONE
+        and vehicle is not None
+        and vehicle.speed_mps <= limits.watchdog.standstill_speed_mps
+    )
+
+
+def _cap(state: SafetyState, limits: SafetyLimits) -> float:
+    if state is SafetyState.DRIVE:
+        return limits.speed.max_speed_mps
+    if state is SafetyState.SLOW:
+        return limits.speed.slow_speed_mps
+    return 0.0
+
+
+def _transition(state: PolicyState, a: _Assessment, limits: SafetyLimits, now_ns: int) -> PolicyState:
+    if a.level >= state.state:
+        return PolicyState(a.level, a.reason, None)  # escalate (or stay) at once
+    if a.release_level >= state.state:
+        return PolicyState(state.state, state.reason, None)  # inside the hysteresis margin
+    since = now_ns if state.clear_since_ns is None else state.clear_since_ns
+    if now_ns - since >= limits.release.hold_ms * NS_PER_MS:
+        # released to a level the grown fields still ask for: say why it is not lower yet
+        held = Reason.RELEASE_HOLD if a.release_level > a.level else NONE
+        return PolicyState(a.release_level, a.reason | held, None)
+    return PolicyState(state.state, state.reason | Reason.RELEASE_HOLD, since)
+
+
+def _vehicle_reason(vehicle: VehicleInput | None, limits: SafetyLimits, now_ns: int) -> Reason:
+    if vehicle is None:
+        return Reason.NO_INPUT | Reason.VEHICLE_STATE_BAD
+    age_ms = (now_ns - vehicle.stamp_ns) / NS_PER_MS
+    w = limits.watchdog
+    fresh = -w.max_future_ms <= age_ms <= w.vehicle_timeout_ms
+    sane = math.isfinite(vehicle.speed_mps) and math.isfinite(vehicle.steering_angle_rad)
+    return NONE if (vehicle.valid and fresh and sane) else Reason.VEHICLE_STATE_BAD
+
+
+def _sensor_reason(sensor: SensorInput | None, limits: SafetyLimits, now_ns: int) -> Reason:
+    if sensor is None:
+        return Reason.NO_INPUT
+    age_ms = (now_ns - sensor.stamp_ns) / NS_PER_MS
+    w = limits.watchdog
+    if not sensor.valid or age_ms < -w.max_future_ms or not _well_formed(sensor):
+        return Reason.INVALID_INPUT
+    return Reason.STALE_INPUT if age_ms > w.stale_bound_ms else NONE
+
+
+def _well_formed(sensor: SensorInput) -> bool:
+    pts = sensor.points_xyz_m
+    n = pts.shape[0] if pts.ndim == 2 else -1
+    return (
+        pts.ndim == 2
+        and pts.shape[1] == 3
+        and sensor.labels.shape == (n,)
+        and (sensor.confidence.shape == (n,))
+    )
+
+
+def _sectors(vehicle: VehicleInput | None) -> set[str]:
+    if vehicle is not None and vehicle.direction is Direction.FORWARD:
+        return {"forward"}
+    if vehicle is not None and vehicle.direction is Direction.REVERSE:
+        return {"reverse"}
+    return {"forward", "reverse"}
+
+
+def _health(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> tuple[SafetyState, Reason, list[str]]:
+    """Watchdog over all inputs: (level, reason, names of the usable sensors)."""
+    reasons = {name: _sensor_reason(inputs.sensors.get(name), limits, now_ns) for name in limits.sensors}
+    usable = [name for name, r in reasons.items() if r == NONE]
+    reason = NONE
+    for r in reasons.values():
+        reason |= r
+    level = SafetyState.SLOW if reason else SafetyState.DRIVE
+    for sector in _sectors(inputs.vehicle):
+        if not any(sector in limits.sensors[name].sectors for name in usable):
+            level, reason = SafetyState.STOP, reason | Reason.SENSOR_UNCOVERED
+    vehicle_reason = _vehicle_reason(inputs.vehicle, limits, now_ns)
+    if vehicle_reason:
+        level, reason = SafetyState.STOP, reason | vehicle_reason
+    if inputs.unhealthy_upstream:
+        level, reason = SafetyState.STOP, reason | Reason.UPSTREAM_UNHEALTHY
+    return level, reason, usable
+
+
+def _assess(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Assessment:
+    level, reason, usable = _health(inputs, limits, now_ns)
+    ages = [(now_ns - inputs.sensors[n].stamp_ns) / NS_PER_MS for n in usable]
+    age_ms = max(ages) if ages else math.inf
+    vehicle = inputs.vehicle
+    if vehicle is None or reason & Reason.VEHICLE_STATE_BAD:
+        return _Assessment(level, level, reason, Decision(level, 0.0, reason, perception_age_ms=age_ms))
+    band = F.band_index(vehicle.speed_mps, limits)
+    if band is None:
+        level, reason = SafetyState.STOP, reason | Reason.OVERSPEED
+        band = len(limits.fields.speed_bands_mps) - 1
+    fs = F.field_set(limits.fields.speed_bands_mps[band], limits)
+    hits = _Hits.collect([inputs.sensors[n] for n in usable], vehicle, fs, limits)
+    field_level, field_reason = hits.level(fs, limits, grown=False)
+    release_level, _ = hits.level(fs, limits, grown=True)
+    decision = Decision(
+        level,
+        0.0,
+        reason,
+        hits.nearest_obstacle_m,
+        hits.nearest_obstacle_class,
+        hits.nearest_person_m,
+        age_ms,
+        fs.obstacle_stop.length_m,
+        fs.obstacle_slow.length_m,
+        2 * fs.obstacle_stop.half_width_m,
+    )
+    return _Assessment(max(level, field_level), max(level, release_level), reason | field_reason, decision)
+
+
+@dataclass(frozen=True)
+class _Hits:
+    """Path coordinates of the counted points of all usable sensors, both groups."""
+
+    s_obstacle: np.ndarray
+    d_obstacle: np.ndarray
+    label_obstacle: np.ndarray
+    s_person: np.ndarray
+    d_person: np.ndarray
+
+    @staticmethod
+    def collect(sensors: list[SensorInput], vehicle: VehicleInput, fs: F.FieldSet, limits: SafetyLimits):
+        signs = {Direction.FORWARD: (1,), Direction.REVERSE: (-1,)}.get(vehicle.direction, (1, -1))
+        widest = fs.person_slow.grown(limits.release.hysteresis_m)
+        paths = [F.make_path(limits, vehicle.steering_angle_rad, sign) for sign in signs]
+        boxes = np.array([F.bounding_box(path, widest) for path in paths])
+        box = (boxes[:, 0].min(), boxes[:, 1].max(), boxes[:, 2].min(), boxes[:, 3].max())
+        parts = [part for s in sensors for part in _sensor_hits(s, paths, box, widest, limits)]
+        cat = [np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(5)]
+        return _Hits(*cat)
+
+    @property
+    def nearest_obstacle_m(self) -> float | None:
+        return float(self.s_obstacle.min()) if self.s_obstacle.size else None
+
+    @property
+    def nearest_obstacle_class(self) -> int:
+        return int(self.label_obstacle[np.argmin(self.s_obstacle)]) if self.s_obstacle.size else 0
+
+    @property
+    def nearest_person_m(self) -> float | None:
+        return float(self.s_person.min()) if self.s_person.size else None
+
+    def level(self, fs: F.FieldSet, limits: SafetyLimits, grown: bool) -> tuple[SafetyState, Reason]:
+        g = limits.release.hysteresis_m if grown else 0.0
+        k_obs, k_per = limits.detection.min_points_obstacle, limits.detection.min_points_person
+        checks = (
+            (
+                self.s_person,
+                self.d_person,
+                fs.person_stop.grown(g),
+                k_per,
+                SafetyState.STOP,
+                Reason.PERSON_STOP,
+            ),
+            (
+                self.s_obstacle,
+                self.d_obstacle,
+                fs.obstacle_stop.grown(g),
+                k_obs,
+                SafetyState.STOP,
+                Reason.OBSTACLE_STOP,
+            ),
+            (
+                self.s_person,
+                self.d_person,
+                fs.person_slow.grown(g),
+                k_per,
+                SafetyState.SLOW,
+                Reason.PERSON_SLOW,
+            ),
+            (
+                self.s_obstacle,
+                self.d_obstacle,
+                fs.obstacle_slow.grown(g),
+                k_obs,
+                SafetyState.SLOW,
+                Reason.OBSTACLE_SLOW,
+            ),
+        )
+        level, reason = SafetyState.DRIVE, NONE
+        for s, d, spec, k, lvl, bit in checks:
+            if np.count_nonzero(F.inside(s, d, spec)) >= k:
+                level, reason = max(level, lvl), reason | bit
+        return level, reason
+
+
+def _sensor_hits(
+    sensor: SensorInput,
+    paths: list[F.Path],
+    box: tuple[float, float, float, float],
+    widest: F.FieldSpec,
+    limits: SafetyLimits,
+) -> list[tuple[np.ndarray, ...]]:
+    """Prefilter by bounding box and height, classify, and return path coordinates of counted points."""
+    det = limits.detection
+    pts = sensor.points_xyz_m
+    low = det.ground_z_m + min(
+        det.obstacle_min_height_m, det.person_min_height_m, det.raised_ground_min_height_m
+    )
+    x = pts[:, 0]
+    # cheapest cut first on the full cloud, the rest on what is left
+    idx = np.flatnonzero((x >= box[0]) & (x <= box[1]))
+    sub = pts.take(idx, axis=0)
+    y, z = sub[:, 1], sub[:, 2]
+    keep = np.flatnonzero(
+        (y >= box[2]) & (y <= box[3]) & (z >= low) & (z <= det.ground_z_m + det.max_height_m)
+    )
+    idx, sub = idx.take(keep), sub.take(keep, axis=0)
+    h = sub[:, 2] - det.ground_z_m
+    labels = sensor.labels.take(idx)
+    role = ROLE_LUT[labels]
+    uncertain = ~(sensor.confidence.take(idx).astype(np.float32) >= det.min_confidence) | (role == _UNCERTAIN)
+    person = (role == _PERSON) & (h >= det.person_min_height_m)
+    raised = (role == _RAISED) & (h >= det.raised_ground_min_height_m)
+    obstacle = ((role == _OBSTACLE) | uncertain) & (h >= det.obstacle_min_height_m) & ~person
+    obstacle |= raised
+    x64, y64 = sub[:, 0].astype(np.float64), sub[:, 1].astype(np.float64)
+    out = []
+    for path in paths:
+        s, d = F.path_coordinates(path, x64, y64)
+        near = (s >= 0.0) & (s <= widest.length_m) & (d <= widest.half_width_m)
+        o, p = obstacle & near, person & near
+        out.append((s[o], d[o], labels[o], s[p], d[p]))
+    return out
