@@ -1,0 +1,289 @@
+"""Scan sources behind one interface: a live Ouster sensor, a pcap/OSF recording, a SemanticKITTI
+folder, the built-in yard simulator.
+
+    source = open_scan_source(cfg.source, sensor="front", clock=Clock(svc.wait))
+    while running:
+        scan = source.next_scan()     # RawScan, or None when nothing came (live timeout); never hangs
+        ...                           # raises EndOfSource when a finite source without loop is done
+
+Recorded and synthetic sources are paced by their own stamps (times `rate`); their stamps are moved to
+the wall clock of publication (`restamp`) so that downstream staleness checks see live data. No Zenoh.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Annotated, Literal, Protocol
+
+import numpy as np
+from pydantic import Field
+
+from services.common.config import StrictModel
+from services.common.lidar.scan import RawScan
+
+Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the yard
+
+
+class EndOfSource(Exception):
+    """A finite source (recording, dataset) without `loop` has delivered its last scan."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Config
+
+
+class OusterLiveSource(StrictModel):
+    kind: Literal["ouster"] = "ouster"
+    host: str = "127.0.0.1"
+    lidar_port: int = Field(7502, ge=1, le=65535)
+    imu_port: int = Field(7503, ge=1, le=65535)
+    metadata_path: str  # the sensor's metadata JSON (the sensor is never reconfigured from here)
+    timeout_ms: int = Field(300, gt=0)  # no complete frame within this: report, publish nothing
+
+
+class RecordingSource(StrictModel):
+    kind: Literal["recording"] = "recording"
+    path: str  # .pcap (JSON beside it or metadata_path) or .osf
+    metadata_path: str | None = None
+    sensor_index: int = Field(0, ge=0)  # which sensor of a multi-sensor recording
+    rate: float = Field(1.0, ge=0.0)  # 1 = real time by the recording's stamps, 0 = as fast as possible
+    loop: bool = False
+    restamp: bool = True
+
+
+class KittiSource(StrictModel):
+    kind: Literal["kitti"] = "kitti"
+    root: str
+    sequence: int | None = None  # None: every sequence in order
+    label_map: str | None = None
+    rate: float = Field(1.0, ge=0.0)
+    loop: bool = False
+
+
+class SimSource(StrictModel):
+    kind: Literal["sim"] = "sim"
+    seed: int = 0
+    scenario_path: str | None = None
+    columns: Literal[512, 1024, 2048] = 2048
+    rows: Literal[32, 64, 128] = 128
+    metadata_path: str | None = None
+    backend: Literal["embree", "numpy"] = "embree"
+    period_ms: float = Field(100.0, gt=0.0)
+
+
+SourceSettings = Annotated[
+    OusterLiveSource | RecordingSource | KittiSource | SimSource, Field(discriminator="kind")
+]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Pacing
+
+
+class Clock:
+    """Wall clock and an interruptible sleep (the service's stop-aware wait), injectable for tests."""
+
+    def __init__(
+        self, sleep_s: Callable[[float], object] = time.sleep, now_ns: Callable[[], int] = time.time_ns
+    ):
+        self.sleep_s, self.now_ns = sleep_s, now_ns
+
+
+class Pacer:
+    """Releases stamped items at `rate` times their original pace; rate 0 = no waiting."""
+
+    def __init__(self, clock: Clock, rate: float) -> None:
+        self.clock, self.rate = clock, rate
+        self._anchor: tuple[int, int] | None = None  # (wall ns, stamp ns) of the first item
+
+    def reset(self) -> None:
+        self._anchor = None
+
+    def wait(self, stamp_ns: int) -> None:
+        now = self.clock.now_ns()
+        if self._anchor is None or self.rate <= 0:
+            self._anchor = (now, stamp_ns)
+            return
+        wall0, stamp0 = self._anchor
+        due = wall0 + (stamp_ns - stamp0) / self.rate
+        if due < now - 1e9:  # more than a second behind (or stamps went back): start again from here
+            self._anchor = (now, stamp_ns)
+        elif due > now:
+            self.clock.sleep_s((due - now) / 1e9)
+
+
+def restamp(scan: RawScan, stamp_ns: int) -> RawScan:
+    """The scan moved in time so its first column is at stamp_ns (column spacing kept)."""
+    shift = np.int64(stamp_ns) - np.int64(scan.stamp_ns)
+    columns = (scan.column_timestamp_ns.astype(np.int64) + shift).astype(np.uint64)
+    return dataclasses.replace(scan, stamp_ns=int(stamp_ns), column_timestamp_ns=columns)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Sources
+
+
+class ScanSource(Protocol):
+    sensor: str
+    metadata_json: str  # served on .../info; "" when the source has none (point clouds)
+
+    def next_scan(self) -> RawScan | None: ...
+
+    def close(self) -> None: ...
+
+
+class _Live:
+    def __init__(self, cfg: OusterLiveSource, sensor: str) -> None:
+        from services.common.lidar import ouster_io
+
+        meta = Path(cfg.metadata_path).read_text()
+        self.sensor = sensor
+        self._live = ouster_io.open_live(
+            cfg.host, cfg.lidar_port, cfg.imu_port, meta, cfg.timeout_ms / 1000, sensor
+        )
+        self.metadata_json = self._live.metadata_json
+
+    @property
+    def timeouts(self) -> int:
+        return self._live.timeouts
+
+    def next_scan(self) -> RawScan | None:
+        return self._live.read()
+
+    def close(self) -> None:
+        self._live.close()
+
+
+class _Recording:
+    def __init__(self, cfg: RecordingSource, sensor: str, clock: Clock) -> None:
+        from services.common.lidar import ouster_io
+
+        self._ouster_io = ouster_io
+        self.cfg, self.sensor, self.clock = cfg, sensor, clock
+        self._pacer = Pacer(clock, cfg.rate)
+        self._rec = None
+        self._scans = self._open()
+        if cfg.sensor_index >= len(self._rec.metadata_json):
+            raise ouster_io.RecordingError(f"{cfg.path}: has no sensor index {cfg.sensor_index}")
+        self.metadata_json = self._rec.metadata_json[cfg.sensor_index]
+
+    def _open(self) -> Iterator:
+        meta = self.cfg.metadata_path
+        self._rec = self._ouster_io.open_recording(self.cfg.path, meta=meta, sensor_names=None)
+        return (scan for index, scan in self._rec if index == self.cfg.sensor_index)
+
+    def next_scan(self) -> RawScan | None:
+        scan = next(self._scans, None)
+        if scan is None:
+            if not self.cfg.loop:
+                raise EndOfSource(self.cfg.path)
+            self._rec.close()
+            self._pacer.reset()
+            self._scans = self._open()
+            scan = next(self._scans, None)
+            if scan is None:
+                raise EndOfSource(self.cfg.path)
+        self._pacer.wait(scan.stamp_ns)
+        scan = dataclasses.replace(scan, sensor=self.sensor)
+        return restamp(scan, self.clock.now_ns()) if self.cfg.restamp else scan
+
+    def close(self) -> None:
+        self._rec.close()
+
+
+class _Kitti:
+    def __init__(self, cfg: KittiSource, sensor: str, clock: Clock) -> None:
+        from services.common.lidar import kitti
+
+        self._kitti = kitti
+        self.cfg, self.sensor, self.clock = cfg, sensor, clock
+        self.dataset = kitti.KittiDataset(cfg.root, label_map=cfg.label_map, require_labels=False)
+        self._indices = [
+            i for i, f in enumerate(self.dataset.frames) if cfg.sequence is None or f.sequence == cfg.sequence
+        ]
+        if not self._indices:
+            raise kitti.KittiFormatError(f"{cfg.root}: no frames (sequence {cfg.sequence})")
+        meta = self.dataset.sequence_meta(self.dataset.frames[self._indices[0]].sequence) or {}
+        self.metadata_json = json.dumps(meta["ouster_metadata"]) if meta.get("ouster_metadata") else ""
+        self._pacer = Pacer(clock, cfg.rate)
+        self._next = 0
+
+    def next_scan(self) -> RawScan | None:
+        if self._next == len(self._indices):
+            if not self.cfg.loop:
+                raise EndOfSource(self.cfg.root)
+            self._next = 0
+            self._pacer.reset()
+        frame = self.dataset.read(self._indices[self._next])
+        self._next += 1
+        self._pacer.wait(frame.stamp_ns)
+        scan = dataclasses.replace(self._kitti.to_raw_scan(frame), sensor=self.sensor)
+        return restamp(scan, self.clock.now_ns())  # dataset stamps are relative: always restamp
+
+    def close(self) -> None:
+        pass
+
+
+class _Sim:
+    """Renders the simulator at the wall-clock time since start, at the truck pose `pose()` gives."""
+
+    def __init__(self, cfg: SimSource, sensor: str, clock: Clock, pose: Callable[[], Pose | None]) -> None:
+        from services.ingest.sim.simulator import SimConfig, YardSimulator
+
+        scenario = None
+        if cfg.scenario_path:
+            from services.common.scenario import load_scenario
+
+            scenario = load_scenario(cfg.scenario_path)
+        sim_cfg = SimConfig(
+            columns=cfg.columns, rows=cfg.rows, metadata_path=cfg.metadata_path, backend=cfg.backend
+        )
+        self.sim = YardSimulator(sim_cfg, cfg.seed, scenario=scenario)
+        if sensor not in self.sim.sensor_ids:
+            raise ValueError(f"simulator has no sensor {sensor!r} (has {self.sim.sensor_ids})")
+        self.cfg, self.sensor, self.clock, self.pose = cfg, sensor, clock, pose
+        self.metadata_json = self.sim.metadata[sensor]  # one metadata per simulated sensor
+        self._t0_ns: int | None = None
+        self._frames = 0
+        self.late_frames = 0  # rendering slower than the period: frames skipped, counted
+
+    def next_scan(self) -> RawScan | None:
+        period_ns = int(self.cfg.period_ms * 1e6)
+        now = self.clock.now_ns()
+        if self._t0_ns is None:
+            self._t0_ns = now
+        due = self._t0_ns + self._frames * period_ns
+        if due > now:
+            self.clock.sleep_s((due - now) / 1e9)
+        elif now - due >= period_ns:  # behind by whole periods: skip them, do not burst
+            skipped = (now - due) // period_ns
+            self.late_frames += int(skipped)
+            self._frames += int(skipped)
+        capture_ns = self._t0_ns + self._frames * period_ns
+        self._frames += 1
+        scan = self.sim.render(self.sensor, self.pose(), (capture_ns - self._t0_ns) / 1e9)
+        return restamp(scan, capture_ns)
+
+    def close(self) -> None:
+        pass
+
+
+def open_scan_source(
+    cfg: OusterLiveSource | RecordingSource | KittiSource | SimSource,
+    sensor: str,
+    clock: Clock | None = None,
+    pose: Callable[[], Pose | None] = lambda: None,
+) -> ScanSource:
+    """The source the config names. Raises RecordingError / KittiFormatError / OSError on bad inputs."""
+    clock = clock or Clock()
+    if isinstance(cfg, OusterLiveSource):
+        return _Live(cfg, sensor)
+    if isinstance(cfg, RecordingSource):
+        return _Recording(cfg, sensor, clock)
+    if isinstance(cfg, KittiSource):
+        return _Kitti(cfg, sensor, clock)
+    return _Sim(cfg, sensor, clock, pose)

@@ -1,0 +1,112 @@
+"""Scan sources: pacing by the data's own stamps, restamping, loop and end, and each source kind."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from services.common.lidar import kitti, ouster_io
+from services.ingest import sources
+
+
+class FakeClock(sources.Clock):
+    """Time moves only when the source sleeps (plus a fixed cost per reading of the clock: none)."""
+
+    def __init__(self, start_ns: int = 5_000_000_000_000) -> None:
+        self.t_ns = start_ns
+        self.slept: list[float] = []
+        super().__init__(self._sleep, lambda: self.t_ns)
+
+    def _sleep(self, s: float) -> None:
+        self.slept.append(s)
+        self.t_ns += int(round(s * 1e9))
+
+
+@pytest.mark.parametrize("rate, expected", [(1.0, [0.1, 0.1]), (2.0, [0.05, 0.05]), (0.0, [])])
+def test_pacer_follows_stamps_at_rate(rate, expected):
+    clock = FakeClock()
+    pacer = sources.Pacer(clock, rate)
+    for k in range(3):
+        pacer.wait(10**18 + k * 100_000_000)
+    assert clock.slept == pytest.approx(expected)
+
+
+def test_pacer_restarts_when_far_behind():
+    clock = FakeClock()
+    pacer = sources.Pacer(clock, 1.0)
+    pacer.wait(0)
+    clock.t_ns += 5_000_000_000  # the consumer stalled for 5 s
+    pacer.wait(100_000_000)
+    pacer.wait(200_000_000)
+    assert clock.slept == pytest.approx([0.1])  # no burst to catch up, then real time again
+
+
+def _osf(tmp_path, so, n=3):
+    meta = so.metadata(columns=512)
+    path = tmp_path / "r.osf"
+    with ouster_io.OsfWriter(path, [meta]) as w:
+        for k in range(n):
+            w.write(0, so.scan(meta, k))
+    return path
+
+
+def test_recording_source_paced_restamped_and_ends(tmp_path, synthetic_ouster):
+    clock = FakeClock()
+    cfg = sources.RecordingSource(path=str(_osf(tmp_path, synthetic_ouster)))
+    src = sources.open_scan_source(cfg, "front", clock)
+    got = [src.next_scan() for _ in range(3)]
+    with pytest.raises(sources.EndOfSource):
+        src.next_scan()
+    assert clock.slept == pytest.approx([0.1, 0.1])
+    assert [s.frame_counter for s in got] == [0, 1, 2] and {s.sensor for s in got} == {"front"}
+    assert got[0].stamp_ns == 5_000_000_000_000 and got[2].stamp_ns == 5_000_200_000_000
+    assert int(got[0].column_timestamp_ns[1] - got[0].column_timestamp_ns[0]) == 97_656
+    assert src.metadata_json and json.loads(src.metadata_json)
+    src.close()
+
+
+def test_recording_source_loops_with_original_stamps(tmp_path, synthetic_ouster):
+    cfg = sources.RecordingSource(
+        path=str(_osf(tmp_path, synthetic_ouster, 2)), loop=True, restamp=False, rate=0
+    )
+    src = sources.open_scan_source(cfg, "front", FakeClock())
+    stamps = [src.next_scan().stamp_ns for _ in range(5)]
+    assert stamps == [10**18, 10**18 + 10**8] * 2 + [10**18]
+    src.close()
+
+
+def test_recording_source_bad_sensor_index(tmp_path, synthetic_ouster):
+    cfg = sources.RecordingSource(path=str(_osf(tmp_path, synthetic_ouster, 1)), sensor_index=3)
+    with pytest.raises(ouster_io.RecordingError, match="no sensor index 3"):
+        sources.open_scan_source(cfg, "front", FakeClock())
+
+
+def test_kitti_source(tmp_path):
+    xyz = np.ones((4, 8, 3), np.float32)
+    meta = json.dumps({"lidar_data_format": {"pixels_per_column": 4, "columns_per_frame": 8}})
+    kitti.write_sequence_meta(tmp_path, 2, "front", meta, np.eye(4), run=0, split="train")
+    for i in range(2):
+        kitti.write_scan(tmp_path, 2, i, xyz * (i + 1), np.full((4, 8), 7, np.uint8), np.full((4, 8), 5))
+    clock = FakeClock()
+    src = sources.open_scan_source(sources.KittiSource(root=str(tmp_path), loop=True), "rear_down", clock)
+    scans = [src.next_scan() for _ in range(3)]
+    assert [float(s.xyz_m[0, 0, 0]) for s in scans] == [1.0, 2.0, 1.0]
+    assert scans[0].destaggered and scans[0].range_mm is None and scans[0].labels[0, 0] == 5
+    assert scans[1].stamp_ns - scans[0].stamp_ns == 100_000_000 and scans[0].sensor == "rear_down"
+    assert json.loads(src.metadata_json)["lidar_data_format"]["columns_per_frame"] == 8
+
+
+def test_sim_source_renders_at_the_given_pose_and_period():
+    clock = FakeClock()
+    poses = iter([None, (5.0, 1.0, 0.3)])
+    cfg = sources.SimSource(columns=512, rows=32, seed=1)
+    src = sources.open_scan_source(cfg, "front", clock, pose=lambda: next(poses))
+    a, b = src.next_scan(), src.next_scan()
+    assert a.shape == (32, 512) and a.labels is not None and a.range_mm is not None
+    assert b.stamp_ns - a.stamp_ns == 100_000_000 and a.stamp_ns == 5_000_000_000_000
+    expected = src.sim.render("front", (5.0, 1.0, 0.3), 0.1)
+    np.testing.assert_array_equal(b.range_mm, expected.range_mm)
+    with pytest.raises(ValueError, match="no sensor 'left'"):
+        sources.open_scan_source(cfg, "left", clock)
