@@ -7,6 +7,7 @@ material raster (asphalt, gravel, painted markings), intersected analytically by
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -88,9 +89,15 @@ def segments_for(radius_m: float) -> int:
 
 
 def _local_triangles(p: Prim) -> np.ndarray:
-    if p.kind == "box":
-        return (_BOX_CORNERS * np.array(p.half))[_BOX_FACES]
-    r, _, hh = p.half
+    return _shape_triangles(p.kind, tuple(float(v) for v in p.half))
+
+
+@functools.lru_cache(maxsize=4096)
+def _shape_triangles(kind: str, half: tuple[float, float, float]) -> np.ndarray:
+    """Triangles of a primitive in its own frame; cached, as moving actors reuse their shapes."""
+    if kind == "box":
+        return (_BOX_CORNERS * np.array(half))[_BOX_FACES]
+    r, _, hh = half
     n = segments_for(r)
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     ring = np.stack([r * np.cos(a), r * np.sin(a)], 1)

@@ -47,17 +47,23 @@ def cast_ground(origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     return np.where((dz < -1e-9) & (t > 0), t, np.inf)
 
 
-def sector_rays(prims_spheres: list[tuple[np.ndarray, float]], centre: np.ndarray, az_sorted, order) -> list:
-    """For each bounding sphere, the ray indices whose yard azimuth can reach it (None: all rays)."""
+def sector_rays(
+    spheres: list[tuple[np.ndarray, float]], centre: np.ndarray, az_sorted, order, yaw=0.0
+) -> list:
+    """For each bounding sphere, the ray indices whose azimuth can reach it (None: all rays).
+
+    az_sorted are the rays' azimuths before a turn by yaw (so the window is shifted back by yaw).
+    """
     out = []
-    for c, r in prims_spheres:
+    for c, r in spheres:
         v = c[:2] - centre[:2]
         dist = math.hypot(v[0], v[1])
         reach = r + CULL_MARGIN_M
         if dist <= reach * 1.05:
             out.append(None)
             continue
-        a0, half = math.atan2(v[1], v[0]), math.asin(reach / dist)
+        a0, half = math.atan2(v[1], v[0]) - yaw, math.asin(reach / dist)
+        a0 = (a0 + math.pi) % (2 * math.pi) - math.pi
         out.append(_azimuth_window(az_sorted, order, a0 - half, a0 + half))
     return out
 
@@ -74,16 +80,24 @@ def _azimuth_window(az_sorted, order, lo, hi) -> np.ndarray:
 
 
 class RayAzimuths:
-    """Yard-frame azimuths of a ray set, sorted once, for sector culling."""
+    """Azimuths of a ray set, sorted once, for sector culling; `turned` reuses them after a yaw."""
 
     def __init__(self, origins: np.ndarray, directions: np.ndarray) -> None:
-        az = np.arctan2(directions[:, 1], directions[:, 0])
+        az = np.arctan2(directions[:, 1], directions[:, 0]).astype(np.float64)
         self.order = np.argsort(az, kind="stable")
         self.az_sorted = az[self.order]
-        self.centre = origins.mean(0)
+        self.centre = origins.mean(0).astype(np.float64)
+        self.yaw = 0.0
+
+    def turned(self, yaw_rad: float, centre: np.ndarray) -> RayAzimuths:
+        """The same rays after the truck turned by yaw_rad and moved (centre: their new mean origin)."""
+        out = object.__new__(RayAzimuths)
+        out.order, out.az_sorted = self.order, self.az_sorted
+        out.centre, out.yaw = np.asarray(centre, np.float64), self.yaw + yaw_rad
+        return out
 
     def window(self, spheres: list[tuple[np.ndarray, float]]) -> list:
-        return sector_rays(spheres, self.centre, self.az_sorted, self.order)
+        return sector_rays(spheres, self.centre, self.az_sorted, self.order, self.yaw)
 
 
 class NumpyCaster:

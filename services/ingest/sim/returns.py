@@ -53,9 +53,9 @@ def detect(s: SurfaceSamples, rng: np.random.Generator | None) -> Returns:
     else:
         p_detect = 1.0 / (1.0 + np.exp(-log_snr / 0.25))
         p_detect = np.where(s.leafy, p_detect * 0.7, p_detect) * (1.0 - DROPOUT)
-        valid = finite & (rng.random(n) < p_detect)
+        valid = finite & (rng.random(n, dtype=np.float32) < p_detect)
         sigma = 0.015 + 0.085 / np.maximum(snr, 1.0)
-        noise = rng.standard_normal(n) * sigma
+        noise = rng.standard_normal(n, dtype=np.float32) * sigma
         noise += np.where(s.leafy, rng.exponential(0.15, n), 0.0)  # beams enter the foliage
     range_m = t + noise
     valid &= range_m >= MIN_RANGE_M
@@ -66,8 +66,8 @@ def detect(s: SurfaceSamples, rng: np.random.Generator | None) -> Returns:
 
 def _reflectivity(s: SurfaceSamples, valid: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
     diffuse = 100.0 * s.albedo
-    jitter_d = 1.0 if rng is None else 1.0 + 0.06 * rng.standard_normal(valid.shape[0])
-    jitter_r = 0.0 if rng is None else 12.0 * rng.standard_normal(valid.shape[0])
+    jitter_d = 1.0 if rng is None else 1.0 + 0.06 * rng.standard_normal(valid.shape[0], dtype=np.float32)
+    jitter_r = 0.0 if rng is None else 12.0 * rng.standard_normal(valid.shape[0], dtype=np.float32)
     value = np.where(
         s.retro > 0,
         np.clip(s.retro + jitter_r, 101, 255),

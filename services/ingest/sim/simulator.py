@@ -89,6 +89,9 @@ class _Sensor:
     rays: SensorRays
     metadata_json: str
     ego_t_m: np.ndarray  # distance at which each ray enters the truck's own body (inf: never)
+    origin_v: np.ndarray  # (H*W, 3) float32 beam origins in the vehicle frame
+    direction_v: np.ndarray  # (H*W, 3) float32 unit directions in the vehicle frame
+    azimuths_v: RayAzimuths
 
 
 class YardSimulator:
@@ -112,7 +115,11 @@ class YardSimulator:
             for x0, x1, hw, h in self.config.ego_boxes_m
         ]
         ego_t = NumpyCaster(ego).cast(o, d).t_m
-        return _Sensor(index, mount, ext, rays, self.metadata[mount.sensor_id], ego_t)
+        o32, d32 = o.astype(np.float32), d.astype(np.float32)
+        # Sorted once in the vehicle frame: a truck yaw only shifts every azimuth by the same angle.
+        az = RayAzimuths(o32, d32)
+        meta = self.metadata[mount.sensor_id]
+        return _Sensor(index, mount, ext, rays, meta, ego_t, o32, d32, az)
 
     @property
     def sensor_ids(self) -> list[str]:
@@ -132,25 +139,21 @@ class YardSimulator:
         """One labelled frame of a sensor; truck_pose (x_m, y_m, yaw_rad) defaults to the route's."""
         sensor = self.sensors[sensor_id]
         pose = self.truck_pose_at(t_s) if truck_pose is None else truck_pose
-        origins, directions = sensor.rays.in_frame(self.sensor_to_yard(sensor_id, pose))
-        hits, prims = self._cast(origins, directions, t_s)
-        samples, cls, inst = self._surfaces(hits, prims, origins, directions)
-        samples.t_m[samples.t_m >= sensor.ego_t_m] = np.inf  # the truck's own body
-        rng = (
-            None
-            if not self.config.noise
-            else np.random.default_rng([self.seed, sensor.index, round(t_s * 1e3)])
-        )
-        ret = detect(samples, rng)
-        return self._scan(sensor, ret, cls, inst, t_s)
+        origins, directions = _to_yard(sensor.origin_v, pose, True), _to_yard(sensor.direction_v, pose, False)
+        azimuths = sensor.azimuths_v.turned(pose[2], origins.mean(0))
+        hits, prims = self._cast(origins, directions, azimuths, t_s)
+        # The return model runs on the rays that hit something other than the truck itself.
+        idx = np.flatnonzero(hits.t_m < sensor.ego_t_m)
+        samples, cls, inst = self._surfaces(hits, idx, prims, origins[idx], directions[idx])
+        ret = detect(samples, self._rng(sensor.index, t_s) if self.config.noise else None)
+        return self._scan(sensor, idx, ret, cls, inst, t_s)
 
     def _rng(self, sensor_index: int, t_s: float) -> np.random.Generator:
         """Noise depends on (seed, sensor, time) only, so frames can be rendered in any order."""
         return np.random.default_rng([self.seed, sensor_index, int(round(t_s * 1e3)) % (1 << 32)])
 
-    def _cast(self, origins, directions, t_s) -> tuple[Hits, list[Prim]]:
-        """Nearest hit over the static yard, the actors at t_s and the ground (prim index -1 - 1 = ground)."""
-        az = RayAzimuths(origins, directions)
+    def _cast(self, origins, directions, az: RayAzimuths, t_s) -> tuple[Hits, list[Prim]]:
+        """Nearest hit over the static yard, the actors at t_s and the ground (prim index -2)."""
         hits = self.static_caster.cast(origins, directions, az)
         prims = list(self.yard.static)
         groups = [a.prims_at(t_s) for a in self.yard.actors]
@@ -160,7 +163,10 @@ class YardSimulator:
             if any(w is None for w in windows):
                 idx = np.arange(len(origins))
             else:
-                idx = np.unique(np.concatenate(windows)) if windows else np.zeros(0, np.int64)
+                mask = np.zeros(len(origins), bool)
+                for w in windows:
+                    mask[w] = True
+                idx = np.flatnonzero(mask)
             if idx.size:
                 dyn = make_caster(self.config.backend, moving).cast(origins[idx], directions[idx])
                 hits.take_nearer(dyn, idx, offset=len(prims))
@@ -172,41 +178,68 @@ class YardSimulator:
         hits.normal[ground] = (0.0, 0.0, 1.0)
         return hits, prims
 
-    def _surfaces(self, hits: Hits, prims: list[Prim], origins, directions):
-        n = len(hits.t_m)
-        albedo, retro = np.zeros(n), np.zeros(n)
+    def _surfaces(self, hits: Hits, idx: np.ndarray, prims: list[Prim], origins, directions):
+        """Distance, incidence and material of the rays idx (origins/directions already taken)."""
+        n, prim, t_m = len(idx), hits.prim[idx], hits.t_m[idx]
+        albedo, retro = np.zeros(n, np.float32), np.zeros(n, np.float32)
         leafy = np.zeros(n, bool)
         cls, inst = np.zeros(n, np.uint8), np.zeros(n, np.uint16)
-        table = _material_table(prims)
-        on_prim = hits.prim >= 0
-        k = hits.prim[on_prim]
+        table = self._materials(prims)
+        on_prim = prim >= 0
+        k = prim[on_prim]
         albedo[on_prim], retro[on_prim] = table["albedo"][k], table["retro"][k]
         leafy[on_prim], cls[on_prim], inst[on_prim] = table["leafy"][k], table["cls"][k], table["inst"][k]
-        on_ground = hits.prim == -2
-        hit_xy = origins[on_ground, :2] + hits.t_m[on_ground, None] * directions[on_ground, :2]
+        on_ground = ~on_prim
+        hit_xy = origins[on_ground, :2] + t_m[on_ground, None] * directions[on_ground, :2]
         g = self.yard.ground
         mat = g.lookup(hit_xy[:, 0], hit_xy[:, 1])
         albedo[on_ground], retro[on_ground], cls[on_ground] = g.albedo[mat], g.retro[mat], g.cls[mat]
-        cos = np.abs((hits.normal * directions).sum(1))
-        return SurfaceSamples(hits.t_m, cos, albedo, retro, leafy), cls, inst
+        cos = np.abs((hits.normal[idx] * directions).sum(1))
+        return SurfaceSamples(t_m, cos, albedo, retro, leafy), cls, inst
 
-    def _scan(self, sensor: _Sensor, ret, cls, inst, t_s: float) -> RawScan:
+    def _materials(self, prims: list[Prim]) -> dict[str, np.ndarray]:
+        """Material arrays by primitive index: the static part is built once."""
+        n_static = len(self.yard.static)
+        if getattr(self, "_static_table", None) is None:
+            self._static_table = _material_table(self.yard.static)
+        dyn = _material_table(prims[n_static:])
+        return {k: np.concatenate([v[:n_static], dyn[k]]) for k, v in self._static_table.items()}
+
+    def _scan(self, sensor: _Sensor, idx: np.ndarray, ret, cls, inst, t_s: float) -> RawScan:
         h, w = sensor.rays.h, sensor.rays.w
         stamp = self.config.stamp0_ns + int(round(t_s * 1e9))
-        valid = ret.valid.reshape(h, w)
+        keep = idx[ret.valid]
+
+        def image(values: np.ndarray, dtype) -> np.ndarray:
+            out = np.zeros(h * w, dtype)
+            out[keep] = values[ret.valid]
+            return out.reshape(h, w)
+
         return RawScan(
             sensor=sensor.mount.sensor_id,
             frame_counter=int(round(t_s * 1e9)) // FRAME_PERIOD_NS,
             stamp_ns=stamp,
-            reflectivity=ret.reflectivity.reshape(h, w),
-            column_timestamp_ns=(stamp + np.arange(w, dtype=np.uint64) * (FRAME_PERIOD_NS // w)).astype(
-                np.uint64
-            ),
-            range_mm=np.rint(ret.range_m * 1000.0).astype(np.uint32).reshape(h, w),
-            signal=ret.signal.reshape(h, w),
-            labels=np.where(valid, cls.reshape(h, w), 0).astype(np.uint8),
-            instances=np.where(valid, inst.reshape(h, w), 0).astype(np.uint16),
+            reflectivity=image(ret.reflectivity, np.uint8),
+            column_timestamp_ns=stamp + np.arange(w, dtype=np.uint64) * np.uint64(FRAME_PERIOD_NS // w),
+            range_mm=image(np.rint(ret.range_m * 1000.0).astype(np.uint32), np.uint32),
+            signal=image(ret.signal, np.uint16),
+            labels=image(cls, np.uint8),
+            instances=image(inst, np.uint16),
         )
+
+
+def _to_yard(v: np.ndarray, pose: tuple[float, float, float], translate: bool) -> np.ndarray:
+    """Vehicle-frame vectors (float32) turned by the truck's yaw, and moved to its position."""
+    x, y, yaw = pose
+    c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
+    out = np.empty_like(v)
+    out[:, 0] = c * v[:, 0] - s * v[:, 1]
+    out[:, 1] = s * v[:, 0] + c * v[:, 1]
+    out[:, 2] = v[:, 2]
+    if translate:
+        out[:, 0] += np.float32(x)
+        out[:, 1] += np.float32(y)
+    return out
 
 
 def _metadata(config: SimConfig, index: int) -> str:
