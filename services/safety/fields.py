@@ -29,6 +29,7 @@ import numpy as np
 from services.safety.config import SafetyLimits
 
 STRAIGHT_CURVATURE_1PM = 1e-4  # radius 10 km: treated as straight
+FACE_TOLERANCE_M = 1e-3  # a point on the leading face (float32 rounding either side) is in the field
 
 
 @dataclass(frozen=True)
@@ -151,4 +152,4 @@ def bounding_box(path: Path, spec: FieldSpec, samples: int = 17) -> tuple[float,
 
 def inside(s: np.ndarray, d: np.ndarray, spec: FieldSpec) -> np.ndarray:
     """Point-in-field test on path coordinates."""
-    return (s >= 0.0) & (s <= spec.length_m) & (d <= spec.half_width_m)
+    return (s >= -FACE_TOLERANCE_M) & (s <= spec.length_m) & (d <= spec.half_width_m)

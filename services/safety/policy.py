@@ -373,7 +373,7 @@ def _sensor_hits(
     out = []
     for path in paths:
         s, d = F.path_coordinates(path, x64, y64)
-        near = (s >= 0.0) & (s <= widest.length_m) & (d <= widest.half_width_m)
+        near = (s >= -F.FACE_TOLERANCE_M) & (s <= widest.length_m) & (d <= widest.half_width_m)
         o, p = obstacle & near, person & near
         out.append((s[o], d[o], labels[o], s[p], d[p]))
     return out

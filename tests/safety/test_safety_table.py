@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from safety_table_limits import BACK_FACE_X_M, FRONT_FACE_X_M, TABLE_LIMITS, WHEELBASE_M
 
 from services.common.can.dbc import Direction, Reason, SafetyState
 from services.common.classes import class_id
 from services.safety import policy
-from safety_table_limits import BACK_FACE_X_M, FRONT_FACE_X_M, TABLE_LIMITS, WHEELBASE_M
 
 NOW = 50_000_000_000
 MS = 1_000_000
