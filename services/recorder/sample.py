@@ -187,7 +187,7 @@ def sequence(
     """(key, payload) in capture order: per 100 ms scan period, lidar streams then 50 Hz safety/vehicle."""
     for i in range(frames):
         stamp = T0_NS + i * 100_000_000
-        person_x = 11.0 - 1.6 * i  # DRIVE, then SLOW from the 4th scan, STOP at the 6th
+        person_x = max(3.0, 11.0 - 1.6 * i)  # DRIVE, SLOW from the 4th scan, STOP from the 6th
         for sensor in sensors:
             c = cast(EXTRINSICS[sensor], person_x, rows, cols)
             for stream, msg in lidar_messages(sensor, c, stamp, i + 1):

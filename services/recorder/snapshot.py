@@ -105,11 +105,12 @@ def render(path: Path | str | list[Path], png: Path | str, extent_m: float = 20.
              if any(f"/images/{s}/{k}" in ent for s in sensors)] or ["labels"]  # fmt: skip
     fig = plt.figure(figsize=(8 + 6 * len(sensors), 10))
     grid = fig.add_gridspec(len(kinds) + 2, 1 + len(sensors), width_ratios=[1.4] + [1.0] * len(sensors))
-    _top_down(fig.add_subplot(grid[: len(kinds), 0]), ent, sensors, extent_m)
+    t0 = min((r.capture_ns for rows in ent.values() for r in rows if r.capture_ns), default=0)
+    _top_down(fig.add_subplot(grid[: len(kinds), 0]), ent, sensors, extent_m, t0)
     for si, sensor in enumerate(sensors):
         for ki, kind in enumerate(kinds):
             ax = fig.add_subplot(grid[ki, 1 + si])
-            _image_panel(ax, ent.get(f"/images/{sensor}/{kind}"), f"{sensor} {kind}", kind)
+            _image_panel(ax, ent.get(f"/images/{sensor}/{kind}"), f"{sensor} {kind}", kind, t0)
     _series(fig.add_subplot(grid[len(kinds) :, :]), ent)
     fig.tight_layout()
     out = Path(png)
@@ -118,13 +119,14 @@ def render(path: Path | str | list[Path], png: Path | str, extent_m: float = 20.
     return out
 
 
-def _top_down(ax, ent: dict[str, list[Row]], sensors: list[str], extent_m: float) -> None:
+def _top_down(ax, ent: dict[str, list[Row]], sensors: list[str], extent_m: float, t0_ns: int) -> None:
     colors = class_colors()
     for sensor in sensors:
         rows = ent.get(f"/vehicle/points/{sensor}")
         if rows:
             xyz, ids = rows[-1].values["Points3D:positions"], rows[-1].values["Points3D:class_ids"]
             ax.scatter(xyz[:, 0], xyz[:, 1], s=1.5, c=colors[ids], marker=".", linewidths=0)
+            ax.set_title(f"t = {(rows[-1].capture_ns - t0_ns) * 1e-9:+.2f} s", fontsize=9)
     for name, color in (("slow", "orange"), ("stop", "red")):
         rows = ent.get(f"/vehicle/fields/{name}")
         for strip in (rows[-1].values.get("LineStrips3D:strips") or []) if rows else []:
@@ -135,16 +137,18 @@ def _top_down(ax, ent: dict[str, list[Row]], sensors: list[str], extent_m: float
     for c in CLASSES[1:]:
         ax.scatter([], [], color=np.asarray(c.color) / 255, label=c.name, s=20)
     ax.set(xlim=(-extent_m, extent_m), ylim=(-extent_m, extent_m), aspect="equal")
-    ax.set(xlabel="x forward [m]", ylabel="y left [m]", title="labelled points, vehicle frame (top-down)")
+    ax.set(xlabel="x forward [m]", ylabel="y left [m]")
+    ax.set_title("labelled points, vehicle frame, top-down: " + ax.get_title(), fontsize=10)
     ax.legend(loc="lower left", fontsize=7, markerscale=1)
 
 
-def _image_panel(ax, rows: list[Row] | None, title: str, kind: str) -> None:
-    ax.set_title(title, fontsize=9)
+def _image_panel(ax, rows: list[Row] | None, title: str, kind: str, t0_ns: int) -> None:
     ax.set_axis_off()
     if not rows:
+        ax.set_title(f"{title}: not recorded", fontsize=9)
         return
-    last = rows[-1]
+    last = rows[-1]  # decimated streams show their own latest, so each title says when
+    ax.set_title(f"{title}  (t = {((last.capture_ns or t0_ns) - t0_ns) * 1e-9:+.2f} s)", fontsize=9)
     if kind in ("labels", "truth"):
         ax.imshow(class_colors()[image(last, "SegmentationImage")], aspect="auto", interpolation="nearest")
     elif kind == "range":
