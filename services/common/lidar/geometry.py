@@ -38,6 +38,21 @@ def check_extrinsics(extrinsics: np.ndarray) -> np.ndarray:
     return T
 
 
+def mount_transform(xyz_m=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Sensor -> vehicle 4x4 from a mounting position and roll/pitch/yaw: R = Rz(yaw) Ry(pitch) Rx(roll).
+
+    A positive pitch tilts the sensor's x axis down (ISO 8855, y left). Same convention as the simulator.
+    """
+    r, p, y = np.deg2rad(np.asarray(rpy_deg, dtype=np.float64))
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = rz @ ry @ rx
+    T[:3, 3] = xyz_m
+    return T
+
+
 def transform_points(xyz: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to points (..., 3); keeps float32 input float32."""
     T = np.asarray(T, dtype=np.float64)

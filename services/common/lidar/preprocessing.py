@@ -130,16 +130,21 @@ def preprocess_ranges(
     normals: str = "forward",
     max_jump_m: float = MAX_JUMP_M,
     rel_jump: float = REL_JUMP,
+    staggered: bool = True,
 ) -> Preprocessed:
-    """An Ouster scan: STAGGERED range (uint32 mm, 0 = no return) and reflectivity (uint8) images."""
+    """An Ouster scan: STAGGERED range (uint32 mm, 0 = no return) and reflectivity (uint8) images.
+
+    `staggered=False` takes images that are already destaggered (LidarScan.destaggered).
+    """
     shape = (geometry.height, geometry.width)
     _check_image("range image", range_mm, shape)
     _check_image("reflectivity image", reflectivity, shape)
-    r_m, bad = _finite_ranges_m(geometry.destagger(range_mm))
+    order = geometry.destagger if staggered else np.asarray
+    r_m, bad = _finite_ranges_m(order(range_mm))
     valid = r_m > 0
     xyz = geometry.points(r_m, valid)
     rng = geometry.sensor_range(r_m, valid)
-    refl = geometry.destagger(reflectivity).astype(np.float32)
+    refl = order(reflectivity).astype(np.float32)
     refl *= valid
     return _assemble(
         xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, geometry.sensor_origin, geometry.direction

@@ -1,0 +1,1 @@
+"""The preprocess service: LidarScan (raw, staggered) -> Frame (model input, vehicle frame), per sensor."""

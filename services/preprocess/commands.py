@@ -1,0 +1,147 @@
+"""`forksense preprocess PATH --out DIR`: offline preprocessing of a recording (DESIGN.md section 7).
+
+PATH is a .pcap (metadata JSON beside it) or .osf recording, or a SemanticKITTI-layout folder. Every
+complete frame of every sensor becomes `DIR/<sensor>_<NNNNNN>.npz` (KITTI: `DIR/<SS>_<sensor>_<NNNNNN>.npz`)
+holding the H x W arrays x, y, z, range, reflectivity, nx, ny, nz (float32) and valid (bool), destaggered,
+in the vehicle frame. `DIR/preprocess.json` records the settings used. Exit 0, or 2 with one line on
+stderr for input it cannot read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "preprocess",
+        help="recording (pcap/OSF/SemanticKITTI folder) -> one .npz per frame and sensor",
+        description=__doc__.split("\n\n")[1],
+    )
+    p.add_argument("path", type=Path, help=".pcap, .osf or a SemanticKITTI-layout folder")
+    p.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    p.add_argument(
+        "--extrinsics",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="YAML",
+        help="a YAML with a 'mount' section (e.g. deploy/config/preprocess_front.yaml), one per sensor in "
+        "the recording's order; default: identity for recordings, forksense.json for KITTI folders",
+    )
+    p.add_argument("--normals", choices=("forward", "scharr"), default="forward")
+    p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--meta", type=Path, default=None, help="metadata JSON of a pcap (default: beside it)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.common.config import ConfigError
+    from services.common.lidar.geometry import PreprocessError
+    from services.common.lidar.kitti import KittiFormatError
+    from services.common.lidar.ouster_io import RecordingError
+
+    try:
+        mounts = [_load_mount(p) for p in args.extrinsics]
+        args.out.mkdir(parents=True, exist_ok=True)
+        if args.path.is_dir():
+            written = _run_kitti(args, mounts)
+        else:
+            written = _run_recording(args, mounts)
+    except (RecordingError, KittiFormatError, ConfigError, PreprocessError, OSError) as exc:
+        print(f"forksense preprocess: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"wrote {sum(written.values())} frames to {args.out}: "
+        + ", ".join(f"{k} {v}" for k, v in written.items())
+    )
+    return 0
+
+
+def _load_mount(path: Path):
+    from services.preprocess.config import load_mount
+
+    return load_mount(path).transform()
+
+
+def _mount_for(mounts, index: int, sensors: int, path: Path):
+    import numpy as np
+
+    from services.common.config import ConfigError
+
+    if not mounts:
+        return np.eye(4)
+    if len(mounts) != sensors:
+        raise ConfigError(f"{path}: {sensors} sensors but {len(mounts)} --extrinsics files given")
+    return mounts[index]
+
+
+def _save(out: Path, name: str, p) -> None:
+    import numpy as np
+
+    np.savez_compressed(out / f"{name}.npz", **p.as_npz_dict())
+
+
+def _run_recording(args, mounts) -> dict[str, int]:
+    from tqdm import tqdm
+
+    from services.common.lidar.geometry import SensorGeometry
+    from services.common.lidar.ouster_io import open_recording
+    from services.common.lidar.preprocessing import preprocess_ranges
+
+    written: dict[str, int] = {}
+    with open_recording(args.path, meta=args.meta) as rec:
+        n = len(rec.sensor_info)
+        extrinsics = [_mount_for(mounts, i, n, args.path) for i in range(n)]
+        geos = [
+            SensorGeometry.from_metadata(m, t) for m, t in zip(rec.metadata_json, extrinsics, strict=True)
+        ]
+        _write_settings(args, {rec.sensor_names[i]: extrinsics[i] for i in range(n)})
+        for index, scan in tqdm(rec, desc="preprocess", unit="frame", total=args.limit, file=sys.stderr):
+            p = preprocess_ranges(scan.range_mm, scan.reflectivity, geos[index], normals=args.normals)
+            count = written.get(scan.sensor, 0)
+            _save(args.out, f"{scan.sensor}_{count:06d}", p)
+            written[scan.sensor] = count + 1
+            if args.limit is not None and sum(written.values()) >= args.limit:
+                break
+    return written
+
+
+def _run_kitti(args, mounts) -> dict[str, int]:
+    from tqdm import tqdm
+
+    from services.common.config import ConfigError
+    from services.common.lidar.kitti import KittiDataset
+    from services.common.lidar.preprocessing import preprocess_points
+
+    if len(mounts) > 1:
+        raise ConfigError(
+            f"{args.path}: a KITTI folder takes one --extrinsics file (or none), got {len(mounts)}"
+        )
+    data = KittiDataset(args.path, require_labels=False, check_label_ids=False)
+    written: dict[str, int] = {}
+    total = len(data) if args.limit is None else min(args.limit, len(data))
+    used: dict[str, object] = {}
+    for i in tqdm(range(total), desc="preprocess", unit="frame", file=sys.stderr):
+        frame = data.read(i)
+        T = mounts[0] if mounts else frame.extrinsics  # forksense.json's (identity without one)
+        used.setdefault(frame.sensor, T)
+        p = preprocess_points(frame.xyz_m, frame.reflectivity, T, normals=args.normals)
+        _save(args.out, f"{frame.sequence:02d}_{frame.sensor}_{frame.index:06d}", p)
+        written[frame.sensor] = written.get(frame.sensor, 0) + 1
+    _write_settings(args, used)
+    return written
+
+
+def _write_settings(args, extrinsics_by_sensor: dict) -> None:
+    settings = {
+        "source": str(args.path),
+        "normals": args.normals,
+        "arrays": ["x", "y", "z", "range", "reflectivity", "nx", "ny", "nz", "valid"],
+        "frame": "vehicle (ISO 8855), destaggered",
+        "extrinsics": {k: [list(map(float, row)) for row in v] for k, v in extrinsics_by_sensor.items()},
+    }
+    (args.out / "preprocess.json").write_text(json.dumps(settings, indent=2) + "\n")

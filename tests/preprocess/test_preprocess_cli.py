@@ -1,0 +1,71 @@
+"""`forksense preprocess`: recordings and KITTI folders to .npz files with the DESIGN section 7 arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from ouster.sdk import core
+
+from services.cli import main
+from services.common.lidar import kitti
+from services.common.lidar.geometry import mount_transform, transform_points
+from services.common.lidar.preprocessing import NPZ_ARRAYS
+
+FRONT_YAML = Path(__file__).resolve().parents[2] / "deploy" / "config" / "preprocess_front.yaml"
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as z:
+        assert sorted(z.files) == sorted(NPZ_ARRAYS)
+        return {k: z[k] for k in z.files}
+
+
+def test_pcap_to_npz_in_the_vehicle_frame(shared_data, tmp_path, capsys):
+    pcap = shared_data / "OS-0-128-U1_v2.3.0_1024x10.pcap"
+    assert main(["preprocess", str(pcap), "--out", str(tmp_path), "--extrinsics", str(FRONT_YAML)]) == 0
+    files = sorted(tmp_path.glob("*.npz"))
+    assert len(files) == 1 and "wrote 1 frames" in capsys.readouterr().out
+    a = _arrays(files[0])
+    assert a["x"].shape == (128, 1024) and a["valid"].dtype == bool and a["valid"].mean() > 0.2
+    assert all(np.isfinite(v).all() for v in a.values())
+    # the same frame read independently through ouster-sdk
+    info = core.SensorInfo((shared_data / "OS-0-128-U1_v2.3.0_1024x10.json").read_text())
+    from ouster.sdk import open_source
+
+    src = open_source(str(pcap), meta=[str(shared_data / "OS-0-128-U1_v2.3.0_1024x10.json")])
+    frame = next(f for fs in src for f in fs if f is not None)
+    src.close()
+    rng = frame.field(core.ChanField.RANGE)
+    expected = transform_points(core.destagger(info, core.XYZLut(info)(rng)), mount_transform((1.3, 0, 2.3)))
+    v = a["valid"]
+    np.testing.assert_allclose(np.stack([a["x"], a["y"], a["z"]], -1)[v], expected[v], atol=1e-4)
+    assert (tmp_path / "preprocess.json").exists()
+
+
+def test_kitti_folder_uses_its_extrinsics(tmp_path):
+    h, w = 16, 64
+    xyz = np.zeros((h, w, 3), np.float32)
+    xyz[:, :, 0] = 5.0
+    xyz[:, :, 1] = np.linspace(-1, 1, w)[None]
+    xyz[:, :, 2] = np.linspace(1, -1, h)[:, None]
+    ext = mount_transform((1.0, 0.0, 2.0), (0, 0, 90))
+    kitti.write_sequence_meta(tmp_path / "data", 0, "front", "", ext, run=0, split="train", height=h, width=w)
+    kitti.write_scan(tmp_path / "data", 0, 0, xyz, np.full((h, w), 40, np.uint8), None)
+    assert main(["preprocess", str(tmp_path / "data"), "--out", str(tmp_path / "out")]) == 0
+    a = _arrays(tmp_path / "out" / "00_front_000000.npz")
+    assert a["valid"].all()
+    np.testing.assert_allclose(a["y"], 5.0, atol=1e-5)  # sensor x (5 m) is vehicle y after the 90 deg yaw
+    np.testing.assert_allclose(a["x"], 1.0 - xyz[:, :, 1], atol=1e-5)
+    np.testing.assert_allclose(a["reflectivity"], 40.0, atol=0.5)
+    assert (np.abs(a["ny"]) > 0.99).sum() > 0.8 * h * w  # the wall faces the sensor
+
+
+def test_unreadable_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["preprocess", str(tmp_path / "none.pcap"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "none.pcap" in err
+    (tmp_path / "bad.yaml").write_text("mount: {xyz_m: [1, 2]}\n")
+    args = ["preprocess", str(tmp_path / "none.pcap"), "--out", str(tmp_path / "o"), "--extrinsics"]
+    assert main([*args, str(tmp_path / "bad.yaml")]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
