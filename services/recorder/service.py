@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 import uuid
 
 import numpy as np
@@ -80,6 +81,7 @@ def poll(sub: zenoh.Subscriber, logger: MessageLogger, sinks: Sinks, svc: Servic
         return 0
     if not sinks.active:
         logger.counters["sink_paused"] += 1  # nowhere to write: counted, not queued
+        sinks.retry(time.monotonic())
         return 1
     with svc.stage("record"):
         logger.handle(str(sample.key_expr), sample.payload.to_bytes())

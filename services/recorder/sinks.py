@@ -109,6 +109,7 @@ class Sinks:
         self._proxy: subprocess.Popen | None = None
         self._file_start_s: float | None = None
         self._last_check_s: float | None = None
+        self._last_retry_s = float("-inf")
 
     @property
     def current(self) -> Path | None:
@@ -169,9 +170,21 @@ class Sinks:
     def rotate(self) -> None:
         assert self.file is not None
         self.index += 1
-        self.paused = False
+        resumed, self.paused = self.paused, False
         self._attach(rotated_path(self.file.path, self.index))
         self.counters["rotations"] += 1
+        if resumed:
+            self.notes.append(f"disk has room again: file sink resumed in {self.current}")
+
+    def retry(self, now_s: float) -> None:
+        """While paused with nothing to write to, no message reaches tick(): the loop calls this with a
+        monotonic clock instead, so the file sink still resumes when space is back."""
+        f = self.file
+        if not self.paused or f is None or now_s - self._last_retry_s < f.check_period_s:
+            return
+        self._last_retry_s = now_s
+        if free_mb(f.path.parent) >= f.min_free_mb:
+            self.rotate()
 
     def _pause(self, note: str) -> None:
         self.paused = True

@@ -106,6 +106,21 @@ def test_full_disk_during_the_run_pauses_then_resumes_in_a_new_file(tmp_path):
     sinks.close()
     assert not sinks.paused and [p.name for p in sinks.paths] == ["recording.rrd", "recording.001.rrd"]
     assert "/" in snapshot.read(sinks.paths[1])
+    assert "resumed in" in sinks.notes[-1]
+
+
+def test_paused_without_messages_resumes_through_retry(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=None, min_free_mb=0, check_period_s=1.0)
+    rec, sinks = make_sinks(cfg)
+    cfg.min_free_mb = 1e12
+    log_seconds(rec, sinks, 0.2)
+    assert sinks.paused and not sinks.active
+    cfg.min_free_mb = 0
+    sinks.retry(100.0)
+    assert not sinks.paused and sinks.current.name == "recording.001.rrd"
+    sinks.retry(100.5)  # not paused: nothing happens
+    sinks.close()
+    assert sinks.counters["rotations"] == 1
 
 
 def test_live_viewer_must_be_on_loopback():
