@@ -74,6 +74,7 @@ class YardSpec(_Strict):
     seed: int = 0
     size_m: tuple[float, float] = (90.0, 60.0)
     procedural: bool = True  # False: only the ground, the perimeter and the scripted actors
+    cross_aisles_x_m: list[float] | None = None  # where cross aisles (7 m wide, along y) run; None: drawn
     racks: int | None = Field(default=None, ge=0, le=12)
     parked_forklifts: int | None = Field(default=None, ge=0, le=12)
     moving_forklifts: int | None = Field(default=None, ge=0, le=8)

@@ -111,8 +111,10 @@ def build_yard(scenario: Scenario) -> Yard:
             _fill_block(b, rect)
         _random_actors(b, cross, route)
     _keep_route_clear(b, route)
+    procedural = list(b.actors)
     for spec in scenario.actors:
         _scripted_actor(b, spec, route)
+    _clear_around_scripted(b, procedural)
     static = list(b.static)
     moving = []
     for actor in b.actors:
@@ -132,6 +134,8 @@ def _lay_ground(b: _Builder) -> list[float]:
     n_cross = int(b.rng.integers(2, 4))
     span = L - 24
     cross = [-span / 2 + span * (k + 0.5) / n_cross + b.uniform(-3, 3) for k in range(n_cross)]
+    if b.spec.cross_aisles_x_m is not None:
+        cross = sorted(float(x) for x in b.spec.cross_aisles_x_m)
     _paint_main_aisle(b, cross)
     for x in cross:
         for side in (-1, 1):
@@ -262,25 +266,20 @@ def _grass_block(b: _Builder, rect) -> None:
     other, veg = class_id("other_ground"), class_id("vegetation")
     kerb_h = b.uniform(0.1, 0.16)
     # raised island: its top is grass, its sides are the kerb (both other_ground)
-    island = box((x0 + x1) / 2, (y0 + y1) / 2, 0, x1 - x0 - 1, y1 - y0 - 1, kerb_h, other, 0, Material(0.42))
-    b.static.append(island)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    parts = [box(cx, cy, 0, x1 - x0 - 1, y1 - y0 - 1, kerb_h, other, 0, Material(0.42))]
     for _ in range(int(b.rng.integers(1, 5))):
-        _tree(b, b.uniform(x0 + 2, x1 - 2), b.uniform(y0 + 2, y1 - 2), veg)
+        _tree(b, b.uniform(x0 + 2, x1 - 2), b.uniform(y0 + 2, y1 - 2), veg, parts)
     for _ in range(int(b.rng.integers(2, 8))):
-        r = b.uniform(0.4, 1.2)
+        x, y, r = b.uniform(x0 + 1.5, x1 - 1.5), b.uniform(y0 + 1.5, y1 - 1.5), b.uniform(0.4, 1.2)
         leaves = Material(b.uniform(0.35, 0.55), leafy=True)
-        b.static.append(
-            cyl(
-                b.uniform(x0 + 1.5, x1 - 1.5),
-                b.uniform(y0 + 1.5, y1 - 1.5),
-                kerb_h,
-                r,
-                b.uniform(0.5, 1.3),
-                veg,
-                0,
-                leaves,
-            )
-        )
+        parts.append(cyl(x, y, kerb_h, r, b.uniform(0.5, 1.3), veg, 0, leaves))
+    _fixed_group(b, "grass_island", parts)
+
+
+def _fixed_group(b: _Builder, kind: str, parts_in_yard: list[Prim]) -> None:
+    """Procedural scenery as a standing actor (identity pose), so it can be cleared off routes."""
+    b.actors.append(Actor(kind, 0, parts_in_yard, Path2D([(0.0, 0.0)], yaw_rad=0.0)))
 
 
 def _storage_block(b: _Builder, rect) -> None:
@@ -299,19 +298,10 @@ def _storage_block(b: _Builder, rect) -> None:
 def _warehouse_block(b: _Builder, rect) -> None:
     x0, x1, y0, y1 = rect
     b.ground.fill("concrete", x0, x1, y0, y1)
-    height = b.uniform(5, 12)
-    b.static.append(
-        box(
-            (x0 + x1) / 2,
-            (y0 + y1) / 2,
-            0,
-            x1 - x0 - 2,
-            y1 - y0 - 2,
-            height,
-            class_id("building"),
-            0,
-            Material(b.uniform(0.2, 0.6)),
-        )
+    cx, cy, height = (x0 + x1) / 2, (y0 + y1) / 2, b.uniform(5, 12)
+    mat = Material(b.uniform(0.2, 0.6))
+    _fixed_group(
+        b, "warehouse", [box(cx, cy, 0, x1 - x0 - 2, y1 - y0 - 2, height, class_id("building"), 0, mat)]
     )
 
 
@@ -386,14 +376,41 @@ def _keep_route_clear(b: _Builder, route: RouteSpec) -> None:
     b.actors = [a for a in b.actors if keep(a)]
 
 
+def _clear_around_scripted(b: _Builder, procedural: list[Actor], margin_m: float = 0.8) -> None:
+    """Drop procedural standing things that a scripted actor stands in or walks through."""
+    scripted = [a for a in b.actors if all(a is not p for p in procedural)]
+    paths = [np.array(a.path.points + a.path.points[-1:]) for a in scripted]
+    reach = [_actor_radius(a) for a in scripted]
+
+    def blocked(a: Actor) -> bool:
+        if a.moving:
+            return False
+        parts = a.prims_at(0.0)
+        return any(_route_distance(pts, parts) < r + margin_m for pts, r in zip(paths, reach, strict=True))
+
+    b.actors = [a for a in b.actors if all(a is not p for p in procedural) or not blocked(a)]
+
+
+def _actor_radius(a: Actor) -> float:
+    return max(float(np.linalg.norm(p.pose[:2, 3])) + p.bounding_sphere()[1] for p in a.parts)
+
+
 def _route_distance(pts: np.ndarray, parts: list[Prim]) -> float:
-    best = math.inf
-    for p in parts:
-        c, r = p.bounding_sphere()
-        a, d = pts[:-1], pts[1:] - pts[:-1]
-        f = np.clip(((c[:2] - a) * d).sum(1) / np.maximum((d * d).sum(1), 1e-9), 0, 1)
-        best = min(best, float(np.min(np.linalg.norm(a + f[:, None] * d - c[:2], axis=1))) - r)
-    return best
+    """Smallest ground-plane distance from a polyline to the footprints of some primitives."""
+    samples = [pts[:1]]
+    for a, c in zip(pts[:-1], pts[1:], strict=True):
+        n = max(2, int(np.ceil(np.linalg.norm(c - a) / 0.25)) + 1)
+        samples.append(a + np.linspace(0, 1, n)[:, None] * (c - a))
+    xy = np.concatenate(samples)
+    return min(_footprint_distance(xy, p) for p in parts)
+
+
+def _footprint_distance(xy: np.ndarray, p: Prim) -> float:
+    local = (xy - p.pose[:2, 3]) @ p.pose[:2, :2]  # yaw-only frames; tilted parts are small
+    if p.kind == "box":
+        gap = np.maximum(np.abs(local) - np.array(p.half[:2]), 0.0)
+        return float(np.min(np.linalg.norm(gap, axis=1)))
+    return float(np.min(np.linalg.norm(local, axis=1))) - p.half[0]
 
 
 def _scripted_actor(b: _Builder, spec: ActorSpec, route: RouteSpec) -> None:
