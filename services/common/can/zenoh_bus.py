@@ -1,0 +1,158 @@
+"""`ZenohBus`: a python-can bus that carries CAN frames over Zenoh (loopback tests, simulated vehicle).
+
+Registered as python-can interface "zenoh" (pyproject entry point `can.interface`), so unmodified
+python-can code works with it: `send_periodic` (with a modifier callback), `Notifier`, `can.Logger`,
+cantools. Usage: `can.Bus(interface="zenoh", channel="vcan0", connect=["tcp/127.0.0.1:7447"])`.
+
+Key expressions: one key per frame id under the channel prefix, `<prefix>/<id in hex>`, so a Zenoh
+access-control rule can restrict who may put which id. `channel` is either a full key prefix
+("fk/fk1/can/vcan0") or a bare name prefixed with `key_prefix` (default "fk/fk1/can"). Frames are put
+with congestion control BLOCK, real-time priority, express. Session: multicast scouting off, explicit
+endpoints (services/common/bus.py rules), no shared memory (frames are 16-80 bytes).
+
+Wire format (little endian): u64 sender id, f64 send time (s), u32 arbitration id, u8 flags, u8 dlc, data.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import struct
+import threading
+import time
+from typing import Any
+
+import can
+
+_HEADER = struct.Struct("<QdIBB")
+_EXT, _REMOTE, _ERROR, _FD, _BRS, _ESI = (1 << i for i in range(6))
+
+
+def encode_frame(msg: can.Message, sender: int, sent_s: float) -> bytes:
+    flags = (
+        (_EXT if msg.is_extended_id else 0)
+        | (_REMOTE if msg.is_remote_frame else 0)
+        | (_ERROR if msg.is_error_frame else 0)
+        | (_FD if msg.is_fd else 0)
+        | (_BRS if msg.bitrate_switch else 0)
+        | (_ESI if msg.error_state_indicator else 0)
+    )
+    return _HEADER.pack(sender, sent_s, msg.arbitration_id, flags, msg.dlc) + bytes(msg.data)
+
+
+def decode_frame(payload: bytes, channel: str, received_s: float) -> tuple[int, can.Message]:
+    """(sender id, message stamped with the receive time, as SocketCAN does); ValueError if malformed."""
+    if len(payload) < _HEADER.size or len(payload) > _HEADER.size + 64:
+        raise ValueError(f"CAN-over-Zenoh payload of {len(payload)} bytes")
+    sender, _sent_s, can_id, flags, dlc = _HEADER.unpack_from(payload)
+    data = payload[_HEADER.size :]
+    msg = can.Message(
+        timestamp=received_s,
+        arbitration_id=can_id,
+        is_extended_id=bool(flags & _EXT),
+        is_remote_frame=bool(flags & _REMOTE),
+        is_error_frame=bool(flags & _ERROR),
+        is_fd=bool(flags & _FD),
+        bitrate_switch=bool(flags & _BRS),
+        error_state_indicator=bool(flags & _ESI),
+        dlc=dlc,
+        data=None if flags & _REMOTE else data,
+        channel=channel,
+        is_rx=True,
+        check=True,
+    )
+    return sender, msg
+
+
+class ZenohBus(can.BusABC):
+    """CAN over Zenoh. Thread-safe send; received frames queue up to `queue_depth` (drops counted)."""
+
+    def __init__(
+        self,
+        channel: str = "vcan0",
+        *,
+        key_prefix: str = "fk/fk1/can",
+        connect: list[str] | None = None,
+        listen: list[str] | None = None,
+        mode: str = "peer",
+        config_file: str | None = None,
+        receive_own_messages: bool = False,
+        queue_depth: int = 4096,
+        **kwargs: Any,
+    ) -> None:
+        import zenoh
+
+        from services.common.bus import ZenohSettings, build_config
+
+        self.channel_info = f"zenoh {channel}"
+        self.channel = str(channel)
+        self.key = self.channel if "/" in self.channel else f"{key_prefix}/{self.channel}"
+        self._zenoh = zenoh
+        settings = ZenohSettings(
+            config_file=config_file,
+            mode=mode,
+            connect=connect,
+            listen=listen,
+            shm_enabled=False,
+            shm_pool_mib=16,
+        )
+        self._session = zenoh.open(build_config(settings))
+        self._sender = int.from_bytes(os.urandom(8), "little")
+        self._own = receive_own_messages
+        self._queue: queue.Queue[can.Message] = queue.Queue(maxsize=queue_depth)
+        self._publishers: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self.dropped = 0  # received frames lost to a full queue
+        self.malformed = 0  # payloads that were not frames
+        self._subscriber = self._session.declare_subscriber(f"{self.key}/**", self._on_sample)
+        super().__init__(channel=channel, **kwargs)
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            sender, msg = decode_frame(sample.payload.to_bytes(), self.channel, time.time())
+        except ValueError:
+            self.malformed += 1
+            return
+        if sender == self._sender and not self._own:
+            return
+        try:
+            self._queue.put_nowait(msg)
+        except queue.Full:
+            self.dropped += 1
+
+    def _publisher(self, key: str) -> Any:
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                z = self._zenoh
+                pub = self._session.declare_publisher(
+                    key,
+                    congestion_control=z.CongestionControl.BLOCK,
+                    priority=z.Priority.REAL_TIME,
+                    express=True,
+                )
+                self._publishers[key] = pub
+            return pub
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        key = f"{self.key}/{msg.arbitration_id:x}"
+        self._publisher(key).put(encode_frame(msg, self._sender, time.time()))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._subscriber.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._session.close()
+
+    @staticmethod
+    def _detect_available_configs() -> list[dict[str, Any]]:
+        return []
