@@ -43,13 +43,15 @@ class RuntimeConfig(Strict):
     io_binding: bool = True
     warmup_runs: int = Field(2, ge=0)
     max_batch: int = Field(2, ge=1)  # output buffers are kept for batch sizes 1..max_batch
+    # argmax + confidence inside the graph: the logits (21 MB per batch of 2) never leave the session
+    fused_postprocess: bool = True
+    predict_ignore_class: bool = False  # see postprocess.py: a valid return is never labelled 0
 
 
 class InferenceConfig(ServiceSettings):
     pairing: PairingConfig = PairingConfig()
     runtime: RuntimeConfig = RuntimeConfig()
     input: InputSpec = InputSpec()  # what preprocessing packs; must equal the model card's
-    predict_ignore_class: bool = False  # see postprocess.py: a valid return is never labelled 0
     idle_poll_ms: float = Field(2.0, gt=0)  # loop sleep while no frame is waiting
 
     @property

@@ -1,15 +1,18 @@
-"""From the network's logits to what the Segmentation message carries (pure: numpy only).
+"""From the network's output to what the Segmentation message carries (pure: numpy only).
 
 Per pixel: the class with the highest logit and its softmax probability (float16); 0 / 0.0 where the
 sensor had no return. Per valid point: its vehicle-frame xyz (from the Frame's un-normalised xyz_m) with
 the same label and confidence, so points and label image always agree (SemanticKITTI scores points).
 
-The ignore class (0, "unlabeled") is never trained (DESIGN.md section 5), so its logit carries no
-meaning; by default a valid return can not be labelled 0, which would make safety ignore the point.
+The argmax and confidence are normally computed inside the ONNX graph (runtime.py appends them, so the
+21 MB logits of a batch never leave the session); `classify` is the numpy reference of that step and the
+path for a model run without it. The ignore class (0, "unlabeled") is never trained (DESIGN.md section
+5), so its logit carries no meaning: by default a valid return cannot be labelled 0, which would make
+safety ignore the point.
 
-`BatchRunner` stacks the paired inputs, runs the model and postprocesses each sensor; an exception in
-any of that becomes a `BatchOutcome` with `error` set, so the service publishes the batch as invalid and
-goes on with the next one.
+`BatchRunner` stacks the paired inputs, runs the model and finishes each sensor; an exception in any of
+that becomes a `BatchOutcome` with `error` set, so the service publishes the batch as invalid and goes
+on with the next one.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.common.classes import IGNORE_ID
+
+# A model call: float32 B x C x H x W -> (labels uint8 B x H x W, confidence float16 B x H x W)
+RunFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -36,10 +42,10 @@ def classify(logits: np.ndarray, predict_ignore: bool = False) -> tuple[np.ndarr
     """Argmax and softmax probability of the chosen class for logits K x H x W (float32)."""
     if logits.ndim != 3:
         raise ValueError(f"logits must be K x H x W, got shape {logits.shape}")
-    scores = logits if predict_ignore else logits[IGNORE_ID + 1 :]
+    first = 0 if predict_ignore else IGNORE_ID + 1
+    scores = logits[first:]
     labels = np.argmax(scores, axis=0).astype(np.uint8)
-    if not predict_ignore:
-        labels += IGNORE_ID + 1
+    labels += first
     top = np.max(scores, axis=0)
     # p(top) = 1 / sum_k exp(l_k - l_top): one exp pass, no division per class.
     shifted = np.subtract(scores, top, dtype=np.float32)
@@ -48,26 +54,45 @@ def classify(logits: np.ndarray, predict_ignore: bool = False) -> tuple[np.ndarr
     return labels, confidence.astype(np.float16)
 
 
-def postprocess(
-    logits: np.ndarray, valid_mask: np.ndarray, xyz_m: np.ndarray, predict_ignore: bool = False
+def classify_batch(logits: np.ndarray, predict_ignore: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """`classify` over B x K x H x W logits: (labels B x H x W, confidence B x H x W)."""
+    pairs = [classify(x, predict_ignore) for x in logits]
+    return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
+def finish(
+    labels: np.ndarray, confidence: np.ndarray, valid_mask: np.ndarray, xyz_m: np.ndarray
 ) -> SensorResult:
-    """One sensor's result from its logits K x H x W, valid mask H x W and xyz 3 x H x W."""
-    k, h, w = logits.shape
-    if valid_mask.shape != (h, w) or xyz_m.shape != (3, h, w):
+    """One sensor's result: zero where no return, and the labelled valid points (copies, not views)."""
+    h, w = labels.shape
+    if confidence.shape != (h, w) or valid_mask.shape != (h, w) or xyz_m.shape != (3, h, w):
         raise ValueError(
-            f"logits {logits.shape}, valid_mask {valid_mask.shape} and xyz_m {xyz_m.shape} do not agree"
+            f"labels {labels.shape}, confidence {confidence.shape}, valid_mask {valid_mask.shape} and "
+            f"xyz_m {xyz_m.shape} do not agree"
         )
-    labels, confidence = classify(logits, predict_ignore)
-    valid = valid_mask.astype(bool, copy=False)
-    labels[~valid] = IGNORE_ID
-    confidence[~valid] = 0.0
+    valid = valid_mask.astype(np.uint8, copy=False)
+    labels = labels * valid  # integer products: much faster than boolean-mask assignment
+    confidence = (confidence.view(np.uint16) * valid.astype(np.uint16)).view(np.float16)
+    index = np.flatnonzero(valid)
+    points = np.empty((index.size, 3), np.float32)
+    flat = xyz_m.reshape(3, -1)
+    for c in range(3):
+        np.take(flat[c], index, out=points[:, c])
     return SensorResult(
         labels=labels,
         confidence=confidence,
-        points_xyz_m=np.ascontiguousarray(xyz_m[:, valid].T, dtype=np.float32),
-        point_labels=labels[valid],
-        point_confidence=confidence[valid],
+        points_xyz_m=points,
+        point_labels=labels.reshape(-1)[index],
+        point_confidence=confidence.reshape(-1)[index],
     )
+
+
+def postprocess(
+    logits: np.ndarray, valid_mask: np.ndarray, xyz_m: np.ndarray, predict_ignore: bool = False
+) -> SensorResult:
+    """One sensor's result from its logits K x H x W (the numpy path)."""
+    labels, confidence = classify(logits, predict_ignore)
+    return finish(labels, confidence, valid_mask, xyz_m)
 
 
 @dataclass(frozen=True)
@@ -75,7 +100,7 @@ class BatchOutcome:
     results: tuple[SensorResult, ...]  # one per input, in order; empty when error is set
     error: str | None  # one line: why this batch failed
     inference_ms: float  # the model call alone
-    total_ms: float  # stacking + model + postprocess
+    total_ms: float  # stacking + model + finishing
 
     @property
     def ok(self) -> bool:
@@ -83,11 +108,10 @@ class BatchOutcome:
 
 
 class BatchRunner:
-    """Runs one batch through `run` (B x C x H x W float32 -> B x K x H x W logits) and postprocesses it."""
+    """Runs one batch through `run` and finishes each sensor's result."""
 
-    def __init__(self, run: Callable[[np.ndarray], np.ndarray], predict_ignore: bool = False) -> None:
+    def __init__(self, run: RunFn) -> None:
         self._run = run
-        self._predict_ignore = predict_ignore
         self._buffers: dict[tuple[int, ...], np.ndarray] = {}
 
     def __call__(
@@ -98,13 +122,11 @@ class BatchRunner:
         try:
             batch = self._stack(inputs)
             t1 = time.perf_counter_ns()
-            logits = self._run(batch)
+            labels, confidence = self._run(batch)
             t_model = time.perf_counter_ns() - t1
-            if logits.shape[0] != len(inputs):
-                raise ValueError(f"model returned {logits.shape[0]} results for a batch of {len(inputs)}")
-            results = tuple(
-                postprocess(logits[i], masks[i], xyzs[i], self._predict_ignore) for i in range(len(inputs))
-            )
+            if len(labels) != len(inputs) or len(confidence) != len(inputs):
+                raise ValueError(f"model returned {len(labels)} results for a batch of {len(inputs)}")
+            results = tuple(finish(labels[i], confidence[i], masks[i], xyzs[i]) for i in range(len(inputs)))
             error = None
         except Exception as exc:  # any failure of this batch: report it, keep the service alive
             results, error = (), f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

@@ -16,8 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from services.common.classes import IGNORE_ID
 from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
 from services.inference.config import SHIPPED_DIR, RuntimeConfig, SessionTuning
+from services.inference.postprocess import classify_batch
 
 log = logging.getLogger("forksense.inference.runtime")
 
@@ -101,6 +103,19 @@ def session_options(tuning: SessionTuning):
     return so
 
 
+@dataclass(frozen=True)
+class _Port:
+    name: str
+    shape: tuple[int | str | None, ...]
+
+    @classmethod
+    def of(cls, value_info) -> _Port:
+        dims = value_info.type.tensor_type.shape.dim
+        return cls(
+            value_info.name, tuple(d.dim_value if d.HasField("dim_value") else d.dim_param for d in dims)
+        )
+
+
 def _dims(shape) -> tuple[int | str | None, ...]:
     return tuple(d if isinstance(d, int) else (d or None) for d in shape)
 
@@ -122,10 +137,56 @@ def _check_io(model: Path, card: ModelCard, inp, out) -> None:
             raise ModelError(f"{model}: {what} shape {list(dims)} does not fit the card's {list(want[1:])}")
 
 
-class InferenceRuntime:
-    """The session, its I/O binding and output buffers; `run(batch)` returns logits B x K x H x W.
+LABELS_OUT, CONFIDENCE_OUT = "fk_labels", "fk_confidence"
 
-    The returned array is a reused buffer when I/O binding is on: read it before the next `run`.
+
+def fuse_postprocess(model, output_name: str, first_class: int):
+    """The model with argmax and softmax confidence of classes >= first_class appended as its outputs.
+
+    Outputs LABELS_OUT (uint8 B x H x W) and CONFIDENCE_OUT (float16 B x H x W) replace the logits, the
+    same computation as `postprocess.classify` (first maximum on ties, p = 1 / sum exp(l - l_max)).
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 17)
+    g = model.graph
+    p = "fk_pp_"
+    consts = {"start": [first_class], "end": [1 << 30], "axes": [1]}
+    g.initializer.extend(numpy_helper.from_array(np.array(v, np.int64), p + k) for k, v in consts.items())
+    g.initializer.append(numpy_helper.from_array(np.array(first_class, np.uint8), p + "first"))
+    reduce_max = (
+        helper.make_node("ReduceMax", [p + "s", p + "axes"], [p + "top"], keepdims=1)
+        if opset >= 18
+        else helper.make_node("ReduceMax", [p + "s"], [p + "top"], keepdims=1, axes=[1])
+    )
+    g.node.extend(
+        [
+            helper.make_node("Slice", [output_name, p + "start", p + "end", p + "axes"], [p + "s"]),
+            reduce_max,
+            helper.make_node("Sub", [p + "s", p + "top"], [p + "d"]),
+            helper.make_node("Exp", [p + "d"], [p + "e"]),
+            helper.make_node("ReduceSum", [p + "e", p + "axes"], [p + "sum"], keepdims=0),
+            helper.make_node("Reciprocal", [p + "sum"], [p + "conf"]),
+            helper.make_node("Cast", [p + "conf"], [CONFIDENCE_OUT], to=TensorProto.FLOAT16),
+            helper.make_node("ArgMax", [p + "s"], [p + "am"], axis=1, keepdims=0),
+            helper.make_node("Cast", [p + "am"], [p + "am8"], to=TensorProto.UINT8),
+            helper.make_node("Add", [p + "am8", p + "first"], [LABELS_OUT]),
+        ]
+    )
+    del g.output[:]
+    g.output.extend(
+        [
+            helper.make_tensor_value_info(LABELS_OUT, TensorProto.UINT8, None),
+            helper.make_tensor_value_info(CONFIDENCE_OUT, TensorProto.FLOAT16, None),
+        ]
+    )
+    return model
+
+
+class InferenceRuntime:
+    """The session and its I/O binding; `run(batch)` returns (labels B x H x W, confidence B x H x W).
+
+    The returned arrays are reused buffers when I/O binding is on: read them before the next `run`.
     """
 
     def __init__(self, config: RuntimeConfig, spec: InputSpec | None) -> None:
@@ -141,24 +202,43 @@ class InferenceRuntime:
             log.warning("requested providers not in this build, skipped: %s", ", ".join(skipped))
         if not chosen:
             raise ModelError(f"{path}: none of the requested providers {list(config.providers)} is available")
-        options = [dict(config.provider_options.get(p, {})) for p in chosen]
-        try:
-            self.session = ort.InferenceSession(
-                str(path),
-                sess_options=session_options(config.tuning),
-                providers=chosen,
-                provider_options=options,
-            )
-        except Exception as exc:  # ORT raises its own pybind types (InvalidProtobuf, Fail, ...)
-            raise ModelError(f"{path}: cannot load the model: {str(exc).splitlines()[0][:200]}") from None
-        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
-        _check_io(path, card, inp, out)
+        self.session = self._open(path, card, chosen, ort)
         used = tuple(self.session.get_providers())
         log.info("model %s (sha256 %s) runs on %s", path.name, sha[:12], ", ".join(used))
-        self.info = ModelInfo(path, sha, card, inp.name, out.name, _dims(inp.shape), _dims(out.shape), used)
+        inp = self.session.get_inputs()[0]
+        self.info = ModelInfo(path, sha, card, inp.name, card.output_name, _dims(inp.shape), (), used)
         self._binding = self.session.io_binding() if config.io_binding else None
-        self._outputs: dict[int, np.ndarray] = {}
+        self._outputs: dict[int, tuple[np.ndarray, ...]] = {}
         self.warm_up()
+
+    def _open(self, path: Path, card: ModelCard, chosen: list[str], ort):
+        import onnx
+
+        try:
+            model = onnx.load(str(path))
+            onnx.checker.check_model(model)
+        except Exception as exc:  # onnx raises assorted types (DecodeError, ValidationError, OSError, ...)
+            raise ModelError(f"{path}: cannot load the model: {str(exc).splitlines()[0][:200]}") from None
+        graph_inputs = [
+            i for i in model.graph.input if i.name not in {t.name for t in model.graph.initializer}
+        ]
+        if len(graph_inputs) != 1 or len(model.graph.output) != 1:
+            raise ModelError(
+                f"{path}: expected one input and one output, found {len(graph_inputs)} and "
+                f"{len(model.graph.output)}"
+            )
+        _check_io(path, card, _Port.of(graph_inputs[0]), _Port.of(model.graph.output[0]))
+        if self.config.fused_postprocess:
+            first = 0 if self.config.predict_ignore_class else IGNORE_ID + 1
+            model = fuse_postprocess(model, card.output_name, first)
+        options = [dict(self.config.provider_options.get(p, {})) for p in chosen]
+        so = session_options(self.config.tuning)
+        try:
+            return ort.InferenceSession(
+                model.SerializeToString(), so, providers=chosen, provider_options=options
+            )
+        except Exception as exc:
+            raise ModelError(f"{path}: cannot create a session: {str(exc).splitlines()[0][:200]}") from None
 
     @property
     def input_shape(self) -> tuple[int, int, int]:
@@ -174,24 +254,34 @@ class InferenceRuntime:
             for _ in range(self.config.warmup_runs):
                 self.run(np.zeros((batch, *self.input_shape), np.float32))
 
-    def run(self, batch: np.ndarray) -> np.ndarray:
-        """Logits for a float32 B x C x H x W batch."""
+    def run(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(labels uint8, confidence float16), each B x H x W, for a float32 B x C x H x W batch."""
         if batch.dtype != np.float32 or batch.shape[1:] != self.input_shape:
             raise ValueError(f"batch must be float32 B x {self.input_shape}, got {batch.dtype} {batch.shape}")
+        fused = self.config.fused_postprocess
         if self._binding is None:
-            return self.session.run([self.info.output_name], {self.info.input_name: batch})[0]
-        out = self._output_buffer(batch.shape[0])
+            out = self.session.run(None, {self.info.input_name: batch})
+            return (out[0], out[1]) if fused else self._classify(out[0])
         b = self._binding
         b.bind_cpu_input(self.info.input_name, np.ascontiguousarray(batch))
-        b.bind_output(self.info.output_name, "cpu", 0, np.float32, list(out.shape), out.ctypes.data)
+        bufs = self._output_buffers(batch.shape[0])
+        names = (LABELS_OUT, CONFIDENCE_OUT) if fused else (self.info.output_name,)
+        for name, buf in zip(names, bufs, strict=True):
+            b.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
         self.session.run_with_iobinding(b)
-        return out
+        return (bufs[0], bufs[1]) if fused else self._classify(bufs[0])
 
-    def _output_buffer(self, batch: int) -> np.ndarray:
-        # One preallocated buffer per batch size: a 2 x 10 x 128 x 2048 float32 output is 21 MB that
-        # would otherwise be allocated and faulted in on every batch.
-        buf = self._outputs.get(batch)
-        if buf is None:
+    def _classify(self, logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return classify_batch(logits, self.config.predict_ignore_class)
+
+    def _output_buffers(self, batch: int) -> tuple[np.ndarray, ...]:
+        # Preallocated per batch size: outputs are not allocated and faulted in on every batch.
+        bufs = self._outputs.get(batch)
+        if bufs is None:
             _, h, w = self.input_shape
-            buf = self._outputs[batch] = np.empty((batch, self.num_classes, h, w), np.float32)
-        return buf
+            if self.config.fused_postprocess:
+                bufs = (np.empty((batch, h, w), np.uint8), np.empty((batch, h, w), np.float16))
+            else:
+                bufs = (np.empty((batch, self.num_classes, h, w), np.float32),)
+            self._outputs[batch] = bufs
+        return bufs

@@ -88,7 +88,7 @@ class Inference:
             raise ConfigError(str(exc)) from None  # one line, exit code 2
         self.svc, self.cfg = svc, cfg
         self.spec_sha = self.model.info.card.input.sha256()
-        self.runner = BatchRunner(self.model.run, cfg.predict_ignore_class)
+        self.runner = BatchRunner(self.model.run)
         self.pairer: Pairer[FrameInput] = Pairer(cfg.pairing)
         self.subs = {s: svc.subscriber("frame", sensor=s) for s in cfg.sensors}
         self.pubs: dict[str, Publisher] = {s: svc.publisher("segmentation", sensor=s) for s in cfg.sensors}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.inference.postprocess import BatchRunner, classify, postprocess
+from services.inference.postprocess import BatchRunner, classify, classify_batch, finish, postprocess
 
 
 def reference_softmax(logits):
@@ -78,7 +78,7 @@ def test_batch_runner_runs_and_splits_per_sensor(sample):
 
     def run(batch):
         seen.append(batch.copy())
-        return np.stack([logits, logits[::-1]])  # a different result per batch item
+        return classify_batch(np.stack([logits, logits[::-1]]))  # a different result per batch item
 
     runner = BatchRunner(run)
     inputs = [np.full((8, 8, 32), 1.0, np.float32), np.full((8, 8, 32), 2.0, np.float32)]
@@ -98,7 +98,7 @@ def test_runtime_error_makes_an_invalid_batch_and_the_runner_goes_on(sample):
         calls.append(batch.shape[0])
         if len(calls) == 1:
             raise RuntimeError("CUDA failure 700: illegal address\nmore detail")
-        return logits[None].repeat(batch.shape[0], axis=0)
+        return classify_batch(logits[None].repeat(batch.shape[0], axis=0))
 
     runner = BatchRunner(run)
     x = [np.zeros((8, 8, 32), np.float32)]
@@ -112,8 +112,8 @@ def test_runtime_error_makes_an_invalid_batch_and_the_runner_goes_on(sample):
 @pytest.mark.parametrize(
     "run,inputs,match",
     [
-        (lambda b: np.zeros((1, 10, 8, 32), np.float32), 2, "1 results for a batch of 2"),
-        (lambda b: np.zeros((2, 10, 4, 32), np.float32), 2, "do not agree"),
+        (lambda b: classify_batch(np.zeros((1, 10, 8, 32), np.float32)), 2, "1 results for a batch of 2"),
+        (lambda b: classify_batch(np.zeros((2, 10, 4, 32), np.float32)), 2, "do not agree"),
     ],
 )
 def test_bad_model_outputs_fail_the_batch_only(sample, run, inputs, match):
@@ -124,7 +124,18 @@ def test_bad_model_outputs_fail_the_batch_only(sample, run, inputs, match):
 
 def test_mismatched_input_shapes_fail_the_batch(sample):
     _, valid, xyz = sample
-    out = BatchRunner(lambda b: b)(
+    out = BatchRunner(lambda b: classify_batch(b))(
         [np.zeros((8, 8, 32), np.float32), np.zeros((8, 4, 32), np.float32)], [valid] * 2, [xyz] * 2
     )
     assert not out.ok and out.error.startswith("ValueError")
+
+
+def test_finish_copies_and_masks(sample):
+    logits, valid, xyz = sample
+    labels, conf = classify(logits)
+    keep = labels.copy(), conf.copy()
+    r = finish(labels, conf, valid, xyz)
+    labels[:] = 0  # a reused output buffer being overwritten by the next batch
+    conf[:] = 0
+    np.testing.assert_array_equal(r.labels, np.where(valid == 1, keep[0], 0))
+    np.testing.assert_array_equal(r.confidence, np.where(valid == 1, keep[1], np.float16(0)))

@@ -52,12 +52,8 @@ def test_quantize_writes_a_qdq_model_with_a_card(tmp_path, tiny_model, tiny_spec
     assert card.name == "tiny_int8" and "QDQ" in card.notes
     assert card.metrics["int8_argmax_agreement_pct"] == metrics["int8_argmax_agreement_pct"]
     rt = InferenceRuntime(RuntimeConfig(model_path=out, warmup_runs=1), tiny_spec)  # card and hash check out
-    assert rt.run(np.zeros((2, *rt.input_shape), np.float32)).shape == (
-        2,
-        10,
-        tiny_spec.height,
-        tiny_spec.width,
-    )
+    labels, _ = rt.run(np.zeros((2, *rt.input_shape), np.float32))
+    assert labels.shape == (2, tiny_spec.height, tiny_spec.width)
 
 
 def test_quantize_bad_inputs_are_one_line_errors(tmp_path, tiny_model, tiny_spec):

@@ -11,6 +11,7 @@ import pytest
 
 from services.common.modelcard import InputSpec, ModelCard, card_path
 from services.inference.config import RuntimeConfig
+from services.inference.postprocess import classify_batch
 from services.inference.runtime import InferenceRuntime, ModelError, choose_providers, resolve_model_path
 
 
@@ -50,16 +51,29 @@ def test_no_available_provider_is_a_model_error(tiny_model, tiny_spec):
         make(tiny_model, tiny_spec, providers=("NoSuchExecutionProvider",))
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("io_binding", [True, False])
-def test_run_matches_between_batches_and_binding(tiny_model, tiny_spec, io_binding):
-    rt = make(tiny_model, tiny_spec, io_binding=io_binding)
+def test_run_matches_plain_ort_and_numpy_reference(tiny_model, tiny_spec, io_binding, fused):
+    rt = make(tiny_model, tiny_spec, io_binding=io_binding, fused_postprocess=fused)
     x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
-    two = rt.run(x).copy()
-    one = np.concatenate([rt.run(x[:1]).copy(), rt.run(x[1:]).copy()])
-    assert two.shape == (2, 10, tiny_spec.height, tiny_spec.width)
-    np.testing.assert_allclose(two, one, atol=1e-5)
+    labels, conf = (a.copy() for a in rt.run(x))
+    assert labels.shape == conf.shape == (2, tiny_spec.height, tiny_spec.width)
+    assert labels.dtype == np.uint8 and conf.dtype == np.float16
     plain = ort.InferenceSession(str(tiny_model), providers=["CPUExecutionProvider"])
-    np.testing.assert_allclose(two, plain.run(None, {"input": x})[0], atol=1e-5)
+    ref_labels, ref_conf = classify_batch(plain.run(None, {"input": x})[0])
+    np.testing.assert_array_equal(labels, ref_labels)
+    np.testing.assert_allclose(conf.astype(np.float32), ref_conf.astype(np.float32), atol=2e-3)
+    one = [rt.run(x[i : i + 1])[0].copy() for i in range(2)]  # batch of 1 gives the same answer
+    np.testing.assert_array_equal(np.concatenate(one), labels)
+
+
+def test_fused_ignore_class_option(tiny_model, tiny_spec):
+    x = np.random.default_rng(1).normal(size=(1, 8, tiny_spec.height, tiny_spec.width)).astype(np.float32)
+    plain = ort.InferenceSession(str(tiny_model), providers=["CPUExecutionProvider"])
+    logits = plain.run(None, {"input": x})[0]
+    for predict_ignore in (True, False):
+        labels, _ = make(tiny_model, tiny_spec, predict_ignore_class=predict_ignore).run(x)
+        np.testing.assert_array_equal(labels, classify_batch(logits, predict_ignore)[0])
 
 
 def test_names_and_shapes_read_from_model(tiny_model, tiny_spec):

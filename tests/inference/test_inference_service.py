@@ -114,7 +114,9 @@ def test_two_frame_streams_in_two_segmentations_out(tmp_path, tiny_model, tiny_s
         assert any(m.batch_size == 2 and not m.partial_batch for m in got["front"] + got["rear_down"])
         time.sleep(0.5)  # Health comes every 200 ms: let one carry the last counts
         counters = latest_health(health).counters
-        assert counters["skip_invalid:front"] >= 3 and counters["skip_spec_mismatch:front"] >= 3
+        # the first rounds may go out before the service subscribed: at least one of each, at most k
+        assert 1 <= counters["skip_invalid:front"] <= k and 1 <= counters["skip_spec_mismatch:front"] <= k
+        assert "skip_invalid:rear_down" not in counters
     finally:
         session.close()
         rc, err = stop(proc)
@@ -180,15 +182,14 @@ def test_failed_batch_gives_invalid_messages_that_keep_the_stamps(tiny_spec):
 
 def test_invalid_parent_frame_stays_invalid(tiny_spec):
     from services.inference.pairing import Batch, Pending
-    from services.inference.postprocess import BatchRunner
+    from services.inference.postprocess import BatchRunner, classify_batch
     from services.inference.service import segmentation, unpack
 
     frame = make_frame("front", 5, tiny_spec)
     item = unpack(frame, (8, tiny_spec.height, tiny_spec.width))
     k = 10
-    outcome = BatchRunner(lambda b: np.zeros((1, k, tiny_spec.height, tiny_spec.width), np.float32))(
-        [item.input], [item.valid_mask], [item.xyz_m]
-    )
+    zeros = np.zeros((1, k, tiny_spec.height, tiny_spec.width), np.float32)
+    outcome = BatchRunner(lambda b: classify_batch(zeros))([item.input], [item.valid_mask], [item.xyz_m])
     batch = Batch((Pending("front", 5, 0, item),), (), "paired")
     ok = segmentation(item, "front", outcome.results[0], outcome, 6, batch, "")
     assert ok.header.valid
