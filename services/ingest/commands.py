@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -15,6 +16,92 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("path", help="an Ouster .pcap (JSON beside it) or .osf file, or a SemanticKITTI folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
+
+    p = subparsers.add_parser(
+        "ingest", help="run the ingest service for one sensor", add_help=False, prefix_chars="\0"
+    )
+    p.add_argument("service_args", nargs=argparse.REMAINDER, help="--config FILE, --set KEY=VALUE, ...")
+    p.set_defaults(func=cmd_ingest)
+
+    p = subparsers.add_parser("record", help="record the ingested scan streams (and ground truth) to OSF")
+    p.add_argument("--out", required=True, type=Path, help="the .osf file to write")
+    p.add_argument("--sensors", required=True, help="comma-separated sensor ids, e.g. front,rear_down")
+    p.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    p.add_argument("--frames", type=int, help="stop after this many frames in all")
+    p.add_argument("--no-labels", action="store_true", help="do not write ground-truth label fields")
+    _bus_args(p)
+    p.set_defaults(func=cmd_record)
+
+    p = subparsers.add_parser("replay", help="publish a recording's scans again on their streams")
+    p.add_argument("path", type=Path, help=".osf or .pcap (JSON beside it)")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (1 = real time, 0 = flat out)")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--restamp", action="store_true", help="shift stamps to now (default: original stamps)")
+    p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    _bus_args(p)
+    p.set_defaults(func=cmd_replay)
+
+
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", default=None, help="vehicle id (default from the config defaults)")
+    p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+
+
+def _service(name: str, args: argparse.Namespace):
+    """A runtime Service for a tool (health, liveliness, clean Zenoh shutdown), stopped by SIGINT/TERM."""
+    import signal
+
+    from services.common.bus import ZenohSettings
+    from services.common.config import ServiceSettings
+    from services.common.runtime import Service, setup_logging
+
+    zenoh = ZenohSettings(connect=args.zenoh_connect, listen=args.zenoh_listen)
+    settings = ServiceSettings(zenoh=zenoh, **({"vehicle": args.vehicle} if args.vehicle else {}))
+    svc = Service(name, settings)
+    setup_logging(settings.log_level, name)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, svc.stop)
+    return svc.open()
+
+
+def cmd_ingest(args: argparse.Namespace) -> int:
+    from services.ingest.service import main
+
+    return main(args.service_args)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from services.common.lidar.ouster_io import RecordingError
+    from services.ingest.playback import record
+
+    sensors = [s for s in args.sensors.split(",") if s]
+    svc = _service("record", args)
+    try:
+        labels = False if args.no_labels else None
+        summary = record(svc, args.out, sensors, args.duration, args.frames, labels)
+    except (RecordingError, ValueError) as exc:
+        return _fail("record", exc)
+    finally:
+        svc.close()
+    print(json.dumps(summary))
+    return 0 if sum(summary["frames"].values()) else 1
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from services.common.lidar.ouster_io import RecordingError
+    from services.ingest.playback import replay
+
+    _quiet_ouster()
+    svc = _service("replay", args)
+    try:
+        summary = replay(svc, args.path, args.rate, args.loop, args.restamp, args.meta)
+    except RecordingError as exc:
+        return _fail("replay", exc)
+    finally:
+        svc.close()
+    print(json.dumps(summary))
+    return 0
 
 
 def _fail(command: str, exc: Exception) -> int:
@@ -42,8 +129,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     )
     for s in summary["sensors"]:
         mode = f"{s.get('mode', '')} {s.get('profile', '')}".strip()
-        print(f"  {s['product']} sn {s['serial']}: {s['rows']} x {s['columns']} @ {s['fps']} Hz {mode}, "
-              f"{s['frames']} frames")  # fmt: skip
+        print(
+            f"  {s['product']} sn {s['serial']}: {s['rows']} x {s['columns']} @ {s['fps']} Hz {mode}, "
+            f"{s['frames']} frames"
+        )
     return 0
 
 

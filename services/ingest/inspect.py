@@ -49,8 +49,14 @@ def _kitti_sensor(dataset: kitti.KittiDataset, seq: int) -> dict:
     meta = dataset.sequence_meta(seq)
     if meta is None:
         proj = dataset.projection
-        return {"product": "unknown (point cloud)", "serial": "", "columns": proj.width, "rows": proj.height,
-                "fps": None, "sensor": "velodyne"}  # fmt: skip
+        return {
+            "product": "unknown (point cloud)",
+            "serial": "",
+            "columns": proj.width,
+            "rows": proj.height,
+            "fps": None,
+            "sensor": "velodyne",
+        }
     ouster_meta = meta.get("ouster_metadata") or {}
     fmt = ouster_meta.get("lidar_data_format") or ouster_meta.get("data_format") or {}
     info = ouster_meta.get("sensor_info") or ouster_meta

@@ -32,10 +32,14 @@ def test_ouster_scan_round_trip(synthetic_ouster):
 def test_point_scan_round_trip():
     rng = np.random.default_rng(1)
     scan = RawScan(
-        sensor="velodyne", frame_counter=9, stamp_ns=123, reflectivity=rng.integers(0, 255, (4, 6), np.uint8),
-        column_timestamp_ns=np.full(6, 123, np.uint64), xyz_m=rng.normal(size=(4, 6, 3)).astype(np.float32),
+        sensor="velodyne",
+        frame_counter=9,
+        stamp_ns=123,
+        reflectivity=rng.integers(0, 255, (4, 6), np.uint8),
+        column_timestamp_ns=np.full(6, 123, np.uint64),
+        xyz_m=rng.normal(size=(4, 6, 3)).astype(np.float32),
         destaggered=True,
-    )  # fmt: skip
+    )
     back = convert.message_to_scan(_through_bytes(convert.scan_to_message(scan, "")))
     np.testing.assert_array_equal(back.xyz_m, scan.xyz_m)
     assert back.range_mm is None and back.signal is None and back.destaggered

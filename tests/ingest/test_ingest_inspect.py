@@ -22,7 +22,11 @@ def test_genuine_osf(shared_data, capsys):
     out = _inspect_json(shared_data / "pose_delta_1_128.osf", capsys)
     assert out["frames"] == 2 and out["format"] == "osf"
     assert [(s["product"], s["columns"], s["rows"], s["fps"]) for s in out["sensors"]][0] == (
-        "OS-0-128", 2048, 128, 10)  # fmt: skip
+        "OS-0-128",
+        2048,
+        128,
+        10,
+    )
     assert 0.42 <= out["valid_return_fraction"] <= 0.54
 
 

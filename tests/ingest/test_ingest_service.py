@@ -108,8 +108,13 @@ def test_live_sensor_silence_is_reported_and_recovers(tmp_path, synthetic_ouster
     port, udp = free_port(), free_port(socket.SOCK_DGRAM)
     meta = so.metadata(columns=512, port=udp)
     (tmp_path / "meta.json").write_text(meta)
-    source = {"kind": "ouster", "lidar_port": udp, "imu_port": free_port(socket.SOCK_DGRAM),
-              "metadata_path": str(tmp_path / "meta.json"), "timeout_ms": 150}  # fmt: skip
+    source = {
+        "kind": "ouster",
+        "lidar_port": udp,
+        "imu_port": free_port(socket.SOCK_DGRAM),
+        "metadata_path": str(tmp_path / "meta.json"),
+        "timeout_ms": 150,
+    }
     proc = start(tmp_path, port, source, silent_after_ms=300)
     session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
     try:
