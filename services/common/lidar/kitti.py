@@ -364,9 +364,10 @@ class KittiDataset:
         if size != 4 * n:
             raise KittiFormatError(f"{path}: {size} bytes, expected {4 * n} (one uint32 per point)")
         if check_ids:
-            raw = np.unique(np.fromfile(path, np.uint32) & 0xFFFF)
-            unknown = raw[~self._known[raw]]
-            if unknown.size:
+            raw = np.fromfile(path, np.uint32) & 0xFFFF
+            bad = ~self._known[raw]  # a table lookup, not a sort: opening stays cheap on big datasets
+            if bad.any():
+                unknown = np.unique(raw[bad])
                 raise KittiFormatError(
                     f"{path}: raw label ids {unknown[:5].tolist()} not in label map '{self.label_map.name}'"
                 )
@@ -421,10 +422,14 @@ class KittiDataset:
 def _scatter(points, point_labels, point_inst, pixel_index, h, w, ordered) -> dict:
     """Images from points; where several points share a pixel the nearest wins (drawn last)."""
     reflectivity_all = np.clip(np.rint(points[:, 3] * 255.0), 0, 255).astype(np.uint8)
-    if ordered:
-        order = slice(None)
-    else:
-        order = np.argsort(-np.linalg.norm(points[:, :3], axis=1), kind="stable")
+    if ordered:  # the file is the image: no scatter needed
+        return {
+            "xyz_m": np.ascontiguousarray(points[:, :3]).reshape(h, w, 3),
+            "reflectivity": reflectivity_all.reshape(h, w),
+            "labels": None if point_labels is None else point_labels.reshape(h, w),
+            "instances": None if point_inst is None else point_inst.reshape(h, w),
+        }
+    order = np.argsort(-np.linalg.norm(points[:, :3], axis=1), kind="stable")
     idx = pixel_index[order]
     xyz = np.zeros((h * w, 3), np.float32)
     xyz[idx] = points[order, :3]
