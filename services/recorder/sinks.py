@@ -73,14 +73,14 @@ def start_proxy(cfg: GrpcSinkConfig, wait_s: float = 10.0) -> subprocess.Popen:
             raise SinkError(
                 f"rerun --serve-grpc on port {cfg.port} exited: {err[-1] if err else proc.returncode}"
             )
-        if _port_open(cfg.port):
+        if port_open(cfg.port):
             return proc
         time.sleep(0.1)
     proc.kill()
     raise SinkError(f"rerun --serve-grpc did not listen on 127.0.0.1:{cfg.port} within {wait_s:g} s")
 
 
-def _port_open(port: int) -> bool:
+def port_open(port: int) -> bool:
     import socket
 
     with socket.socket() as s:
@@ -125,6 +125,12 @@ class Sinks:
             check_writable(self.file.path, self.file.min_free_mb)
         if self.grpc is not None and self.grpc.mode == "serve":
             self._proxy = start_proxy(self.grpc)
+        elif self.grpc is not None and not port_open(self.grpc.port):
+            # rerun would block 5 s in set_sinks and then fail every flush: say so at start instead
+            raise SinkError(
+                f"{self.grpc.url}: no viewer or proxy listening (start `rerun --serve-grpc --bind 127.0.0.1"
+                f" --port {self.grpc.port}` first, or set grpc.mode: serve)"
+            )
         self._attach(self.file.path if self.file is not None else None)
 
     def _attach(self, path: Path | None) -> None:
@@ -194,7 +200,11 @@ class Sinks:
         self.rec.set_sinks(*([rr.GrpcSink(self.grpc.url)] if self.grpc is not None else []))
 
     def close(self) -> None:
-        self.rec.flush()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:  # e.g. the live viewer went away: the files are still complete
+            self.counters["sink_errors"] += 1
+            self.notes.append(f"flush at close: {str(exc).splitlines()[0]}")
         self.rec.disconnect()
         if self._proxy is not None:
             self._proxy.terminate()

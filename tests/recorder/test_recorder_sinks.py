@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -12,7 +13,14 @@ from pydantic import ValidationError
 
 from services.recorder import blueprint, rr_log, sample, snapshot
 from services.recorder.config import FileSinkConfig, GrpcSinkConfig, RecorderConfig
-from services.recorder.sinks import SinkError, Sinks, check_writable, rotated_path
+from services.recorder.sinks import (
+    SinkError,
+    Sinks,
+    check_writable,
+    port_open,
+    rerun_executable,
+    rotated_path,
+)
 
 T0 = sample.T0_NS
 
@@ -131,6 +139,13 @@ def test_live_viewer_must_be_on_loopback():
     assert GrpcSinkConfig(url="rerun+http://localhost:9999/proxy").port == 9999
 
 
+def test_connect_mode_without_a_listener_is_an_error_at_start(tmp_path):
+    grpc = GrpcSinkConfig(mode="connect", url=f"rerun+http://127.0.0.1:{free_port()}/proxy")
+    rec = rr.RecordingStream("t")
+    with pytest.raises(SinkError, match="no viewer or proxy listening"):
+        Sinks(rec, None, grpc).open()
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -150,4 +165,30 @@ def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_p
     finally:
         sinks.close()
     assert sinks._proxy is None
+    assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
+
+
+@pytest.mark.integration
+def test_connect_mode_streams_to_a_listening_viewer(tmp_path):
+    """`rerun --save` stands in for the viewer: it listens on 127.0.0.1 and writes what it receives."""
+    port = free_port()
+    live = tmp_path / "live.rrd"
+    cmd = [rerun_executable(), "--save", str(live), "--bind", "127.0.0.1", "--port", str(port)]
+    viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 15
+        while not port_open(port):
+            assert viewer.poll() is None and time.monotonic() < deadline, "rerun --save did not listen"
+            time.sleep(0.1)
+        grpc = GrpcSinkConfig(mode="connect", url=f"rerun+http://127.0.0.1:{port}/proxy")
+        rec, sinks = make_sinks(FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0), grpc)
+        log_seconds(rec, sinks, 0.5)
+        sinks.close()
+        deadline = time.monotonic() + 10
+        while len(snapshot.read(live).get("/vehicle/points/front", [])) < 5 and time.monotonic() < deadline:
+            time.sleep(0.2)
+    finally:
+        viewer.terminate()
+        viewer.wait(timeout=10)
+    assert len(snapshot.read(live)["/vehicle/points/front"]) == 5
     assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
