@@ -19,6 +19,9 @@ import cv2
 import numpy as np
 
 
+_SDK_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.float32))
+
+
 class PreprocessError(ValueError):
     """Input that preprocessing cannot use: wrong shapes, bad metadata, bad extrinsics."""
 
@@ -102,6 +105,7 @@ class SensorGeometry:
     metadata_sha256: str = ""
     _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    _sdk_info: object = field(default=None, repr=False)  # ouster SensorInfo: its destagger is ~3x faster
 
     @property
     def height(self) -> int:
@@ -169,7 +173,9 @@ class SensorGeometry:
         o = p1 - d_per_m
         shifts = np.asarray(info.format.pixel_shift_by_row, dtype=np.int64)
         sha = hashlib.sha256(metadata_json.encode()).hexdigest()
-        return cls.from_rays(destagger(d_per_m, shifts), destagger(o, shifts), shifts, extrinsics, sha)
+        geo = cls.from_rays(destagger(d_per_m, shifts), destagger(o, shifts), shifts, extrinsics, sha)
+        geo._sdk_info = info
+        return geo
 
     def destagger(self, img: np.ndarray) -> np.ndarray:
         """Destagger an (H, W) or (H, W, C) image of this sensor with the cached index."""
@@ -177,6 +183,10 @@ class SensorGeometry:
             raise PreprocessError(
                 f"image of shape {img.shape[:2]} does not match the sensor's {self.height}x{self.width}"
             )
+        if self._sdk_info is not None and img.dtype in _SDK_DTYPES:
+            from ouster.sdk import core
+
+            return core.destagger(self._sdk_info, np.ascontiguousarray(img))
         return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
 
     def points(self, range_m: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:

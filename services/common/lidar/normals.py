@@ -87,35 +87,39 @@ def _edge_ok(r: np.ndarray, rn: np.ndarray, thr: np.ndarray, both: np.ndarray) -
 
 
 def _pick(fwd: np.ndarray, bwd: np.ndarray, use_fwd: np.ndarray) -> np.ndarray:
-    """Per pixel the forward difference where usable, else the backward one ((3, H, W) views)."""
-    out = np.array(bwd, dtype=np.float32, order="C")
+    """Per pixel the forward difference where usable, else the backward one; bwd is overwritten."""
     mask = use_fwd.view(np.uint8)
     for k in range(3):
-        cv2.copyTo(np.ascontiguousarray(fwd[k]), mask, out[k])
-    return out
+        cv2.copyTo(fwd[k], mask, bwd[k])  # a masked copy: no branchy np.where over random masks
+    return bwd
 
 
 def _forward_tangents(p, valid, r, max_jump_m, rel_jump):
     """Tangents along +u and +v, forward differences with a backward fallback, and their validity."""
     _, h, w = p.shape
     thr = cv2.addWeighted(r, rel_jump, r, 0.0, max_jump_m)  # threshold of the edge's first pixel
-    # eu[:, :, j+1] = P(u+1) - P(u) at column j (wrapping); eu[:, :, j] is then the backward one.
-    eu = np.empty((3, h, w + 1), np.float32)
-    np.subtract(p[:, :, 1:], p[:, :, :-1], out=eu[:, :, 1:w])
-    np.subtract(p[:, :, 0], p[:, :, w - 1], out=eu[:, :, w])
-    eu[:, :, 0] = eu[:, :, w]
-    ou = np.empty((h, w + 1), bool)
-    ou[:, 1:w] = _edge_ok(r[:, :-1], r[:, 1:], thr[:, :-1], valid[:, 1:] & valid[:, :-1])
-    ou[:, w] = _edge_ok(r[:, w - 1], r[:, 0], thr[:, w - 1], valid[:, 0] & valid[:, w - 1])
-    ou[:, 0] = ou[:, w]
-    ev = np.zeros((3, h + 1, w), np.float32)
-    np.subtract(p[:, 1:], p[:, :-1], out=ev[:, 1:h])
-    ov = np.zeros((h + 1, w), bool)
-    ov[1:h] = _edge_ok(r[:-1], r[1:], thr[:-1], valid[1:] & valid[:-1])
-    fu, fv = np.ascontiguousarray(ou[:, 1:]), ov[1:]
-    tu = _pick(eu[:, :, 1:], eu[:, :, :-1], fu)
-    tv = _pick(ev[:, 1:], ev[:, :-1], fv)
-    ok = (fu | ou[:, :-1]) & (fv | ov[:-1])
+    # eu[:, :, j] = P(u+1) - P(u) (column W-1 wraps to 0); the backward difference at j is eu[:, :, j-1].
+    eu = np.empty(p.shape, np.float32)
+    np.subtract(p[:, :, 1:], p[:, :, :-1], out=eu[:, :, :-1])
+    np.subtract(p[:, :, 0], p[:, :, -1], out=eu[:, :, -1])
+    fu = np.empty((h, w), bool)
+    fu[:, :-1] = _edge_ok(r[:, :-1], r[:, 1:], thr[:, :-1], valid[:, 1:] & valid[:, :-1])
+    fu[:, -1] = _edge_ok(r[:, -1:], r[:, :1], thr[:, -1:], valid[:, :1] & valid[:, -1:])[:, 0]
+    bu = np.roll(fu, 1, axis=1)
+    tu = _pick(eu, np.roll(eu, 1, axis=2), fu)
+    # ev[:, i] = P(v+1) - P(v); the last row has no forward neighbour, the first no backward one.
+    ev = np.empty(p.shape, np.float32)
+    np.subtract(p[:, 1:], p[:, :-1], out=ev[:, :-1])
+    ev[:, -1] = 0
+    fv = np.zeros((h, w), bool)
+    fv[:-1] = _edge_ok(r[:-1], r[1:], thr[:-1], valid[1:] & valid[:-1])
+    bv = np.zeros((h, w), bool)
+    bv[1:] = fv[:-1]
+    tv = np.empty(p.shape, np.float32)
+    tv[:, 0] = 0
+    tv[:, 1:] = ev[:, :-1]
+    tv = _pick(ev, tv, fv)
+    ok = (fu | bu) & (fv | bv)
     return tu, tv, ok
 
 

@@ -174,7 +174,7 @@ def preprocess_points(
     rng = np.sqrt(ps[0] * ps[0] + ps[1] * ps[1] + ps[2] * ps[2])
     valid = rng > 0
     R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
-    xyz = np.einsum("ij,jhw->ihw", R, ps, optimize=True) + t[:, None, None]
+    xyz = np.ascontiguousarray(np.einsum("ij,jhw->ihw", R, ps) + t[:, None, None], dtype=np.float32)
     xyz *= valid
     refl = np.where(valid, np.nan_to_num(np.asarray(reflectivity, np.float32)), 0).astype(np.float32)
     return _assemble(

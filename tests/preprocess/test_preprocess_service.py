@@ -1,0 +1,117 @@
+"""The preprocess service as a real process on loopback: LidarScan + metadata queryable in, Frame out."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+from ouster.sdk import core
+
+from services.common.bus import ZenohSettings, open_session
+from services.common.codec import decode, from_tensor, to_tensor
+from services.common.messages import Frame, Header, Health, LidarScan
+from services.common.modelcard import InputSpec
+from services.common.runtime import now_ns
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+INFO = core.SensorInfo.from_default(core.LidarMode._512x10)
+META = INFO.to_json_string()
+SPEC = InputSpec(height=INFO.h, width=INFO.w)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_service(tmp_path, port):
+    cfg = {
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "health_period_ms": 200,
+        "sensor": "front",
+        "mount": {"xyz_m": [1.3, 0.0, 2.3]},
+        "input": SPEC.model_dump(mode="json"),
+    }
+    path = tmp_path / "preprocess.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, "-m", "services.preprocess.service", "--config", str(path)]
+    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+
+
+def scan(seq: int, sha: str) -> bytes:
+    rng = np.random.default_rng(seq)
+    r = np.where(rng.random((INFO.h, INFO.w)) < 0.6, rng.integers(1000, 20000, (INFO.h, INFO.w)), 0)
+    msg = LidarScan(header=Header(stamp_ns=now_ns(), valid=True), sensor="front", metadata_sha256=sha)
+    to_tensor(r.astype(np.uint32), msg.range_mm)
+    to_tensor(rng.integers(0, 255, (INFO.h, INFO.w)).astype(np.uint8), msg.reflectivity)
+    to_tensor(np.zeros(INFO.w, np.uint64), msg.column_timestamp_ns)
+    return msg.SerializeToString()
+
+
+def latest_health(sub, timeout_s=5.0) -> Health:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is not None:
+            return decode(Health, sample.payload.to_bytes())
+        time.sleep(0.05)
+    raise AssertionError("no Health received")
+
+
+@pytest.mark.integration
+def test_scans_in_frames_out_with_metadata_from_the_queryable(tmp_path):
+    import zenoh
+
+    port = free_port()
+    proc = start_service(tmp_path, port)
+    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    queries = []
+
+    def on_query(q):
+        queries.append(1)
+        q.reply("fk/fk1/lidar/front/info", META.encode())
+
+    try:
+        info = session.declare_queryable("fk/fk1/lidar/front/info", on_query)
+        pub = session.declare_publisher("fk/fk1/lidar/front/scan")
+        frames = session.declare_subscriber("fk/fk1/lidar/front/frame", zenoh.handlers.FifoChannel(64))
+        health = session.declare_subscriber("fk/fk1/health/preprocess_front", zenoh.handlers.RingChannel(1))
+        sha = hashlib.sha256(META.encode()).hexdigest()
+        got: list[Frame] = []
+        deadline, k = time.monotonic() + 30, 0
+        while time.monotonic() < deadline and len(got) < 3:
+            assert proc.poll() is None, proc.stderr.read()
+            k += 1
+            pub.put(scan(k, sha))
+            pub.put(b"\x00garbage")  # counted as malformed, never a crash
+            time.sleep(0.15)
+            while (sample := frames.try_recv()) is not None:
+                got.append(decode(Frame, sample.payload.to_bytes()))
+        assert len(got) >= 3, "no frames received"
+        for f in got:
+            assert f.header.valid and f.sensor == "front" and f.input_spec_sha256 == SPEC.sha256()
+            assert f.header.stages[-1].stage == "preprocess"
+            x = from_tensor(f.input, np.float32, (8, INFO.h, INFO.w))
+            assert np.isfinite(x).all()
+        assert len(queries) == 1, "metadata must be fetched once per metadata hash"
+        time.sleep(0.5)  # Health comes every 200 ms: let one carry the last counts
+        assert latest_health(health).counters["malformed:scan"] >= 1
+        info.undeclare()
+    finally:
+        session.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+    assert proc.returncode == 0, err
