@@ -18,7 +18,6 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-
 _SDK_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.float32))
 
 
