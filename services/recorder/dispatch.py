@@ -8,6 +8,7 @@ on recorder/log; it never raises.
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -40,6 +41,17 @@ def reason_names() -> dict[int, str]:
 def reason_text(bits: int, names: Mapping[int, str]) -> str:
     found = [names.get(1 << i, f"bit{i}") for i in range(32) if bits & (1 << i)]
     return "|".join(found) if found else "none"
+
+
+def shifts_from_metadata(metadata_json: str | bytes) -> np.ndarray | None:
+    """pixel_shift_by_row of an Ouster metadata JSON (FW 2.x `data_format`, 3.x `lidar_data_format`)."""
+    try:
+        doc = json.loads(metadata_json)
+    except ValueError:
+        return None
+    fmt = (doc.get("lidar_data_format") or doc.get("data_format") or {}) if isinstance(doc, dict) else {}
+    shifts = fmt.get("pixel_shift_by_row")
+    return np.asarray(shifts, dtype=np.int64) if shifts else None
 
 
 def state_name(value: int) -> str:

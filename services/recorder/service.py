@@ -9,7 +9,6 @@ The decoding, decimation and logging are in dispatch.py / rr_log.py and are test
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import time
@@ -24,7 +23,7 @@ from services.common.config import ConfigError
 from services.common.runtime import Service, run_service
 from services.recorder import blueprint
 from services.recorder.config import RecorderConfig
-from services.recorder.dispatch import MessageLogger
+from services.recorder.dispatch import MessageLogger, shifts_from_metadata
 from services.recorder.sinks import SinkError, Sinks
 
 log = logging.getLogger("forksense")
@@ -43,13 +42,10 @@ def pixel_shifts(svc: Service, vehicle: str, sensor: str) -> np.ndarray | None:
     key = topics.SENSOR_INFO_KEY.format(vehicle=vehicle, sensor=sensor)
     try:
         payload = svc.query(key, timeout_s=1.0)
-        doc = json.loads(payload) if payload else {}
-    except (zenoh.ZError, ValueError) as exc:
+    except zenoh.ZError as exc:
         log.warning("no sensor metadata on %s: %s", key, exc)
         return None
-    fmt = doc.get("lidar_data_format") or doc.get("data_format") or {}
-    shifts = fmt.get("pixel_shift_by_row")
-    return np.asarray(shifts, dtype=np.int64) if shifts else None
+    return shifts_from_metadata(payload) if payload else None
 
 
 def open_recording(svc: Service, cfg: RecorderConfig) -> tuple[MessageLogger, Sinks]:

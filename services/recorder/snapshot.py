@@ -169,4 +169,5 @@ def _series(ax, ent: dict[str, list[Row]]) -> None:
     if log:  # the safety state changes, oldest first
         ax.annotate("\n".join(log[-8:]), (0.02, 0.02), xycoords="axes fraction", va="bottom", fontsize=7)
     ax.set(xlabel="capture time [s]", title="speed / cap / person distance")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
