@@ -7,6 +7,8 @@ Stream in (simulator only): `fk/{vehicle}/vehicle/state` (50 Hz) for the truck p
 
 A live sensor that goes quiet is reported (Health status, counter `silent_periods`), nothing stale is
 published, the loop never blocks beyond the source timeout, and scans flow again when packets do.
+Frames the source dropped (incomplete, or simulated too late for the period) are counted in
+`source_skipped`.
 Run: `python -m services.ingest.service --config deploy/config/ingest_front.yaml` or `forksense ingest`.
 """
 
@@ -89,6 +91,7 @@ def body(svc: Service, cfg: IngestSettings) -> None:
             svc.status = "end of source"
             log.info("source finished after %d scans", scans.meter.received)
             return
+        svc.counters["source_skipped"] = source.skipped
         if scan is None or not svc.running:
             watch.nothing()
             continue

@@ -130,6 +130,7 @@ def restamp(scan: RawScan, stamp_ns: int) -> RawScan:
 class ScanSource(Protocol):
     sensor: str
     metadata_json: str  # served on .../info; "" when the source has none (point clouds)
+    skipped: int  # frames the source dropped: incomplete (packets lost) or rendered too late (sim)
 
     def next_scan(self) -> RawScan | None: ...
 
@@ -151,6 +152,10 @@ class _Live:
     def timeouts(self) -> int:
         return self._live.timeouts
 
+    @property
+    def skipped(self) -> int:
+        return self._live.incomplete_frames
+
     def next_scan(self) -> RawScan | None:
         return self._live.read()
 
@@ -170,6 +175,11 @@ class _Recording:
         if cfg.sensor_index >= len(self._rec.metadata_json):
             raise ouster_io.RecordingError(f"{cfg.path}: has no sensor index {cfg.sensor_index}")
         self.metadata_json = self._rec.metadata_json[cfg.sensor_index]
+        self._skipped_before = 0  # incomplete frames of earlier loops
+
+    @property
+    def skipped(self) -> int:
+        return self._skipped_before + self._rec.incomplete_frames
 
     def _open(self) -> Iterator:
         meta = self.cfg.metadata_path
@@ -181,6 +191,7 @@ class _Recording:
         if scan is None:
             if not self.cfg.loop:
                 raise EndOfSource(self.cfg.path)
+            self._skipped_before += self._rec.incomplete_frames
             self._rec.close()
             self._pacer.reset()
             self._scans = self._open()
@@ -211,6 +222,7 @@ class _Kitti:
         self.metadata_json = json.dumps(meta["ouster_metadata"]) if meta.get("ouster_metadata") else ""
         self._pacer = Pacer(clock, cfg.rate)
         self._next = 0
+        self.skipped = 0  # a dataset drops nothing
 
     def next_scan(self) -> RawScan | None:
         if self._next == len(self._indices):
@@ -249,7 +261,7 @@ class _Sim:
         self.metadata_json = self.sim.metadata[sensor]  # one metadata per simulated sensor
         self._t0_ns: int | None = None
         self._frames = 0
-        self.late_frames = 0  # rendering slower than the period: frames skipped, counted
+        self.skipped = 0  # rendering slower than the period: frames skipped, counted
 
     def next_scan(self) -> RawScan | None:
         period_ns = int(self.cfg.period_ms * 1e6)
@@ -261,7 +273,7 @@ class _Sim:
             self.clock.sleep_s((due - now) / 1e9)
         elif now - due >= period_ns:  # behind by whole periods: skip them, do not burst
             skipped = (now - due) // period_ns
-            self.late_frames += int(skipped)
+            self.skipped += int(skipped)
             self._frames += int(skipped)
         capture_ns = self._t0_ns + self._frames * period_ns
         self._frames += 1

@@ -100,13 +100,21 @@ def test_kitti_source(tmp_path):
 
 def test_sim_source_renders_at_the_given_pose_and_period():
     clock = FakeClock()
-    poses = iter([None, (5.0, 1.0, 0.3)])
+    poses = [None, (5.0, 1.0, 0.3)]
     cfg = sources.SimSource(columns=512, rows=32, seed=1)
-    src = sources.open_scan_source(cfg, "front", clock, pose=lambda: next(poses))
+
+    def pose():
+        return poses.pop(0) if len(poses) > 1 else poses[0]
+
+    src = sources.open_scan_source(cfg, "front", clock, pose=pose)
     a, b = src.next_scan(), src.next_scan()
     assert a.shape == (32, 512) and a.labels is not None and a.range_mm is not None
     assert b.stamp_ns - a.stamp_ns == 100_000_000 and a.stamp_ns == 5_000_000_000_000
     expected = src.sim.render("front", (5.0, 1.0, 0.3), 0.1)
     np.testing.assert_array_equal(b.range_mm, expected.range_mm)
+    assert src.skipped == 0
+    clock.t_ns += 350_000_000  # the consumer stalled: 2.5 periods late
+    c = src.next_scan()
+    assert src.skipped == 2 and c.stamp_ns - b.stamp_ns == 300_000_000  # skipped, not burst
     with pytest.raises(ValueError, match="no sensor 'left'"):
         sources.open_scan_source(cfg, "left", clock)
