@@ -159,3 +159,19 @@ def test_bad_arguments_are_typed_errors():
         surface_normals(np.zeros((4, 8, 3), np.float32), np.zeros((4, 8), bool), "sobel")
     with pytest.raises(PreprocessError, match=r"\(H, W, 3\)"):
         surface_normals(np.zeros((4, 8), np.float32), np.zeros((4, 8), bool))
+
+
+@pytest.mark.parametrize("method", ["forward", "scharr"])
+def test_row_blocks_give_the_same_normals_as_one_block(method):
+    geo = geometry(ROOF, h=40, w=128)
+    pole = lambda o, d: cylinder(o, d, (3.0, 0.5), 0.3)  # noqa: E731
+    ground = lambda o, d: plane(o, d, (0, 0, 1), 0.0)  # noqa: E731
+    r, _ = cast(geo, pole, ground, max_range_m=30)
+    r32 = r.astype(np.float32)
+    valid = r32 > 0
+    args = (geo.points(r32, valid), valid, geo.sensor_range(r32, valid), method)
+    n1, ok1 = normals_planar(*args, rays=geo.direction, tile_rows=40)
+    for rows in (1, 3, 16):
+        n2, ok2 = normals_planar(*args, rays=geo.direction, tile_rows=rows)
+        assert np.array_equal(ok1, ok2), rows
+        np.testing.assert_allclose(n2, n1, atol=1e-6)

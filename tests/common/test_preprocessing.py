@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ouster.sdk import core, open_source
+from ouster.sdk import core
 from preprocess_synth import angle_deg, cast, cylinder, geometry, mount, plane
 
 from services.common.lidar.geometry import PreprocessError, SensorGeometry, destagger, transform_points
@@ -197,34 +197,25 @@ def test_npz_round_trip(tmp_path):
     assert np.array_equal(q.normal_valid, p.normal_valid)
 
 
-def _recording_frames(path):
-    src = open_source(str(path), collate=False)
-    info = src.sensor_info[0]
-    frames = [fs[0] for fs in src if fs[0] is not None]
-    src.close()
-    return info, frames
-
-
 @pytest.mark.parametrize("name", ["pose_delta_1_128.osf", "OS-0-128-U1_v2.3.0_1024x10.pcap"])
 def test_genuine_recordings_full_path(shared_data, name):
-    path = shared_data / name
-    info, frames = _recording_frames(path)
-    assert frames, f"{name}: no frames read"
+    from services.common.lidar.ouster_io import open_recording
+
     T = mount(x=0.8, z=2.3, pitch_deg=5)
-    geo = SensorGeometry.from_metadata(info.to_json_string(), T)
-    lut = core.XYZLut(info)
-    spec = InputSpec(height=info.h, width=info.w)
-    for frame in frames:
-        rng = frame.field(core.ChanField.RANGE)
-        refl = frame.field(core.ChanField.REFLECTIVITY).astype(np.uint8)
-        p = preprocess_ranges(rng, refl, geo)
-        assert p.valid.mean() > 0.2
-        arrays = p.as_npz_dict()
-        assert all(np.isfinite(a).all() for a in arrays.values())
-        expected = transform_points(core.destagger(info, lut(rng)), T)
-        got = np.stack([p.x, p.y, p.z], -1)
-        np.testing.assert_allclose(got[p.valid], expected[p.valid], atol=1e-4)
-        assert p.normal_valid.sum() > 0.5 * p.valid.sum()
-        nn = np.sqrt(p.nx**2 + p.ny**2 + p.nz**2)
-        np.testing.assert_allclose(nn[p.normal_valid], 1.0, atol=1e-5)
-        assert np.isfinite(pack(p, spec)).all()
+    seen = 0
+    with open_recording(shared_data / name) as rec:
+        geos = [SensorGeometry.from_metadata(m, T) for m in rec.metadata_json]
+        for index, scan in rec:
+            info = rec.sensor_info[index]
+            p = preprocess_ranges(scan.range_mm, scan.reflectivity, geos[index])
+            seen += 1
+            assert p.valid.mean() > 0.2
+            assert all(np.isfinite(a).all() for a in p.as_npz_dict().values())
+            expected = transform_points(core.destagger(info, core.XYZLut(info)(scan.range_mm)), T)
+            got = np.stack([p.x, p.y, p.z], -1)
+            np.testing.assert_allclose(got[p.valid], expected[p.valid], atol=1e-4)
+            assert p.normal_valid.sum() > 0.5 * p.valid.sum()
+            nn = np.sqrt(p.nx**2 + p.ny**2 + p.nz**2)
+            np.testing.assert_allclose(nn[p.normal_valid], 1.0, atol=1e-5)
+            assert np.isfinite(pack(p, InputSpec(height=info.h, width=info.w))).all()
+    assert seen >= 1, f"{name}: no complete frame read"
