@@ -13,7 +13,13 @@ from pathlib import Path
 def _run(args: argparse.Namespace) -> int:
     from services.recorder.service import main
 
-    return main(args.service_args)
+    argv = ["--config", args.config] if args.config else []
+    for item in args.set:
+        argv += ["--set", item]
+    for flag, endpoints in (("--zenoh-connect", args.zenoh_connect), ("--zenoh-listen", args.zenoh_listen)):
+        for e in endpoints or []:
+            argv += [flag, e]
+    return main(argv)
 
 
 def _snapshot(args: argparse.Namespace) -> int:
@@ -35,13 +41,11 @@ def _snapshot(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("recorder", help="record streams to rerun (.rrd / live viewer), render .rrd")
     sub = p.add_subparsers(dest="recorder_command", metavar="ACTION", required=True)
-    run = sub.add_parser(
-        "run",
-        help="run the recorder service",
-        description="Run the recorder service. Arguments after `run` go to the service: --config FILE "
-        "(deploy/config/recorder.yaml), --set KEY=VALUE, --zenoh-connect/--zenoh-listen ENDPOINT.",
-    )
-    run.add_argument("service_args", nargs=argparse.REMAINDER)
+    run = sub.add_parser("run", help="run the recorder service (until SIGINT/SIGTERM)")
+    run.add_argument("--config", help="YAML config (e.g. deploy/config/recorder.yaml)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    run.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+    run.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
     run.set_defaults(func=_run)
     snap = sub.add_parser("snapshot", help="render an .rrd (points top-down, images, series) to PNG")
     snap.add_argument("rrd", nargs="+", help="one or more .rrd files (rotated parts of one recording)")

@@ -31,7 +31,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_recorder(tmp_path: Path, port: int, **extra) -> subprocess.Popen:
+def start_recorder(tmp_path: Path, port: int, cli: bool = False, **extra) -> subprocess.Popen:
     cfg = {
         "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
         "health_period_ms": 200,
@@ -41,7 +41,8 @@ def start_recorder(tmp_path: Path, port: int, **extra) -> subprocess.Popen:
     }
     path = tmp_path / "recorder.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    cmd = [sys.executable, "-m", "services.recorder.service", "--config", str(path)]
+    entry = ["services.cli", "recorder", "run"] if cli else ["services.recorder.service"]
+    cmd = [sys.executable, "-m", *entry, "--config", str(path)]
     return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
 
 
@@ -117,9 +118,10 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
 
 @pytest.mark.integration
 def test_unwritable_recording_path_stops_at_start_with_one_line(tmp_path):
+    """Through `forksense recorder run`, the way the launcher and a user start it."""
     blocker = tmp_path / "blocker"
     blocker.write_text("not a folder")
-    proc = start_recorder(tmp_path, free_port(), file={"path": str(blocker / "recording.rrd")})
+    proc = start_recorder(tmp_path, free_port(), cli=True, file={"path": str(blocker / "recording.rrd")})
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 2
     lines = [line for line in err.splitlines() if "cannot write recordings" in line]
