@@ -94,8 +94,7 @@ def normals_planar(
 
 def _normals_block(p, valid, range_m, rays, method, max_jump_m, rel_jump):
     if method == "forward":
-        tu, tv, ok = _forward_tangents(p, valid, range_m, max_jump_m, rel_jump)
-        n = _cross(tu, tv, out=tu)
+        n, ok = _forward_normals(p, valid, range_m, max_jump_m, rel_jump)
     else:
         n, ok = _scharr_normals(p, valid, range_m, max_jump_m, rel_jump)
     _normalise_facing(n, ok, rays)
@@ -107,16 +106,9 @@ def _edge_ok(r: np.ndarray, rn: np.ndarray, thr: np.ndarray, both: np.ndarray) -
     return (cv2.absdiff(r, rn) <= thr) & both
 
 
-def _pick(fwd: np.ndarray, bwd: np.ndarray, use_fwd: np.ndarray) -> np.ndarray:
-    """Per pixel the forward difference where usable, else the backward one; bwd is overwritten."""
-    mask = use_fwd.view(np.uint8)
-    for k in range(3):
-        cv2.copyTo(fwd[k], mask, bwd[k])  # a masked copy: no branchy np.where over random masks
-    return bwd
-
-
-def _forward_tangents(p, valid, r, max_jump_m, rel_jump):
-    """Tangents along +u and +v, forward differences with a backward fallback, and their validity."""
+def _forward_normals(p, valid, r, max_jump_m, rel_jump):
+    """Un-normalised forward-difference normals; where a forward neighbour is unusable, the backward
+    one in the same direction stands in (done sparsely: such pixels are the few on surface edges)."""
     _, h, w = p.shape
     thr = cv2.addWeighted(r, rel_jump, r, 0.0, max_jump_m)  # threshold of the edge's first pixel
     # eu[:, :, j] = P(u+1) - P(u) (column W-1 wraps to 0); the backward difference at j is eu[:, :, j-1].
@@ -126,22 +118,26 @@ def _forward_tangents(p, valid, r, max_jump_m, rel_jump):
     fu = np.empty((h, w), bool)
     fu[:, :-1] = _edge_ok(r[:, :-1], r[:, 1:], thr[:, :-1], valid[:, 1:] & valid[:, :-1])
     fu[:, -1] = _edge_ok(r[:, -1:], r[:, :1], thr[:, -1:], valid[:, :1] & valid[:, -1:])[:, 0]
-    bu = np.roll(fu, 1, axis=1)
-    tu = _pick(eu, np.roll(eu, 1, axis=2), fu)
     # ev[:, i] = P(v+1) - P(v); the last row has no forward neighbour, the first no backward one.
     ev = np.empty(p.shape, np.float32)
     np.subtract(p[:, 1:], p[:, :-1], out=ev[:, :-1])
     ev[:, -1] = 0
     fv = np.zeros((h, w), bool)
     fv[:-1] = _edge_ok(r[:-1], r[1:], thr[:-1], valid[1:] & valid[:-1])
+    n = _cross(eu, ev)
+    ok = fu & fv
+    bu = np.roll(fu, 1, axis=1)
     bv = np.zeros((h, w), bool)
     bv[1:] = fv[:-1]
-    tv = np.empty(p.shape, np.float32)
-    tv[:, 0] = 0
-    tv[:, 1:] = ev[:, :-1]
-    tv = _pick(ev, tv, fv)
-    ok = (fu | bu) & (fv | bv)
-    return tu, tv, ok
+    fix = ~ok & (fu | bu) & (fv | bv)
+    rows, cols = np.nonzero(fix)
+    if rows.size:
+        # tangents of the fallback pixels: forward where usable, else the previous pixel's forward one
+        tu = eu[:, rows, np.where(fu[rows, cols], cols, cols - 1)]  # cols - 1 = -1 wraps to W-1
+        tv = ev[:, np.where(fv[rows, cols], rows, rows - 1), cols]
+        n[:, rows, cols] = np.cross(tu, tv, axis=0)
+        ok |= fix
+    return n, ok
 
 
 def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -153,9 +149,10 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.nd
     t[1] -= np.multiply(a[0], b[2], out=t[3])
     np.multiply(a[0], b[1], out=t[2])
     t[2] -= np.multiply(a[1], b[0], out=t[3])
-    n = np.empty_like(a) if out is None else out
-    n[...] = t[:3]
-    return n
+    if out is None:
+        return t[:3]
+    out[...] = t[:3]
+    return out
 
 
 def _wrap_filter(img: np.ndarray, fn) -> np.ndarray:
