@@ -76,6 +76,7 @@ class MessageLogger:
         self._staggered: dict[str, bool] = {}  # sensor -> its scans arrive staggered (truth follows them)
         self._reasons = reason_names()
         self._last_state: int | None = None
+        self._reversing = False
         self._last_seq: dict[tuple[str, str], int] = {}
         self._handlers: dict[str, Callable[[Message, dict[str, str]], None]] = {
             "scan": self._scan,
@@ -110,7 +111,7 @@ class MessageLogger:
         return self.handle_message(stream.name, fields, msg, key)
 
     def handle_message(self, stream: str, fields: dict[str, str], msg: Message, key: str = "") -> bool:
-        self._count_gaps(stream, msg.header)
+        self._count_gaps(stream, key or stream, msg.header)
         self.counters[f"received:{stream}"] += 1
         changed = stream == "safety_command" and msg.state != self._last_state
         if not changed and not self.decimator.take(stream, fields.get("sensor", fields.get("service", ""))):
@@ -130,12 +131,13 @@ class MessageLogger:
         self.counters[counter] += 1
         self.note(f"{key}: {why}")
 
-    def _count_gaps(self, stream: str, header: m.Header) -> None:
-        """Messages the ring channel (latest wins) or the network skipped, from the publisher's seq."""
-        last = self._last_seq.get((stream, header.source))
+    def _count_gaps(self, stream: str, key: str, header: m.Header) -> None:
+        """Messages the ring channel (latest wins) or the network skipped, from the publisher's seq.
+        Per key and source: one service may publish several keys, each with its own sequence."""
+        last = self._last_seq.get((key, header.source))
         if last is not None and header.seq > last + 1:
             self.counters[f"dropped:{stream}"] += header.seq - last - 1
-        self._last_seq[(stream, header.source)] = header.seq
+        self._last_seq[(key, header.source)] = header.seq
 
     def _image(self, img: np.ndarray, sensor: str, staggered: bool) -> np.ndarray:
         if staggered and sensor not in self.pixel_shifts and sensor not in self._asked:
@@ -179,8 +181,8 @@ class MessageLogger:
             xyz = from_tensor(msg.points_xyz_m, np.float32, (None, 3))
             ids = from_tensor(msg.point_labels, np.uint8, (len(xyz),))
             rr_log.log_points(self.rec, sensor, xyz, ids, self.cfg.decimation.points_every_nth)
-        self._latency("segmentation", msg.header)
-        rr_log.log_scalar(self.rec, f"plots/latency_ms/segmentation/inference_ms/{sensor}", msg.inference_ms)
+        self._latency(f"segmentation/{sensor}", msg.header)
+        rr_log.log_scalar(self.rec, f"plots/latency_ms/segmentation/{sensor}/inference_ms", msg.inference_ms)
 
     def _safety(self, msg: m.SafetyCommand, fields: dict[str, str]) -> None:
         state = state_name(msg.state)
@@ -196,7 +198,7 @@ class MessageLogger:
             msg.perception_age_ms,
             reason,
         )
-        truck, reverse = self.cfg.truck, msg.speed_mps < 0
+        truck, reverse = self.cfg.truck, msg.speed_mps < 0 or self._reversing
         start = truck.rear_x_m if reverse else truck.front_x_m
         fields_xy = {
             name: rr_log.field_polygon(
@@ -209,7 +211,8 @@ class MessageLogger:
         self._latency("safety_command", msg.header)
 
     def _vehicle(self, msg: m.VehicleState, fields: dict[str, str]) -> None:
-        sign = -1.0 if msg.direction == m.Direction.DIRECTION_REVERSE else 1.0
+        self._reversing = msg.direction == m.Direction.DIRECTION_REVERSE  # fields are drawn behind
+        sign = -1.0 if self._reversing else 1.0
         rr_log.log_vehicle(self.rec, sign * msg.speed_mps, msg.steering_angle_rad)
 
     def _health(self, msg: m.Health, fields: dict[str, str]) -> None:

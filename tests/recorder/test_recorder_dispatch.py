@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import rerun as rr
 
 from services.common import messages as m
@@ -144,3 +145,35 @@ def test_reason_bits_are_named_from_the_dbc():
     assert names[1024] == "PERSON_STOP"
     assert reason_text(1024 | 1, names) == "NO_INPUT|PERSON_STOP"
     assert reason_text(0, names) == "none"
+
+
+def test_fields_are_drawn_behind_the_truck_when_it_reverses(tmp_path):
+    vs = m.VehicleState(header=sample.header(sample.T0_NS, 1, "vehicle_sim"), speed_mps=0.8)
+    vs.direction = m.Direction.DIRECTION_REVERSE
+    cmd = sample.safety_command(sample.T0_NS + 1, 1, person_x_m=20.0, speed_mps=0.8)
+    msgs = [
+        ("fk/fk1/vehicle/state", vs.SerializeToString()),
+        ("fk/fk1/safety/command", cmd.SerializeToString()),
+    ]
+    _, _, ent = run_logger(tmp_path / "r.rrd", msgs)
+    slow = ent["/vehicle/fields/slow"][0].values["LineStrips3D:strips"][0]
+    assert slow[:, 0].max() <= -0.6 + 1e-6  # truck.rear_x_m
+    assert float(ent["/plots/speed/speed_mps"][0].values["Scalars:scalars"][0]) == pytest.approx(-0.8)
+
+
+def test_latency_series_per_sensor_and_stage(tmp_path):
+    _, _, ent = run_logger(tmp_path / "r.rrd", small_sequence(1))
+    for sensor in ("front", "rear_down"):
+        rows = ent[f"/plots/latency_ms/segmentation/{sensor}/inference"]
+        assert float(rows[0].values["Scalars:scalars"][0]) == pytest.approx(8.0)  # sample: 8 ms a stage
+        assert f"/plots/latency_ms/segmentation/{sensor}/end_to_end" in ent
+
+
+def test_default_taps_are_the_recorded_streams_of_this_vehicle():
+    from services.recorder.service import CONTROL_DEPTH, tap_keys
+
+    keys = dict(tap_keys(RecorderConfig(vehicle="fk7")))
+    assert keys == {s.wildcard("fk7"): (s.depth if s.shm else CONTROL_DEPTH) for s in topics.recorded()}
+    assert "fk/fk7/lidar/*/frame" not in keys  # the table does not record frames
+    given = tap_keys(RecorderConfig(keys=["fk/fk1/safety/**"], ring_depth=3))
+    assert given == [("fk/fk1/safety/**", 3)]

@@ -37,6 +37,9 @@ def start_recorder(tmp_path: Path, port: int, cli: bool = False, **extra) -> sub
         "health_period_ms": 200,
         "file": {"path": str(tmp_path / "out" / "recording.rrd"), "min_free_mb": 0},
         "decimation": {"every_nth": {"segmentation": 1, "safety_command": 1}, "points_every_nth": 2},
+        # explicit keys (any key expression works) with rings deep enough that nothing is skipped here
+        "keys": ["fk/fk1/perception/*/segmentation", "fk/fk1/safety/**", "fk/fk1/health/*"],
+        "ring_depth": 64,
         **extra,
     }
     path = tmp_path / "recorder.yaml"
