@@ -117,8 +117,13 @@ class MessageLogger:
         if not changed and not self.decimator.take(stream, fields.get("sensor", fields.get("service", ""))):
             self.counters[f"decimated:{stream}"] += 1
             return True
+        if not msg.header.valid:
+            self.counters[f"invalid:{stream}"] += 1  # recorded all the same: that is worth seeing
+        if msg.header.stamp_ns <= 0:
+            self.counters[f"no_stamp:{stream}"] += 1
         rr_log.set_time(self.rec, msg.header.stamp_ns, msg.header.seq)
-        self.tick(msg.header.stamp_ns * 1e-9)
+        if msg.header.stamp_ns > 0:
+            self.tick(msg.header.stamp_ns * 1e-9)
         try:
             self._handlers[stream](msg, fields)
         except (PayloadError, ValueError) as exc:

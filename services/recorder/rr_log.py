@@ -59,8 +59,10 @@ def log_extrinsics(rec: rr.RecordingStream, sensor: str, pose: np.ndarray) -> No
 
 def set_time(rec: rr.RecordingStream, stamp_ns: int, seq: int) -> None:
     """Put the following calls on the data's own time: capture stamp (s since epoch) and sequence."""
-    # datetime64[ns] keeps the stamp exact (stamp_ns * 1e-9 as a float loses ~256 ns at today's epoch)
-    rec.set_time(TIMELINE, timestamp=np.datetime64(int(stamp_ns), "ns"))
+    if stamp_ns <= 0:  # a producer that never stamped: keep it off the capture timeline, not at 1970
+        rec.disable_timeline(TIMELINE)
+    else:  # datetime64[ns] keeps the stamp exact (a float of seconds loses ~256 ns at today's epoch)
+        rec.set_time(TIMELINE, timestamp=np.datetime64(int(stamp_ns), "ns"))
     rec.set_time(SEQ_TIMELINE, sequence=int(seq))
 
 

@@ -177,3 +177,13 @@ def test_default_taps_are_the_recorded_streams_of_this_vehicle():
     assert "fk/fk7/lidar/*/frame" not in keys  # the table does not record frames
     given = tap_keys(RecorderConfig(keys=["fk/fk1/safety/**"], ring_depth=3))
     assert given == [("fk/fk1/safety/**", 3)]
+
+
+def test_unstamped_message_stays_off_the_capture_timeline_and_is_counted(tmp_path):
+    stamped = m.VehicleState(header=sample.header(sample.T0_NS, 1, "vehicle_sim"), speed_mps=1.0)
+    unstamped = m.VehicleState(header=m.Header(seq=2, source="vehicle_sim"), speed_mps=2.0)
+    msgs = [("fk/fk1/vehicle/state", x.SerializeToString()) for x in (stamped, unstamped)]
+    logger, _, ent = run_logger(tmp_path / "r.rrd", msgs, decimation={"every_nth": {"vehicle_state": 1}})
+    rows = ent["/plots/speed/speed_mps"]
+    assert [(r.capture_ns, r.seq) for r in rows] == [(None, 2), (sample.T0_NS, 1)]
+    assert logger.counters["no_stamp:vehicle_state"] == 1 and logger.counters["invalid:vehicle_state"] == 1
