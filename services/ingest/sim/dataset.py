@@ -110,13 +110,13 @@ def write_frame(out: Path, seq: int, index: int, sim: YardSimulator, scan) -> No
     """One scan: XYZLut of the range image, destaggered, in the sensor frame."""
     from ouster.sdk import core
 
-    info = _info(sim, scan.sensor)
-    xyz = core.XYZLut(info)(scan.range_mm).astype(np.float32)
+    info, lut = _info(sim, scan.sensor)
+    xyz = lut(scan.range_mm).astype(np.float32)
     d = lambda img: core.destagger(info, np.ascontiguousarray(img))  # noqa: E731
     kitti.write_scan(out, seq, index, d(xyz), d(scan.reflectivity), d(scan.labels), d(scan.instances))
 
 
-_INFO_CACHE: dict[str, object] = {}
+_INFO_CACHE: dict[str, tuple] = {}
 
 
 def _info(sim: YardSimulator, sensor_id: str):
@@ -126,7 +126,8 @@ def _info(sim: YardSimulator, sensor_id: str):
     if meta not in _INFO_CACHE:
         if len(_INFO_CACHE) > 8:
             _INFO_CACHE.clear()  # keep it small across many runs
-        _INFO_CACHE[meta] = core.SensorInfo(meta)
+        info = core.SensorInfo(meta)
+        _INFO_CACHE[meta] = (info, core.XYZLut(info))  # building the LUT costs more than using it
     return _INFO_CACHE[meta]
 
 

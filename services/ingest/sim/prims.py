@@ -134,13 +134,13 @@ def _hit_box(half, lo, ld):
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / ld
         t1, t2 = (-h - lo) * inv, (h - lo) * inv
-    tnear = np.nan_to_num(np.minimum(t1, t2), nan=-np.inf)
-    tfar = np.nan_to_num(np.maximum(t1, t2), nan=np.inf)
-    t_in, t_out = tnear.max(1), tfar.min(1)
+    # fmin/fmax skip the NaN of a ray parallel to a slab face (0 * inf)
+    tnear, tfar = np.fmin(t1, t2), np.fmax(t1, t2)
+    t_in, t_out = np.fmax.reduce(tnear, axis=1), np.fmin.reduce(tfar, axis=1)
     ok = (t_in <= t_out) & (t_in > EPS_M)
-    axis = tnear.argmax(1)
     n = np.zeros_like(lo)
-    rows = np.arange(len(lo))
+    rows = np.flatnonzero(ok)
+    axis = tnear[rows].argmax(1)
     n[rows, axis] = -np.sign(ld[rows, axis])
     return np.where(ok, t_in, np.inf), n
 

@@ -101,29 +101,46 @@ class RayAzimuths:
 
 
 class NumpyCaster:
-    """Exact analytic intersection, primitive by primitive, over the rays of each one's sector."""
+    """Exact analytic intersection, primitive by primitive (nearest first), over the rays that can reach
+    each one: its azimuth sector, then its bounding cone, and only rays not already stopped nearer."""
 
     def __init__(self, prims: list[Prim]) -> None:
         self.prims = prims
         self.spheres = [p.bounding_sphere() for p in prims]
 
-    def cast(self, origins, directions, azimuths: RayAzimuths | None = None) -> Hits:
+    def cast(self, origins, directions, azimuths: RayAzimuths | None = None, tmax=None) -> Hits:
         hits = Hits.empty(len(origins))
-        if not self.prims:
-            return hits
-        azimuths = azimuths or RayAzimuths(origins, directions)
-        for i, (p, idx) in enumerate(zip(self.prims, azimuths.window(self.spheres), strict=True)):
-            idx = np.arange(len(origins)) if idx is None else idx
-            if idx.size == 0:
-                continue
-            t, n = intersect(p, origins[idx], directions[idx])
-            hit = np.isfinite(t)
-            better = hit & (t < hits.t_m[idx])
-            sel = idx[better]
-            hits.t_m[sel] = t[better]
-            hits.prim[sel] = i
-            hits.normal[sel] = n[better]
+        if tmax is not None:
+            hits.t_m[:] = tmax  # misses keep prim -1 whatever t_m says; reset below
+        if self.prims:
+            # float64 throughout: mixed float32/float64 matrix products take numpy's slow path
+            origins, directions = np.asarray(origins, np.float64), np.asarray(directions, np.float64)
+            azimuths = azimuths or RayAzimuths(origins, directions)
+            windows = azimuths.window(self.spheres)
+            dist = [float(np.linalg.norm(c - azimuths.centre)) for c, _ in self.spheres]
+            for i in np.argsort(dist, kind="stable"):
+                self._one(int(i), windows[i], origins, directions, hits, azimuths.centre)
+        hits.t_m[hits.prim < 0] = np.inf
         return hits
+
+    def _one(self, i: int, idx, origins, directions, hits: Hits, centre: np.ndarray) -> None:
+        c, r = self.spheres[i]
+        idx = np.arange(len(origins)) if idx is None else idx
+        w = c - centre
+        reach = r + CULL_MARGIN_M
+        proj = directions[idx] @ w
+        perp2 = float(w @ w) - proj * proj
+        # within the bounding cone, and the sphere's near side not behind a nearer hit
+        keep = (perp2 <= reach * reach) & (proj > -reach) & (hits.t_m[idx] > proj - reach)
+        idx = idx[keep]
+        if idx.size == 0:
+            return
+        t, n = intersect(self.prims[i], origins[idx], directions[idx])
+        better = t < hits.t_m[idx]
+        sel = idx[better]
+        hits.t_m[sel] = t[better]
+        hits.prim[sel] = i
+        hits.normal[sel] = n[better]
 
 
 class EmbreeCaster:
@@ -138,18 +155,22 @@ class EmbreeCaster:
         self.scene = None
         if len(tris):
             n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-            self.tri_normal = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(
-                np.float32
-            )
+            norm = np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            self.tri_normal = (n / norm).astype(np.float32)
             self.scene = rtcore_scene.EmbreeScene()
             TriangleMesh(self.scene, tris.astype(np.float32))
 
-    def cast(self, origins, directions, azimuths: RayAzimuths | None = None) -> Hits:
+    def cast(self, origins, directions, azimuths: RayAzimuths | None = None, tmax=None) -> Hits:
+        """Hits nearer than tmax (per ray; embree stops each ray's search there, which saves time)."""
         hits = Hits.empty(len(origins))
         if self.scene is None or not len(origins):
             return hits
+        dists = None if tmax is None else np.minimum(tmax, 1e30).astype(np.float32)
         res = self.scene.run(
-            np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32), output=1
+            np.ascontiguousarray(origins, np.float32),
+            np.ascontiguousarray(directions, np.float32),
+            dists=dists,
+            output=1,
         )
         tri = res["primID"]
         hit = res["geomID"] >= 0

@@ -43,20 +43,21 @@ def detect(s: SurfaceSamples, rng: np.random.Generator | None) -> Returns:
     """Apply the detection threshold, noise and dropouts; rng None gives the noise-free model."""
     n = s.t_m.shape[0]
     finite = np.isfinite(s.t_m)
-    t = np.where(finite, s.t_m, 1.0)
+    t = np.where(finite, s.t_m, 1.0).astype(np.float32)  # float32 is ample for mm and twice as fast
     strength = np.where(s.retro > 0, RETRO_GAIN * s.albedo, s.albedo) * np.maximum(s.cos_incidence, 0.02)
     snr = strength / (t * t) / THRESHOLD
     log_snr = np.log(np.maximum(snr, 1e-12))
     if rng is None:
         valid = finite & (snr >= 1.0)
-        noise = np.zeros(n)
+        noise = np.zeros(n, np.float32)
     else:
         p_detect = 1.0 / (1.0 + np.exp(-log_snr / 0.25))
         p_detect = np.where(s.leafy, p_detect * 0.7, p_detect) * (1.0 - DROPOUT)
         valid = finite & (rng.random(n, dtype=np.float32) < p_detect)
-        sigma = 0.015 + 0.085 / np.maximum(snr, 1.0)
+        sigma = np.float32(0.015) + np.float32(0.085) / np.maximum(snr, np.float32(1.0))
         noise = rng.standard_normal(n, dtype=np.float32) * sigma
-        noise += np.where(s.leafy, rng.exponential(0.15, n), 0.0)  # beams enter the foliage
+        leafy = np.flatnonzero(s.leafy)
+        noise[leafy] += rng.exponential(0.15, leafy.size).astype(np.float32)  # beams enter the foliage
     range_m = t + noise
     valid &= range_m >= MIN_RANGE_M
     refl = _reflectivity(s, valid, rng)

@@ -92,6 +92,7 @@ class _Sensor:
     origin_v: np.ndarray  # (H*W, 3) float32 beam origins in the vehicle frame
     direction_v: np.ndarray  # (H*W, 3) float32 unit directions in the vehicle frame
     azimuths_v: RayAzimuths
+    centre_v: np.ndarray  # mean beam origin in the vehicle frame (float64)
 
 
 class YardSimulator:
@@ -119,7 +120,7 @@ class YardSimulator:
         # Sorted once in the vehicle frame: a truck yaw only shifts every azimuth by the same angle.
         az = RayAzimuths(o32, d32)
         meta = self.metadata[mount.sensor_id]
-        return _Sensor(index, mount, ext, rays, meta, ego_t, o32, d32, az)
+        return _Sensor(index, mount, ext, rays, meta, ego_t, o32, d32, az, o.mean(0))
 
     @property
     def sensor_ids(self) -> list[str]:
@@ -140,7 +141,8 @@ class YardSimulator:
         sensor = self.sensors[sensor_id]
         pose = self.truck_pose_at(t_s) if truck_pose is None else truck_pose
         origins, directions = _to_yard(sensor.origin_v, pose, True), _to_yard(sensor.direction_v, pose, False)
-        azimuths = sensor.azimuths_v.turned(pose[2], origins.mean(0))
+        centre = pose2d_transform(*pose)[:3, :3] @ sensor.centre_v + (pose[0], pose[1], 0.0)
+        azimuths = sensor.azimuths_v.turned(pose[2], centre)
         hits, prims = self._cast(origins, directions, azimuths, t_s)
         # The return model runs on the rays that hit something other than the truck itself.
         idx = np.flatnonzero(hits.t_m < sensor.ego_t_m)
@@ -153,30 +155,36 @@ class YardSimulator:
         return np.random.default_rng([self.seed, sensor_index, int(round(t_s * 1e3)) % (1 << 32)])
 
     def _cast(self, origins, directions, az: RayAzimuths, t_s) -> tuple[Hits, list[Prim]]:
-        """Nearest hit over the static yard, the actors at t_s and the ground (prim index -2)."""
-        hits = self.static_caster.cast(origins, directions, az)
+        """Nearest hit over the ground (prim index -2), the static yard and the actors at t_s.
+
+        The ground goes first: its distance bounds every ray's search in the casters.
+        """
+        hits = Hits.empty(len(origins))
+        hits.t_m = cast_ground(origins, directions)
+        hits.prim[np.isfinite(hits.t_m)] = -2
+        hits.normal[:, 2] = 1.0
+        hits.take_nearer(self.static_caster.cast(origins, directions, az, tmax=hits.t_m))
         prims = list(self.yard.static)
         groups = [a.prims_at(t_s) for a in self.yard.actors]
         if groups:
             moving = [p for g in groups for p in g]
-            windows = az.window([actor_sphere(g) for g in groups])
-            if any(w is None for w in windows):
-                idx = np.arange(len(origins))
-            else:
-                mask = np.zeros(len(origins), bool)
-                for w in windows:
-                    mask[w] = True
-                idx = np.flatnonzero(mask)
+            idx = self._actor_rays(az, groups, len(origins))
             if idx.size:
-                dyn = make_caster(self.config.backend, moving).cast(origins[idx], directions[idx])
-                hits.take_nearer(dyn, idx, offset=len(prims))
+                dyn = make_caster(self.config.backend, moving)
+                found = dyn.cast(origins[idx], directions[idx], tmax=hits.t_m[idx])
+                hits.take_nearer(found, idx, offset=len(prims))
             prims += moving
-        t_ground = cast_ground(origins, directions)
-        ground = t_ground < hits.t_m
-        hits.t_m[ground] = t_ground[ground]
-        hits.prim[ground] = -2
-        hits.normal[ground] = (0.0, 0.0, 1.0)
         return hits, prims
+
+    @staticmethod
+    def _actor_rays(az: RayAzimuths, groups: list[list[Prim]], n: int) -> np.ndarray:
+        windows = az.window([actor_sphere(g) for g in groups])
+        if any(w is None for w in windows):
+            return np.arange(n)
+        mask = np.zeros(n, bool)
+        for w in windows:
+            mask[w] = True
+        return np.flatnonzero(mask)
 
     def _surfaces(self, hits: Hits, idx: np.ndarray, prims: list[Prim], origins, directions):
         """Distance, incidence and material of the rays idx (origins/directions already taken)."""

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.common.classes import class_id
-from services.common.scenario import ActorSpec, RouteSpec, Scenario
+from services.common.scenario import ActorSpec, Place, RouteSpec, Scenario
 from services.ingest.sim.actors import Actor, Path2D, make_actor, rack_parts
 from services.ingest.sim.prims import Material, Prim, box, cyl
 
@@ -181,18 +181,32 @@ def _perimeter(b: _Builder) -> None:
         length = min(b.uniform(15, 35), L / 2 - x)
         if b.rng.random() < 0.8:
             height = b.uniform(6, 14)
-            b.static.append(
-                box(x + length / 2, W / 2 + 6, 0, length, 12, height, bld, 0, Material(b.uniform(0.2, 0.6)))
-            )
+            mat = Material(b.uniform(0.2, 0.6))
+            b.static += _long_box(x, x + length, W / 2, W / 2 + 12, height, bld, mat)
         x += length + b.uniform(0, 5)
     wall = Material(b.uniform(0.2, 0.5))
-    for y in (-W / 2,):
-        b.static.append(box(0, y - 0.15, 0, L, 0.3, b.uniform(2.0, 3.0), bld, 0, wall))
+    b.static += _long_box(-L / 2, L / 2, -W / 2 - 0.3, -W / 2, b.uniform(2.0, 3.0), bld, wall)
     for xs in (-L / 2, L / 2):
-        b.static.append(box(xs, 0, 0, 0.3, W, b.uniform(2.0, 3.0), bld, 0, wall))
+        b.static += _long_box(xs - 0.15, xs + 0.15, -W / 2, W / 2, b.uniform(2.0, 3.0), bld, wall)
     veg = class_id("vegetation")
     for x in np.arange(-L / 2, L / 2, b.uniform(6, 10)):  # a tree line outside the south wall
         _tree(b, x + b.uniform(-2, 2), -W / 2 - b.uniform(3, 8), veg)
+
+
+def _long_box(x0, x1, y0, y1, height, cls, mat, piece_m: float = 8.0) -> list[Prim]:
+    """An axis-aligned box standing on the ground, cut into pieces of at most piece_m along its long
+    side: the same surface, but small bounding spheres keep the numpy caster's culling effective."""
+    along_x = (x1 - x0) >= (y1 - y0)
+    a0, a1 = (x0, x1) if along_x else (y0, y1)
+    n = max(1, int(math.ceil((a1 - a0) / piece_m)))
+    cuts = np.linspace(a0, a1, n + 1)
+    out = []
+    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+        if along_x:
+            out.append(box((lo + hi) / 2, (y0 + y1) / 2, 0, hi - lo, y1 - y0, height, cls, 0, mat))
+        else:
+            out.append(box((x0 + x1) / 2, (lo + hi) / 2, 0, x1 - x0, hi - lo, height, cls, 0, mat))
+    return out
 
 
 def _tree(b: _Builder, x: float, y: float, veg: int, into: list[Prim] | None = None) -> None:
@@ -345,9 +359,16 @@ def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
 
 
 def _random_person(b: _Builder, cross: list[float], route: RouteSpec) -> Actor:
-    mode = b.rng.choice(["cross_main", "along_main", "cross_aisle", "standing"])
+    mode = b.rng.choice(["near_route", "near_route", "cross_main", "along_main", "cross_aisle", "standing"])
     x = b.uniform(-b.L / 2 + 5, b.L / 2 - 5)
-    if mode == "cross_main":
+    if mode == "near_route":  # where the truck will be soon: most frames see these up close
+        s = b.uniform(4.0, min(60.0, route.length_m()))
+        a, c = b.uniform(1.5, 7.0) * (1 if b.rng.random() < 0.5 else -1), b.uniform(-7.0, 7.0)
+        pts = [
+            route.place(Place(route_s_m=s, lateral_m=a)),
+            route.place(Place(route_s_m=s + b.uniform(-4, 4), lateral_m=c)),
+        ]
+    elif mode == "cross_main":
         pts = [(x, -AISLE_HALF_M - 0.5), (x + b.uniform(-3, 3), AISLE_HALF_M + 0.5)]
     elif mode == "along_main":
         y = b.uniform(-AISLE_HALF_M, AISLE_HALF_M) * 0.9
