@@ -147,11 +147,13 @@ def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: Runtim
     runner = BatchRunner(rt.run)
     step = {"n": 0}
 
+    items = [unpack(f, rt.input_shape) for f in frames]
+    pairer = Pairer(PairingConfig())
+
     def pair():
         step["n"] += 1
-        pairer = Pairer(PairingConfig())
-        for f in frames:
-            pairer.offer(f.sensor, f.header.stamp_ns + step["n"] * 100 * MS, 0, unpack(f, rt.input_shape))
+        for f, item in zip(frames, items, strict=True):
+            pairer.offer(f.sensor, f.header.stamp_ns + step["n"] * 100 * MS, 0, item)
         return pairer.poll(0)
 
     def build(batch, outcome):
@@ -166,7 +168,11 @@ def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: Runtim
         "decode 2 Frames (runtime, not the service's own)",
         timed(lambda: [decode(Frame, p) for p in payloads], runs),
     )
-    t_pair = show("pairing (2 offers + poll, unpack)", timed(pair, runs))
+    t_unpack = show(
+        "unpack 2 Frames (codec.from_tensor)",
+        timed(lambda: [unpack(f, rt.input_shape) for f in frames], runs),
+    )
+    t_pair = show("pairing (2 offers + poll)", timed(pair, runs))
     totals, models = [], []
     for _ in range(runs):
         o = runner(*args)
@@ -175,7 +181,7 @@ def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: Runtim
     t_model = show("session.run inside BatchRunner", np.array(models))
     t_stackpost = show("stack + postprocess (BatchRunner - run)", np.array(totals) - np.array(models))
     t_build = show("2 Segmentations built + serialised", timed(lambda: build(batch, outcome), runs))
-    own = t_pair + t_stackpost + t_build
+    own = t_unpack + t_pair + t_stackpost + t_build
     share = 100 * own / t_model
     print(f"  -> service's own work {own:.2f} ms = {share:.1f} % of the model time (target <= 5 %);")
     print(f"     with Frame decoding {100 * (own + dec) / t_model:.1f} %")

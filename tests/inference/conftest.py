@@ -52,3 +52,9 @@ def tiny_spec() -> InputSpec:
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory, tiny_spec) -> Path:
     return export_tiny_model(tmp_path_factory.mktemp("model") / "tiny.onnx", tiny_spec)
+
+
+@pytest.fixture(scope="session")
+def tiny_exporter():
+    """`export_tiny_model(path, spec)` for tests that need a tiny model of another input size."""
+    return export_tiny_model

@@ -76,3 +76,63 @@ def test_cli_exit_code_2_on_bad_data(tmp_path, tiny_model, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("forksense quantize:")
+
+
+@pytest.mark.slow
+def test_quantize_cli_on_simulator_frames_and_evaluate_both(tmp_path, capsys, tiny_exporter):
+    """The whole path: sim generate -> quantize (SemanticKITTI input) -> forksense evaluate on both models."""
+    import json
+
+    from services.cli import main
+    from services.common.modelcard import InputSpec
+
+    sim = tmp_path / "sim"
+    assert (
+        main(
+            [
+                "sim",
+                "generate",
+                "--out",
+                str(sim),
+                "--sequences",
+                "1",
+                "--frames",
+                "3",
+                "--seed",
+                "5",
+                "--resolution",
+                "32x512",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    fp32 = tiny_exporter(tmp_path / "tiny32.onnx", InputSpec(height=32, width=512))
+    out = tmp_path / "tiny32_int8.onnx"
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "quantize",
+                str(fp32),
+                "--calib",
+                str(sim),
+                "--out",
+                str(out),
+                "--frames",
+                "4",
+                "--holdout",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    metrics = json.loads(capsys.readouterr().out)
+    assert (
+        metrics["heldout_frames"] == 2 and "int8_accuracy_pct" in metrics and "fp32_accuracy_pct" in metrics
+    )
+    for model in (fp32, out):
+        assert main(["evaluate", "--model", str(model), "--data", str(sim), "--split", "all", "--json"]) == 0
+        result = json.loads(capsys.readouterr().out)
+        assert 0 <= result["miou"] <= 100 and result["points"] > 0
