@@ -43,6 +43,20 @@ def timed(fn: Callable[[], object], runs: int, warmup: int = 1) -> np.ndarray:
     return np.array(out)
 
 
+def interleaved(
+    fa: Callable[[], object], fb: Callable[[], object], runs: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """A and B timed alternately (ABAB...), so that load from other processes hits both alike."""
+    fa(), fb()
+    a, b = [], []
+    for _ in range(runs):
+        for fn, out in ((fa, a), (fb, b)):
+            t0 = time.perf_counter_ns()
+            fn()
+            out.append((time.perf_counter_ns() - t0) / 1e6)
+    return np.array(a), np.array(b)
+
+
 def show(name: str, ms: np.ndarray) -> float:
     med = float(np.median(ms))
     print(f"  {name:<46} median {med:9.2f} ms   p99 {np.percentile(ms, 99):9.2f} ms   (n={len(ms)})")
@@ -108,9 +122,10 @@ def make_frame(sensor: str, stamp_ns: int, spec: InputSpec, rng):
 
 def bench_batching(rt: InferenceRuntime, runs: int) -> float:
     x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
-    print("1. batching (ORT, I/O binding on)")
-    two = show("one batch of 2", timed(lambda: rt.run(x), runs))
-    ones = show("two batches of 1", timed(lambda: (rt.run(x[:1]), rt.run(x[1:])), runs))
+    print("1. batching (ORT, I/O binding on, interleaved)")
+    a, b = interleaved(lambda: rt.run(x), lambda: (rt.run(x[:1]), rt.run(x[1:])), runs)
+    two = show("one batch of 2", a)
+    ones = show("two batches of 1", b)
     print(f"  -> batching gain (2 x batch 1) / (batch 2) = {ones / two:.2f}")
     return two
 
@@ -187,8 +202,9 @@ def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: Runtim
     print(f"     with Frame decoding {100 * (own + dec) / t_model:.1f} %")
     plain = InferenceRuntime(cfg.model_copy(update={"fused_postprocess": False}), spec)
     x = runner._stack(args[0]).copy()
-    fused = show("session.run, argmax+confidence in the graph", timed(lambda: rt.run(x), runs))
-    unfused = show("session.run + numpy argmax+confidence", timed(lambda: plain.run(x), runs))
+    a, b = interleaved(lambda: rt.run(x), lambda: plain.run(x), runs)
+    fused = show("session.run, argmax+confidence in the graph", a)
+    unfused = show("session.run + numpy argmax+confidence", b)
     print(f"  -> argmax/confidence in numpy costs {unfused - fused:.1f} ms more per batch than in the graph")
 
 
@@ -215,8 +231,9 @@ def bench_int8(fp32: Path, rt: InferenceRuntime, spec: InputSpec, cfg: RuntimeCo
     )
     rt8 = InferenceRuntime(cfg.model_copy(update={"model_path": tmp / "int8.onnx"}), spec)
     x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
-    f32 = show("fp32", timed(lambda: rt.run(x), runs))
-    i8 = show("int8", timed(lambda: rt8.run(x), runs))
+    a, b = interleaved(lambda: rt.run(x), lambda: rt8.run(x), runs)
+    f32 = show("fp32", a)
+    i8 = show("int8", b)
     print(f"  -> INT8 speed-up fp32 / int8 = {f32 / i8:.2f}")
 
 

@@ -46,6 +46,9 @@ class RuntimeConfig(Strict):
     # argmax + confidence inside the graph: the logits (21 MB per batch of 2) never leave the session
     fused_postprocess: bool = True
     predict_ignore_class: bool = False  # see postprocess.py: a valid return is never labelled 0
+    # run a batch item by item (same outputs): on a small CPU a batch of 2 need not beat 2 x 1, and
+    # the bench decides; a GPU keeps the real batch
+    split_batch: bool = False
 
 
 class InferenceConfig(ServiceSettings):

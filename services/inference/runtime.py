@@ -259,17 +259,28 @@ class InferenceRuntime:
         if batch.dtype != np.float32 or batch.shape[1:] != self.input_shape:
             raise ValueError(f"batch must be float32 B x {self.input_shape}, got {batch.dtype} {batch.shape}")
         fused = self.config.fused_postprocess
+        step = 1 if self.config.split_batch else batch.shape[0]
         if self._binding is None:
-            out = self.session.run(None, {self.info.input_name: batch})
+            parts = [
+                self.session.run(None, {self.info.input_name: batch[i : i + step]})
+                for i in range(0, len(batch), step)
+            ]
+            out = [np.concatenate(o) for o in zip(*parts, strict=True)]
             return (out[0], out[1]) if fused else self._classify(out[0])
-        b = self._binding
-        b.bind_cpu_input(self.info.input_name, np.ascontiguousarray(batch))
         bufs = self._output_buffers(batch.shape[0])
-        names = (LABELS_OUT, CONFIDENCE_OUT) if fused else (self.info.output_name,)
-        for name, buf in zip(names, bufs, strict=True):
-            b.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
-        self.session.run_with_iobinding(b)
+        batch = np.ascontiguousarray(batch)
+        for i in range(0, batch.shape[0], step):
+            self._bound_run(batch[i : i + step], [buf[i : i + step] for buf in bufs])
         return (bufs[0], bufs[1]) if fused else self._classify(bufs[0])
+
+    def _bound_run(self, batch: np.ndarray, outs: list[np.ndarray]) -> None:
+        # Outputs are written straight into (slices of) the preallocated buffers.
+        b = self._binding
+        b.bind_cpu_input(self.info.input_name, batch)
+        names = (LABELS_OUT, CONFIDENCE_OUT) if self.config.fused_postprocess else (self.info.output_name,)
+        for name, out in zip(names, outs, strict=True):
+            b.bind_output(name, "cpu", 0, out.dtype, list(out.shape), out.ctypes.data)
+        self.session.run_with_iobinding(b)
 
     def _classify(self, logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return classify_batch(logits, self.config.predict_ignore_class)

@@ -51,10 +51,11 @@ def test_no_available_provider_is_a_model_error(tiny_model, tiny_spec):
         make(tiny_model, tiny_spec, providers=("NoSuchExecutionProvider",))
 
 
+@pytest.mark.parametrize("split", [False, True])
 @pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("io_binding", [True, False])
-def test_run_matches_plain_ort_and_numpy_reference(tiny_model, tiny_spec, io_binding, fused):
-    rt = make(tiny_model, tiny_spec, io_binding=io_binding, fused_postprocess=fused)
+def test_run_matches_plain_ort_and_numpy_reference(tiny_model, tiny_spec, io_binding, fused, split):
+    rt = make(tiny_model, tiny_spec, io_binding=io_binding, fused_postprocess=fused, split_batch=split)
     x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
     labels, conf = (a.copy() for a in rt.run(x))
     assert labels.shape == conf.shape == (2, tiny_spec.height, tiny_spec.width)
