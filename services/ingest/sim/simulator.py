@@ -165,16 +165,24 @@ class YardSimulator:
         hits.normal[:, 2] = 1.0
         hits.take_nearer(self.static_caster.cast(origins, directions, az, tmax=hits.t_m))
         prims = list(self.yard.static)
-        groups = [a.prims_at(t_s) for a in self.yard.actors]
+        groups, moving, dyn = self._actors_at(t_s)
         if groups:
-            moving = [p for g in groups for p in g]
             idx = self._actor_rays(az, groups, len(origins))
             if idx.size:
-                dyn = make_caster(self.config.backend, moving)
                 found = dyn.cast(origins[idx], directions[idx], tmax=hits.t_m[idx])
                 hits.take_nearer(found, idx, offset=len(prims))
             prims += moving
         return hits, prims
+
+    def _actors_at(self, t_s: float):
+        """The moving actors' primitives and caster at t_s, shared by the sensors of one frame."""
+        cached = getattr(self, "_actor_cache", None)
+        if cached is None or cached[0] != t_s:
+            groups = [a.prims_at(t_s) for a in self.yard.actors]
+            moving = [p for g in groups for p in g]
+            dyn = make_caster(self.config.backend, moving) if moving else None
+            self._actor_cache = cached = (t_s, groups, moving, dyn)
+        return cached[1:]
 
     @staticmethod
     def _actor_rays(az: RayAzimuths, groups: list[list[Prim]], n: int) -> np.ndarray:

@@ -333,7 +333,44 @@ def _procedural_route(b: _Builder, cross: list[float]) -> RouteSpec:
     return RouteSpec(waypoints_m=pts, planned_speed_mps=b.uniform(1.0, 2.0))
 
 
+def _near_route_things(b: _Builder, route: RouteSpec) -> None:
+    """Parked cars, forklifts and pallets beside the first 60 m of the route, where the truck's
+    sensors see them up close (the yard's blocks alone leave these classes rare in the data)."""
+    wanted = {"car": (b.spec.cars, 1, 5), "forklift": (b.spec.parked_forklifts, 1, 4), "pallet": (None, 2, 8)}
+    for kind, (limit, lo, hi) in wanted.items():
+        have = sum(a.kind == kind and not a.moving for a in b.actors)
+        n = int(b.rng.integers(lo, hi)) if limit is None else max(0, limit - have)
+        for _ in range(n):
+            s = b.uniform(3.0, min(60.0, route.length_m()))
+            lateral = -b.uniform(3.8, 8.0) if b.rng.random() < 0.6 else b.uniform(7.0, 10.0)
+            x, y = route.place(Place(route_s_m=s, lateral_m=lateral))
+            yaw = route.pose_at(s)[2] + (math.pi / 2) * int(b.rng.integers(0, 4)) + b.uniform(-0.2, 0.2)
+            actor = make_actor(kind, b.inst(), Path2D([(x, y)], yaw_rad=yaw), b.rng, b.inst)
+            if _is_free(b, actor):
+                b.actors.append(actor)
+
+
+def _is_free(b: _Builder, actor: Actor, margin_m: float = 0.3) -> bool:
+    """No overlap (bounding circles of the parts) with standing things already placed."""
+    mine = [p.bounding_sphere() for p in actor.prims_at(0.0)]
+    for other in b.actors:
+        if other.moving:
+            continue
+        for p in other.prims_at(0.0):
+            c, r = p.bounding_sphere()
+            for c2, r2 in mine:
+                if math.dist(c[:2], c2[:2]) < r + r2 + margin_m and min(r, r2) < 3.0 or _inside(c2, p):
+                    return False
+    return True
+
+
+def _inside(c: np.ndarray, p: Prim) -> bool:
+    """Whether a point's footprint falls inside a large primitive's footprint (warehouses, islands)."""
+    return _footprint_distance(np.asarray([c[:2]]), p) <= 0.0
+
+
 def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
+    _near_route_things(b, route)
     n_persons = b.spec.persons if b.spec.persons is not None else int(b.rng.integers(3, 10))
     for _ in range(n_persons):
         b.actors.append(_random_person(b, cross, route))
