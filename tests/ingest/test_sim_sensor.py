@@ -66,3 +66,14 @@ def test_positive_pitch_looks_down_and_yaw_turns_left():
     assert back_down[0] < -0.8 and back_down[2] < -0.5
     left = pose2d_transform(1.0, 2.0, math.pi / 2) @ [1, 0, 0, 1]
     np.testing.assert_allclose(left[:3], [1.0, 3.0, 0.0], atol=1e-12)
+
+
+def test_simulator_renders_with_a_real_metadata_file(shared_data):
+    from services.common.scenario import Scenario, YardSpec
+    from services.ingest.sim.simulator import SimConfig, YardSimulator
+
+    path = shared_data / "OS-0-128-U1_v2.3.0_1024x10.json"
+    sim = YardSimulator(SimConfig(metadata_path=str(path)), 0, Scenario(name="real", yard=YardSpec(seed=2)))
+    scan = sim.render("front", t_s=1.0)
+    assert scan.shape == (128, 1024) and (scan.range_mm > 0).mean() > 0.15
+    assert sim.metadata["front"] == path.read_text()

@@ -51,7 +51,7 @@ def detect(s: SurfaceSamples, rng: np.random.Generator | None) -> Returns:
         valid = finite & (snr >= 1.0)
         noise = np.zeros(n, np.float32)
     else:
-        p_detect = 1.0 / (1.0 + np.exp(-log_snr / 0.25))
+        p_detect = 1.0 / (1.0 + np.exp(np.clip(-log_snr / 0.25, -60.0, 60.0)))
         p_detect = np.where(s.leafy, p_detect * 0.7, p_detect) * (1.0 - DROPOUT)
         valid = finite & (rng.random(n, dtype=np.float32) < p_detect)
         sigma = np.float32(0.015) + np.float32(0.085) / np.maximum(snr, np.float32(1.0))
