@@ -162,10 +162,10 @@ class MessageLogger:
         sensor = msg.sensor or fields["sensor"]
         staggered = self._staggered[sensor] = not msg.destaggered
         if not is_empty(msg.range_mm):
-            range_m = from_tensor(msg.range_mm, np.uint32, (None, None)).astype(np.float32) * 1e-3
-        else:
-            range_m = np.linalg.norm(from_tensor(msg.xyz_m, np.float32, (None, None, 3)), axis=-1)
-        rr_log.log_range(self.rec, sensor, self._image(range_m, sensor, staggered))
+            range_mm = from_tensor(msg.range_mm, np.uint32, (None, None))
+        else:  # point sources (SemanticKITTI layout) carry xyz only
+            range_mm = np.linalg.norm(from_tensor(msg.xyz_m, np.float32, (None, None, 3)), axis=-1) * 1000
+        rr_log.log_range(self.rec, sensor, self._image(range_mm, sensor, staggered))
         if not is_empty(msg.reflectivity):
             refl = from_tensor(msg.reflectivity, np.uint8, (None, None))
             rr_log.log_reflectivity(self.rec, sensor, self._image(refl, sensor, staggered))

@@ -80,6 +80,12 @@ def image(row: Row, archetype: str) -> np.ndarray:
     return flat.reshape(shape)
 
 
+def depth_m(row: Row) -> np.ndarray:
+    """A DepthImage row in metres (its `meter` says how many stored units make one metre)."""
+    meter = (row.values.get("DepthImage:meter") or [1.0])[0]
+    return image(row, "DepthImage").astype(np.float32) / np.float32(meter)
+
+
 def class_colors() -> np.ndarray:
     colors = np.zeros((256, 3))
     for c in CLASSES:
@@ -152,7 +158,7 @@ def _image_panel(ax, rows: list[Row] | None, title: str, kind: str, t0_ns: int) 
     if kind in ("labels", "truth"):
         ax.imshow(class_colors()[image(last, "SegmentationImage")], aspect="auto", interpolation="nearest")
     elif kind == "range":
-        ax.imshow(image(last, "DepthImage"), cmap="turbo", aspect="auto", interpolation="nearest")
+        ax.imshow(depth_m(last), cmap="turbo", aspect="auto", interpolation="nearest")
     else:
         img = image(last, "Image")
         ax.imshow(img, cmap="gray" if img.ndim == 2 else None, aspect="auto", interpolation="nearest")

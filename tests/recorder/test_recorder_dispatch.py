@@ -66,7 +66,9 @@ def test_images_read_back_equal_to_what_was_sent(tmp_path):
     np.testing.assert_array_equal(snapshot.image(ent["/images/front/labels"][0], "SegmentationImage"), labels)
     scan = decode(m.LidarScan, dict(payloads)["fk/fk1/lidar/front/scan"])
     range_mm = np.frombuffer(scan.range_mm.data, np.uint32).reshape(16, 64)
-    np.testing.assert_allclose(snapshot.image(ent["/images/front/range"][0], "DepthImage"), range_mm * 1e-3)
+    got_m = snapshot.depth_m(ent["/images/front/range"][0])
+    np.testing.assert_allclose(got_m, range_mm * 1e-3, rtol=1e-6)
+    assert snapshot.image(ent["/images/front/range"][0], "DepthImage").dtype == np.uint32  # exact mm
 
 
 def test_default_decimation_thins_streams_but_keeps_every_safety_state_change(tmp_path):
@@ -137,7 +139,7 @@ def test_staggered_scan_is_destaggered_with_the_pixel_shifts(tmp_path):
     rec.disconnect()
     got = snapshot.image(snapshot.read(tmp_path / "s.rrd")["/images/front/range"][0], "DepthImage")
     for r, shift in enumerate([0, 2, 4, 6]):
-        np.testing.assert_allclose(got[r], np.roll(range_mm[r], shift) * 1e-3)
+        np.testing.assert_array_equal(got[r], np.roll(range_mm[r], shift))
 
 
 def test_reason_bits_are_named_from_the_dbc():

@@ -45,8 +45,8 @@ def test_real_osf_scans_are_destaggered_like_ouster_sdk(shared_data, tmp_path):
     ent = snapshot.read(tmp_path / "osf.rrd")
     assert [r.capture_ns for r in ent["/images/front/range"]] == [s.stamp_ns for s in scans]
     for row, scan in zip(ent["/images/front/range"], scans, strict=True):
-        expected = ouster_io.destagger(info, scan.range_mm.astype(np.uint32)) * 1e-3
-        np.testing.assert_allclose(snapshot.image(row, "DepthImage"), expected, rtol=1e-6)  # float32 mm->m
+        expected = ouster_io.destagger(info, scan.range_mm.astype(np.uint32))
+        np.testing.assert_array_equal(snapshot.image(row, "DepthImage"), expected)  # exact mm
     refl = snapshot.image(ent["/images/front/reflectivity"][-1], "Image")
     np.testing.assert_array_equal(refl, ouster_io.destagger(info, scans[-1].reflectivity.astype(np.uint8)))
 

@@ -34,7 +34,7 @@ def test_short_sequence_reads_back_with_entities_counts_and_capture_times(tmp_pa
             rr_log.set_time(rec, T0 + i * 100_000_000, 10 + i)
             rr_log.log_points(rec, "front", xyz, ids, every_nth=3)
             rr_log.log_label_image(rec, "front", labels)
-            rr_log.log_range(rec, "front", labels.astype(np.float32))
+            rr_log.log_range(rec, "front", labels.astype(np.uint32) * 1000 + 1)
             rr_log.log_vehicle(rec, 1.0 + i, 0.0)
 
     ent = record(tmp_path / "a.rrd", log)
@@ -46,6 +46,7 @@ def test_short_sequence_reads_back_with_entities_counts_and_capture_times(tmp_pa
     np.testing.assert_allclose(points[2].values["Points3D:positions"], xyz[::3])
     np.testing.assert_array_equal(snapshot.image(ent["/images/front/labels"][0], "SegmentationImage"), labels)
     assert [float(r.values["Scalars:scalars"][0]) for r in ent["/plots/speed/speed_mps"]] == [1.0, 2.0, 3.0]
+    np.testing.assert_allclose(snapshot.depth_m(ent["/images/front/range"][0]), labels + 0.001, rtol=1e-6)
     assert {"/vehicle/sensors/front", "/vehicle/sensors/rear_down", "/"} <= ent.keys()
 
 
