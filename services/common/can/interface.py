@@ -28,7 +28,8 @@ class CanBusSettings(BaseModel):
     log_path: str | None = None  # candump .log of every frame sent and received
 
 
-def open_bus(settings: CanBusSettings, receive: Allowlist | None = None) -> can.BusABC:
+def open_bus(settings: CanBusSettings, receive: Allowlist | None = None, session: Any = None) -> can.BusABC:
+    """The bus. `session` (zenoh only): share a service's Zenoh session when no endpoints are set."""
     kwargs: dict[str, Any] = {}
     if receive is not None:
         kwargs["can_filters"] = [
@@ -42,6 +43,8 @@ def open_bus(settings: CanBusSettings, receive: Allowlist | None = None) -> can.
             mode=settings.zenoh_mode,
             key_prefix=settings.zenoh_key_prefix,
         )
+        if session is not None and settings.zenoh_connect is None and settings.zenoh_listen is None:
+            kwargs["session"] = session
     return can.Bus(interface=settings.interface, channel=settings.channel, **kwargs)
 
 

@@ -8,7 +8,8 @@ Key expressions: one key per frame id under the channel prefix, `<prefix>/<id in
 access-control rule can restrict who may put which id. `channel` is either a full key prefix
 ("fk/fk1/can/vcan0") or a bare name prefixed with `key_prefix` (default "fk/fk1/can"). Frames are put
 with congestion control BLOCK, real-time priority, express. Session: multicast scouting off, explicit
-endpoints (services/common/bus.py rules), no shared memory (frames are 16-80 bytes).
+endpoints (services/common/bus.py rules), no shared memory (frames are 16-80 bytes); `session=` reuses a
+service's open session instead (the bus then leaves it open).
 
 Wire format (little endian): u64 sender id, f64 send time (s), u32 arbitration id, u8 flags, u8 dlc, data.
 """
@@ -76,6 +77,7 @@ class ZenohBus(can.BusABC):
         listen: list[str] | None = None,
         mode: str = "peer",
         config_file: str | None = None,
+        session: Any = None,
         receive_own_messages: bool = False,
         queue_depth: int = 4096,
         **kwargs: Any,
@@ -88,15 +90,19 @@ class ZenohBus(can.BusABC):
         self.channel = str(channel)
         self.key = self.channel if "/" in self.channel else f"{key_prefix}/{self.channel}"
         self._zenoh = zenoh
-        settings = ZenohSettings(
-            config_file=config_file,
-            mode=mode,
-            connect=connect,
-            listen=listen,
-            shm_enabled=False,
-            shm_pool_mib=16,
-        )
-        self._session = zenoh.open(build_config(settings))
+        # a service passes its own session in (and closes it itself); a bare bus opens its own
+        self._owns_session = session is None
+        if session is None:
+            settings = ZenohSettings(
+                config_file=config_file,
+                mode=mode,
+                connect=connect,
+                listen=listen,
+                shm_enabled=False,
+                shm_pool_mib=16,
+            )
+            session = zenoh.open(build_config(settings))
+        self._session = session
         self._sender = int.from_bytes(os.urandom(8), "little")
         self._own = receive_own_messages
         self._queue: queue.Queue[can.Message] = queue.Queue(maxsize=queue_depth)
@@ -151,7 +157,8 @@ class ZenohBus(can.BusABC):
         self._subscriber.undeclare()
         for pub in self._publishers.values():
             pub.undeclare()
-        self._session.close()
+        if self._owns_session:
+            self._session.close()
 
     @staticmethod
     def _detect_available_configs() -> list[dict[str, Any]]:

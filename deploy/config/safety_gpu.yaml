@@ -1,0 +1,50 @@
+# Safety service, GPU unit: both sensors segmented at 10 Hz (REFERENCE section 7 budget, T = 0.48 s).
+# Fields at 2 m/s: stop 3.61 m, slowdown 6.61 m (persons +0.8 m long, +0.8 m each side).
+vehicle: fk1
+can:
+  interface: zenoh          # socketcan on a truck (channel can0); zenoh for the simulated vehicle
+  channel: vcan0
+  log_path: null            # the launcher sets DIR/can.log
+rate_hz: 50
+decision_stale_ms: 60       # the cyclic sender sends FAULT if the decision loop stalls this long
+upstream_services: [inference]
+publish_vehicle_state: false  # the vehicle simulator publishes vehicle/state with the pose; true on a truck
+policy:
+  truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
+  reaction:                 # T = 0.48 s
+    scan_age_ms: 100
+    inference_ms: 100
+    output_cycle_ms: 20
+    can_ms: 10
+    controller_ms: 50
+    brake_buildup_ms: 200
+  fields:
+    deceleration_mps2: 1.0
+    tolerance_factor: 1.1
+    length_margin_m: 0.35
+    slowdown_time_s: 1.5
+    lateral_margin_m: 0.2
+    person_lateral_margin_m: 0.8
+    person_length_margin_m: 0.8
+    speed_bands_mps: [0.5, 1.0, 1.5, 2.0]
+  detection:
+    ground_z_m: 0.0
+    obstacle_min_height_m: 0.10
+    person_min_height_m: 0.05
+    raised_ground_min_height_m: 0.15
+    max_height_m: 2.5
+    min_confidence: 0.5
+    min_points_obstacle: 3
+    min_points_person: 2
+  watchdog:                 # stale bound max(2 x 100 ms, 250 ms) = 250 ms: 2 periods + one 20 ms cycle + jitter
+    perception_period_ms: 100
+    stale_periods: 2
+    stale_floor_ms: 250
+    max_future_ms: 50
+    vehicle_timeout_ms: 100
+    standstill_speed_mps: 0.05
+  release: {hold_ms: 500, hysteresis_m: 0.3}
+  speed: {max_speed_mps: 2.0, slow_speed_mps: 0.5}
+  sensors:
+    front: {sectors: [forward]}
+    rear_down: {sectors: [forward, reverse]}

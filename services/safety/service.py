@@ -1,0 +1,223 @@
+"""Safety service: the latest segmentation per sensor + vehicle state from CAN -> decide() -> cyclic CAN.
+
+Streams in: `fk/{vehicle}/perception/{sensor}/segmentation` (10 Hz, per configured sensor),
+`fk/{vehicle}/health/*` (1 Hz, upstream services), VehicleState frames on CAN (50 Hz). Out: the
+SafetyCommand frame on CAN every 20 ms from python-can's cyclic sender, whose modifier fills in the
+latest decision, the alive counter and the CRC, so frames keep going (STOP, or FAULT when the decision
+loop stalls) whatever happens upstream; `fk/{vehicle}/safety/command` and `fk/{vehicle}/vehicle/state`
+(50 Hz) on Zenoh. Starts in STOP (policy.INITIAL_STATE) and stays there until inputs are fresh.
+A policy section that fails validation gives FAULT + CONFIG_ERROR frames instead of no frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import can
+from pydantic import Field
+
+from services.common import codec
+from services.common.can import allowlist, dbc, e2e
+from services.common.can.interface import CanBusSettings, open_bus
+from services.common.can.log import FrameLog
+from services.common.config import ConfigError, ServiceSettings, validate
+from services.common.messages import SafetyCommand, Segmentation, VehicleState
+from services.common.runtime import Service, derive_header, now_ns, run_service
+from services.safety import policy
+from services.safety.config import SafetyLimits
+
+log = logging.getLogger("forksense")
+
+
+class SafetySettings(ServiceSettings):
+    policy: dict[str, Any] = Field(default_factory=dict)  # SafetyLimits, validated in the body
+    can: CanBusSettings = CanBusSettings()
+    rate_hz: float = Field(50.0, gt=0, le=200)
+    decision_stale_ms: float = Field(60.0, gt=0)  # the sender goes FAULT if no decision for this long
+    upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
+    publish_vehicle_state: bool = True  # false where the vehicle simulator publishes vehicle/state
+
+
+def sensor_input(msg: Segmentation) -> policy.SensorInput:
+    """Raises codec.PayloadError on a malformed tensor."""
+    pts = codec.from_tensor(msg.points_xyz_m)
+    labels = codec.from_tensor(msg.point_labels)
+    conf = codec.from_tensor(msg.point_confidence)
+    return policy.SensorInput(pts, labels, conf, msg.header.stamp_ns, msg.header.valid)
+
+
+class VehicleStateReceiver(can.Listener):
+    """Notifier thread: E2E check, range-checked decode; everything else is counted and dropped."""
+
+    def __init__(self, codec_: dbc.CanCodec, svc: Service, frame_log: FrameLog) -> None:
+        self.codec, self.svc, self.log = codec_, svc, frame_log
+        msg = codec_.vehicle
+        self.e2e = e2e.E2EReceiver(codec_.data_id(msg), msg.length, codec_.timeout_ms(msg) * 1_000_000)
+        self.allow = allowlist.receive_allowlist(codec_.db, dbc.SAFETY_NODE)
+        self.latest: policy.VehicleInput | None = None
+        self.last_frame: dbc.VehicleFrame | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.log.on_message_received(msg)
+        if not self.allow.allows(msg):
+            self.svc.count("can_rx_unknown_id")
+            return
+        t = now_ns()
+        status = self.e2e.receive(bytes(msg.data), t)
+        if not status.accepted:
+            self.svc.count(f"can_rx_{status.value}")
+            return
+        try:
+            f = self.codec.decode_vehicle(bytes(msg.data))
+        except dbc.FrameError:
+            self.svc.count("can_rx_out_of_range")
+            return
+        self.last_frame = f
+        self.latest = policy.VehicleInput(f.speed_mps, f.steering_angle_rad, f.direction, t, True)
+
+
+class CyclicCommand:
+    """The modifier of python-can's cyclic task: latest decision -> counter -> CRC -> log."""
+
+    def __init__(self, codec_: dbc.CanCodec, frame_log: FrameLog, stale_ms: float, send_allow) -> None:
+        self.codec, self.log, self.stale_ns, self.allow = codec_, frame_log, stale_ms * 1e6, send_allow
+        self._decision = policy.Decision(policy.INITIAL_STATE.state, 0.0, policy.INITIAL_STATE.reason)
+        self._decided_ns = time.time_ns()
+        self._lock = threading.Lock()
+        self.counter = 0
+        self.sent = 0
+        self.stale_sends = 0
+
+    def update(self, decision: policy.Decision) -> None:
+        with self._lock:
+            self._decision, self._decided_ns = decision, time.time_ns()
+
+    def frame(self) -> can.Message:
+        return can.Message(arbitration_id=self.codec.safety.frame_id, is_extended_id=False, data=bytes(8))
+
+    def __call__(self, msg: can.Message) -> None:
+        with self._lock:
+            d, age_ns = self._decision, time.time_ns() - self._decided_ns
+        if age_ns > self.stale_ns:  # the decision loop stalled: never repeat an old DRIVE
+            d = policy.Decision(dbc.SafetyState.FAULT, 0.0, dbc.Reason.INTERNAL_ERROR)
+            self.stale_sends += 1
+        self.counter = e2e.next_counter(self.counter)
+        age = d.perception_age_ms if d.perception_age_ms != float("inf") else dbc.AGE_MAX_MS
+        sf = dbc.SafetyFrame(
+            d.state,
+            d.speed_cap_mps,
+            d.nearest_obstacle_m,
+            d.nearest_obstacle_class,
+            d.nearest_person_m,
+            d.reason,
+            age,
+            self.counter,
+        )
+        msg.data[:] = self.codec.encode_safety(sf)
+        allowlist.check_send(self.allow, msg)
+        self.sent += 1
+        self.log.sent(msg, time.time())
+
+
+def load_limits(cfg: SafetySettings) -> SafetyLimits | None:
+    try:
+        return validate(SafetyLimits, cfg.policy, "policy")
+    except ConfigError as exc:
+        log.error("%s: sending FAULT (CONFIG_ERROR)", exc)
+        return None
+
+
+def command_message(d: policy.Decision, counter: int, vehicle: policy.VehicleInput | None) -> SafetyCommand:
+    msg = SafetyCommand(
+        header=derive_header(None, frame_id="vehicle", stamp_ns=now_ns()),
+        state=int(d.state),
+        speed_cap_mps=d.speed_cap_mps,
+        reason_bits=int(d.reason),
+        nearest_obstacle_m=-1.0 if d.nearest_obstacle_m is None else d.nearest_obstacle_m,
+        nearest_obstacle_class=d.nearest_obstacle_class,
+        nearest_person_m=-1.0 if d.nearest_person_m is None else d.nearest_person_m,
+        perception_age_ms=min(d.perception_age_ms, 1e9),
+        alive_counter=counter,
+        stop_field_length_m=d.stop_field_length_m,
+        slow_field_length_m=d.slow_field_length_m,
+        field_width_m=d.field_width_m,
+    )
+    if vehicle is not None:
+        msg.steering_angle_rad, msg.speed_mps = vehicle.steering_angle_rad, vehicle.speed_mps
+    return msg
+
+
+def body(svc: Service, cfg: SafetySettings) -> None:
+    db = dbc.load_database()
+    codec_ = dbc.CanCodec(db)
+    frame_log = FrameLog(cfg.can.log_path)
+    limits = load_limits(cfg)
+    bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session)
+    sender = CyclicCommand(
+        codec_, frame_log, cfg.decision_stale_ms, allowlist.send_allowlist(db, dbc.SAFETY_NODE)
+    )
+    task = bus.send_periodic(sender.frame(), 0.02, modifier_callback=sender)
+    receiver = VehicleStateReceiver(codec_, svc, frame_log)
+    notifier = can.Notifier(bus, [receiver])
+    svc.on_close(bus.shutdown)
+    svc.on_close(frame_log.stop)
+    svc.on_close(notifier.stop)
+    svc.on_close(task.stop)
+    sensors = list(limits.sensors) if limits else []
+    subs = {name: svc.subscriber("segmentation", sensor=name) for name in sensors}
+    health = svc.subscriber("health")
+    commands = svc.publisher("safety_command")
+    states = svc.publisher("vehicle_state") if cfg.publish_vehicle_state else None
+    loop(svc, cfg, limits, subs, health, receiver, sender, commands, states)
+
+
+def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> None:
+    latest: dict[str, policy.SensorInput] = {}
+    unhealthy: set[str] = set()
+    state = policy.INITIAL_STATE
+    period_s = 1.0 / cfg.rate_hz
+    next_t = time.monotonic()
+    while svc.running:
+        for name, sub in subs.items():
+            while (msg := sub.poll()) is not None:
+                try:
+                    latest[name] = sensor_input(msg)
+                except codec.PayloadError:
+                    svc.count(f"bad_segmentation:{name}")
+        while (h := health.poll()) is not None:
+            if h.service in cfg.upstream_services:
+                (unhealthy.discard if h.ok else unhealthy.add)(h.service)
+        inputs = policy.Inputs(dict(latest), receiver.latest, frozenset(unhealthy))
+        with svc.stage("decide"):
+            if limits is None:
+                decision, state = policy.fault_decision(dbc.Reason.CONFIG_ERROR)
+            else:
+                decision, state = policy.decide(inputs, state, limits, now_ns())
+        sender.update(decision)
+        commands.put(command_message(decision, sender.counter, receiver.latest))
+        if states is not None and receiver.last_frame is not None:
+            f = receiver.last_frame
+            states.put(
+                VehicleState(
+                    header=derive_header(None, "vehicle", stamp_ns=receiver.latest.stamp_ns),
+                    speed_mps=f.speed_mps,
+                    steering_angle_rad=f.steering_angle_rad,
+                    direction=int(f.direction),
+                    alive_counter=f.counter,
+                    crc_ok=True,
+                )
+            )
+        svc.status = f"{decision.state.name} {decision.reason!r}"
+        next_t = max(next_t + period_s, time.monotonic() - period_s)  # no burst after a stall
+        svc.wait(max(0.0, next_t - time.monotonic()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("safety", SafetySettings, body, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

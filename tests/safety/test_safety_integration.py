@@ -1,0 +1,164 @@
+"""Real processes on 127.0.0.1: `forksense safety` and `forksense vehicle-sim` over ZenohBus.
+
+The test feeds fresh, empty segmentations for both sensors, watches the CAN bus and vehicle/state,
+kills the safety process (SIGKILL) and measures how long the vehicle takes to enter its own safe state.
+Timings are printed; only states and their order are asserted.
+"""
+
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from services.common import codec, topics
+from services.common.bus import ZenohSettings, open_session
+from services.common.can import dbc
+from services.common.messages import Header, Segmentation, VehicleState
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start(args: list[str], log: Path) -> subprocess.Popen:
+    out = log.open("w")
+    return subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=REPO, stdout=out, stderr=out)
+
+
+def wait_for(pred, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+class Observer:
+    """The test's own Zenoh peer: publishes segmentations, records CAN frames and vehicle states."""
+
+    def __init__(self, ports: list[int]) -> None:
+        connect = [f"tcp/127.0.0.1:{p}" for p in ports]
+        self.session = open_session(ZenohSettings(connect=connect, listen=[], shm_enabled=False))
+        self.codec = dbc.CanCodec(dbc.load_database())
+        self.commands: list[tuple[float, dbc.SafetyState]] = []
+        self.states: list[tuple[int, bool, float]] = []
+        self.bus = can.Bus(interface="zenoh", channel="vcan0", session=self.session)
+        self.notifier = can.Notifier(self.bus, [self._on_frame])
+        self.sub = self.session.declare_subscriber(
+            topics.stream("vehicle_state").format(vehicle="fk1"), self._on_state
+        )
+        self.feeding = threading.Event()
+        self._thread = threading.Thread(target=self._feed, daemon=True)
+        self._thread.start()
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if msg.arbitration_id == self.codec.safety.frame_id:
+            self.commands.append((msg.timestamp, self.codec.decode_safety(bytes(msg.data)).state))
+
+    def _on_state(self, sample) -> None:
+        m = VehicleState.FromString(sample.payload.to_bytes())
+        self.states.append((m.header.stamp_ns, m.crc_ok, m.speed_mps))
+
+    def _feed(self) -> None:
+        empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.float16))
+        while True:
+            if self.feeding.is_set():
+                for sensor in ("front", "rear_down"):
+                    msg = Segmentation(header=Header(stamp_ns=time.time_ns(), valid=True), sensor=sensor)
+                    msg.points_xyz_m.CopyFrom(codec.to_tensor(empty[0]))
+                    msg.point_labels.CopyFrom(codec.to_tensor(empty[1]))
+                    msg.point_confidence.CopyFrom(codec.to_tensor(empty[2]))
+                    key = topics.stream("segmentation").format(vehicle="fk1", sensor=sensor)
+                    self.session.put(key, msg.SerializeToString())
+            time.sleep(0.1)
+
+    def close(self) -> None:
+        self.feeding.clear()
+        self.notifier.stop()
+        self.sub.undeclare()
+        self.bus.shutdown()
+        self.session.close()
+
+
+def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
+    port = free_port()
+    # explicit peer mesh on loopback: safety listens; the vehicle listens and connects; the test joins both
+    s_port, v_port = port, free_port()
+    safety_args = [
+        "safety",
+        "--config",
+        "deploy/config/safety_gpu.yaml",
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{s_port}",
+        "--set",
+        "zenoh.connect=[]",
+        "--set",
+        "upstream_services=[]",
+    ]
+    vehicle_args = [
+        "vehicle-sim",
+        "--config",
+        "deploy/config/vehicle_sim.yaml",
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{v_port}",
+        "--zenoh-connect",
+        f"tcp/127.0.0.1:{s_port}",
+    ]
+    safety = start(safety_args, tmp_path / "safety.log")
+    vehicle = start(vehicle_args, tmp_path / "vehicle.log")
+    assert wait_for(
+        lambda: all(socket.socket().connect_ex(("127.0.0.1", p)) == 0 for p in (s_port, v_port)), 30
+    )
+    obs = None
+    try:
+        obs = Observer([s_port, v_port])
+        ok = wait_for(lambda: len(obs.commands) >= 25 and len(obs.states) > 0, 30)
+        assert ok, (len(obs.commands), len(obs.states), (tmp_path / "vehicle.log").read_text()[-1500:])
+        assert {s for _, s in obs.commands} == {dbc.SafetyState.STOP}  # STOP before the first input
+        obs.feeding.set()
+        assert wait_for(lambda: obs.states and obs.states[-1][2] > 0.2, 30)  # DRIVE: the truck moves
+        assert obs.commands[-1][1] is dbc.SafetyState.DRIVE
+        ts = [t for t, _ in obs.commands[-60:]]
+        periods = np.diff(ts) * 1e3
+        print(
+            f"SafetyCommand period over {len(periods)} frames: median {statistics.median(periods):.2f} ms, "
+            f"p95 {np.percentile(periods, 95):.2f} ms, max {periods.max():.2f} ms (2-core CPU, not asserted)"
+        )
+        safety.send_signal(signal.SIGKILL)
+        safety.wait(10)
+        assert wait_for(lambda: not obs.states[-1][1], 10)  # the controller's own safe state
+        last_cmd_ns = int(obs.commands[-1][0] * 1e9)
+        safe_ns = next(t for t, ok, _ in obs.states if not ok and t > last_cmd_ns)
+        print(f"vehicle safe state {(safe_ns - last_cmd_ns) / 1e6:.1f} ms after the last SafetyCommand frame")
+        speed_at_safe = next(v for t, ok, v in obs.states if t >= safe_ns)
+        assert wait_for(lambda: obs.states[-1][2] < speed_at_safe - 0.05, 5)  # braking
+        assert 0 < safe_ns - last_cmd_ns < 2_000_000_000  # generous: the measured figure is printed above
+        # a restarted safety process starts in STOP even though inputs are flowing
+        n = len(obs.commands)
+        safety = start(safety_args, tmp_path / "safety2.log")
+        assert wait_for(lambda: len(obs.commands) > n + 5, 30)
+        assert obs.commands[n][1] is dbc.SafetyState.STOP
+    finally:
+        if obs is not None:
+            obs.close()
+        for p in (safety, vehicle):
+            p.send_signal(signal.SIGINT)
+        for p in (safety, vehicle):
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
