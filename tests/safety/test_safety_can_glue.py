@@ -1,0 +1,105 @@
+"""The CAN glue of the safety and vehicle services, without a network: receivers count every rejected
+frame (bad CRC, repeated counter, unknown id, wrong length, out-of-range signal); the cyclic sender never
+repeats an old decision."""
+
+import time
+
+import can
+import pytest
+
+from services.common.can import allowlist, dbc, e2e
+from services.common.can.log import FrameLog
+from services.common.runtime import Service, now_ns
+from services.safety import policy
+from services.safety.service import CyclicCommand, SafetySettings, VehicleStateReceiver, load_limits
+from services.vehicle.service import CommandReceiver, VehicleSimSettings
+
+DB = dbc.load_database()
+CODEC = dbc.CanCodec(DB)
+
+
+def vehicle_frame(counter: int, speed: float = 1.0) -> can.Message:
+    data = CODEC.encode_vehicle(dbc.VehicleFrame(speed, 0.1, dbc.Direction.FORWARD, counter))
+    return can.Message(arbitration_id=0x200, is_extended_id=False, data=data)
+
+
+def raw(can_id: int, data: bytes, extended: bool = False) -> can.Message:
+    return can.Message(arbitration_id=can_id, is_extended_id=extended, data=data)
+
+
+@pytest.fixture
+def safety_rx():
+    svc = Service("safety", SafetySettings())  # not opened: counters only, no network
+    return svc, VehicleStateReceiver(CODEC, svc, FrameLog(None))
+
+
+def test_vehicle_state_receiver_accepts_and_counts_rejections(safety_rx):
+    svc, rx = safety_rx
+    rx.on_message_received(vehicle_frame(0))
+    assert rx.latest is not None and rx.latest.speed_mps == pytest.approx(1.0)
+    assert rx.latest.direction is dbc.Direction.FORWARD and rx.latest.valid
+    bad = bytearray(vehicle_frame(1).data)
+    bad[3] ^= 0x40
+    rx.on_message_received(raw(0x200, bytes(bad)))
+    rx.on_message_received(vehicle_frame(0))  # repeated counter
+    rx.on_message_received(raw(0x123, bytes(8)))  # unknown id
+    rx.on_message_received(raw(0x200, bytes(8), extended=True))  # right number, wrong id type
+    rx.on_message_received(raw(0x200, bytes(vehicle_frame(1).data[:6])))  # wrong length
+    rx.on_message_received(raw(0x100, bytes(8)))  # our own command id: not something we receive
+    over = bytearray(8)
+    over[1] = (1 << 4) | 1  # direction FORWARD, counter 1
+    over[2:4] = (6000).to_bytes(2, "little")  # 6 m/s, above the DBC's 5 m/s
+    rx.on_message_received(raw(0x200, e2e.protect(CODEC.data_id(CODEC.vehicle), bytes(over))))
+    assert svc.counters == {
+        "can_rx_wrong_crc": 1,
+        "can_rx_repeated": 1,
+        "can_rx_unknown_id": 4,
+        "can_rx_out_of_range": 1,
+    }
+    assert rx.latest.speed_mps == pytest.approx(1.0)  # nothing rejected reached the policy
+
+
+def test_command_receiver_link_and_rejections():
+    svc = Service("vehicle", VehicleSimSettings(route={"waypoints_m": [[0, 0], [1, 0]]}))
+    rx = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
+    ok, frame, since = rx.link(now_ns())
+    assert not ok and frame is None and since == float("inf")
+    good = dbc.SafetyFrame(dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, 3)
+    rx.on_message_received(raw(0x100, CODEC.encode_safety(good)))
+    ok, frame, _ = rx.link(now_ns())
+    assert ok and frame.state is dbc.SafetyState.SLOW and frame.speed_cap_mps == pytest.approx(0.5)
+    bad = bytearray(CODEC.encode_safety(good))
+    bad[1] = (bad[1] & 0x8F) | (7 << 4)  # state 7 with a valid CRC and next counter
+    bad = e2e.protect(CODEC.data_id(CODEC.safety), e2e.with_counter(bytes(bad), 4))
+    rx.on_message_received(raw(0x100, bad))
+    rx.on_message_received(raw(0x7FF, bytes(8)))
+    assert svc.counters == {"can_rx_out_of_range": 1, "can_rx_unknown_id": 1}
+    # the vehicle acts one control cycle before the DBC's 100 ms so its reaction stays within 100 ms
+    last = rx.e2e.last_ok_ns
+    assert rx.link(last + 80_000_000)[0] and not rx.link(last + 80_000_001)[0]
+
+
+def test_cyclic_sender_counts_up_and_goes_fault_when_decisions_stop():
+    allow = allowlist.send_allowlist(DB, dbc.SAFETY_NODE)
+    sender = CyclicCommand(CODEC, FrameLog(None), 60.0, allow)
+    msg = sender.frame()
+    sender(msg)
+    first = CODEC.decode_safety(bytes(msg.data))
+    assert first.state is dbc.SafetyState.STOP and first.reason & dbc.Reason.NO_INPUT  # before any input
+    sender.update(policy.Decision(dbc.SafetyState.DRIVE, 2.0, dbc.Reason(0), perception_age_ms=120.0))
+    sender(msg)
+    out = CODEC.decode_safety(bytes(msg.data))
+    assert (out.state, out.counter, out.perception_age_ms) == (dbc.SafetyState.DRIVE, 2, 120.0)
+    sender._decided_ns = time.time_ns() - 61_000_000  # the decision loop stalled 61 ms ago
+    sender(msg)
+    out = CODEC.decode_safety(bytes(msg.data))
+    assert out.state is dbc.SafetyState.FAULT and out.speed_cap_mps == 0.0 and sender.stale_sends == 1
+    wrong = can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(8))
+    with pytest.raises(allowlist.NotAllowedError):
+        sender(wrong)
+
+
+def test_bad_policy_section_gives_config_fault_not_a_crash():
+    assert load_limits(SafetySettings(policy={"speed": {"max_speed_mps": 9.0}})) is None
+    assert load_limits(SafetySettings(policy={"unknown_key": 1})) is None
+    assert load_limits(SafetySettings()) is not None
