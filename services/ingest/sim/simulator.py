@@ -88,9 +88,9 @@ class _Sensor:
     extrinsics: np.ndarray
     rays: SensorRays
     metadata_json: str
-    ego_t_m: np.ndarray  # distance at which each ray enters the truck's own body (inf: never)
-    origin_v: np.ndarray  # (H*W, 3) float32 beam origins in the vehicle frame
-    direction_v: np.ndarray  # (H*W, 3) float32 unit directions in the vehicle frame
+    live: np.ndarray  # flat pixel index of the rays that do not end on the truck's own body
+    origin_v: np.ndarray  # (3, L) float32 beam origins of the live rays, vehicle frame (planar: fast)
+    direction_v: np.ndarray  # (3, L) float32 unit directions of the live rays, vehicle frame
     azimuths_v: RayAzimuths
     centre_v: np.ndarray  # mean beam origin in the vehicle frame (float64)
 
@@ -115,12 +115,14 @@ class YardSimulator:
             box((x0 + x1) / 2, 0, 0, x1 - x0, 2 * hw, h, 0, 0, None)
             for x0, x1, hw, h in self.config.ego_boxes_m
         ]
-        ego_t = NumpyCaster(ego).cast(o, d).t_m
-        o32, d32 = o.astype(np.float32), d.astype(np.float32)
+        # Rays that end on the truck's own body never give a return: they are not cast at all.
+        live = np.flatnonzero(~np.isfinite(NumpyCaster(ego).cast(o, d).t_m))
+        o32, d32 = o[live].astype(np.float32), d[live].astype(np.float32)
         # Sorted once in the vehicle frame: a truck yaw only shifts every azimuth by the same angle.
         az = RayAzimuths(o32, d32)
         meta = self.metadata[mount.sensor_id]
-        return _Sensor(index, mount, ext, rays, meta, ego_t, o32, d32, az, o.mean(0))
+        planar = (np.ascontiguousarray(o32.T), np.ascontiguousarray(d32.T))
+        return _Sensor(index, mount, ext, rays, meta, live, planar[0], planar[1], az, o.mean(0))
 
     @property
     def sensor_ids(self) -> list[str]:
@@ -144,8 +146,7 @@ class YardSimulator:
         centre = pose2d_transform(*pose)[:3, :3] @ sensor.centre_v + (pose[0], pose[1], 0.0)
         azimuths = sensor.azimuths_v.turned(pose[2], centre)
         hits, prims = self._cast(origins, directions, azimuths, t_s)
-        # The return model runs on the rays that hit something other than the truck itself.
-        idx = np.flatnonzero(hits.t_m < sensor.ego_t_m)
+        idx = np.flatnonzero(np.isfinite(hits.t_m))  # the return model runs on rays that hit
         samples, cls, inst = self._surfaces(hits, idx, prims, origins[idx], directions[idx])
         ret = detect(samples, self._rng(sensor.index, t_s) if self.config.noise else None)
         return self._scan(sensor, idx, ret, cls, inst, t_s)
@@ -210,7 +211,7 @@ class YardSimulator:
         g = self.yard.ground
         mat = g.lookup(hit_xy[:, 0], hit_xy[:, 1])
         albedo[on_ground], retro[on_ground], cls[on_ground] = g.albedo[mat], g.retro[mat], g.cls[mat]
-        cos = np.abs((hits.normal[idx] * directions).sum(1))
+        cos = np.abs(np.einsum("ij,ij->i", hits.normal[idx], directions))
         return SurfaceSamples(t_m, cos, albedo, retro, leafy), cls, inst
 
     def _materials(self, prims: list[Prim]) -> dict[str, np.ndarray]:
@@ -224,7 +225,7 @@ class YardSimulator:
     def _scan(self, sensor: _Sensor, idx: np.ndarray, ret, cls, inst, t_s: float) -> RawScan:
         h, w = sensor.rays.h, sensor.rays.w
         stamp = self.config.stamp0_ns + int(round(t_s * 1e9))
-        keep = idx[ret.valid]
+        keep = sensor.live[idx[ret.valid]]
 
         def image(values: np.ndarray, dtype) -> np.ndarray:
             out = np.zeros(h * w, dtype)
@@ -245,17 +246,15 @@ class YardSimulator:
 
 
 def _to_yard(v: np.ndarray, pose: tuple[float, float, float], translate: bool) -> np.ndarray:
-    """Vehicle-frame vectors (float32) turned by the truck's yaw, and moved to its position."""
+    """Planar (3, N) vehicle-frame vectors turned by the truck's yaw (and moved to its position),
+    returned as (N, 3) float32 rows for the casters."""
     x, y, yaw = pose
     c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
-    out = np.empty_like(v)
-    out[:, 0] = c * v[:, 0] - s * v[:, 1]
-    out[:, 1] = s * v[:, 0] + c * v[:, 1]
-    out[:, 2] = v[:, 2]
+    px, py = c * v[0] - s * v[1], s * v[0] + c * v[1]
     if translate:
-        out[:, 0] += np.float32(x)
-        out[:, 1] += np.float32(y)
-    return out
+        px += np.float32(x)
+        py += np.float32(y)
+    return np.stack([px, py, v[2]], axis=1)
 
 
 def _metadata(config: SimConfig, index: int) -> str:
