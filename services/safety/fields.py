@@ -142,7 +142,11 @@ def centre_line(path: Path, length_m: float, samples: int = 17) -> np.ndarray:
 
 
 def bounding_box(path: Path, spec: FieldSpec, samples: int = 17) -> tuple[float, float, float, float]:
-    """(x_min, x_max, y_min, y_max) containing the field: sampled centre line + half width + spacing."""
+    """(x_min, x_max, y_min, y_max) containing the field: exact when straight, else the sampled centre line
+    grown by the half width and the sample spacing (which covers the arc between samples)."""
+    if path.straight:
+        ends = (path.lead_x_m - path.sign * FACE_TOLERANCE_M, path.lead_x_m + path.sign * spec.length_m)
+        return min(ends), max(ends), -spec.half_width_m, spec.half_width_m
     line = centre_line(path, spec.length_m, samples)
     pad = spec.half_width_m + spec.length_m / (samples - 1)  # spacing covers the arc between samples
     lo = line.min(axis=0) - pad

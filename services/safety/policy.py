@@ -352,14 +352,14 @@ def _sensor_hits(
     low = det.ground_z_m + min(
         det.obstacle_min_height_m, det.person_min_height_m, det.raised_ground_min_height_m
     )
-    x = pts[:, 0]
-    # cheapest cut first on the full cloud, the rest on what is left
-    idx = np.flatnonzero((x >= box[0]) & (x <= box[1]))
+    # one cut over the full cloud on the box's narrower side, the rest on what is left
+    col, lo, hi = (0, box[0], box[1]) if box[1] - box[0] <= box[3] - box[2] else (1, box[2], box[3])
+    first = pts[:, col]
+    idx = np.flatnonzero((first >= lo) & (first <= hi))
     sub = pts.take(idx, axis=0)
-    y, z = sub[:, 1], sub[:, 2]
-    keep = np.flatnonzero(
-        (y >= box[2]) & (y <= box[3]) & (z >= low) & (z <= det.ground_z_m + det.max_height_m)
-    )
+    x, y, z = sub[:, 0], sub[:, 1], sub[:, 2]
+    in_box = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
+    keep = np.flatnonzero(in_box & (z >= low) & (z <= det.ground_z_m + det.max_height_m))
     idx, sub = idx.take(keep), sub.take(keep, axis=0)
     h = sub[:, 2] - det.ground_z_m
     labels = sensor.labels.take(idx)

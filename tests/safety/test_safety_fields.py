@@ -89,3 +89,11 @@ def test_tight_turn_field_stops_at_half_a_turn():
     start = np.array([path.lead_x_m - cx, -cy])
     end = line[-1] - np.array([cx, cy])
     assert np.dot(start, end) == pytest.approx(-(path.radius_m**2))
+
+
+def test_straight_centre_line_and_exact_box():
+    path = F.make_path(LIMITS, 0.0, -1)
+    line = F.centre_line(path, 2.0, samples=3)
+    assert np.allclose(line, [[-0.6, 0.0], [-1.6, 0.0], [-2.6, 0.0]])
+    x0, x1, y0, y1 = F.bounding_box(path, F.FieldSpec(2.0, 0.8))
+    assert (x0, y0, y1) == pytest.approx((-2.6, -0.8, 0.8)) and x1 == pytest.approx(-0.6 + F.FACE_TOLERANCE_M)
