@@ -1,4 +1,8 @@
-"""`forksense quantize`: the inference area's subcommands (heavy imports inside the handler)."""
+"""`forksense inference` (the service) and `forksense quantize`: the inference area's subcommands.
+
+`inference` hands the service runtime's options (--config, --set, --zenoh-connect, --zenoh-listen) on
+to services.inference.service.main. Heavy imports happen inside the handlers.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,13 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
+    text = "the inference service: both sensors' Frames -> one batch -> Segmentation per sensor"
+    p = subparsers.add_parser("inference", help=text, description=f"{text}.")
+    p.add_argument("--config", help="YAML config (e.g. deploy/config/inference.yaml, inference_cpu.yaml)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (dotted)")
+    p.add_argument("--zenoh-connect", action="append", metavar="EP", help="Zenoh endpoint to connect to")
+    p.add_argument("--zenoh-listen", action="append", metavar="EP", help="Zenoh endpoint to listen on")
+    p.set_defaults(func=_service)
     p = subparsers.add_parser(
         "quantize",
         help="static INT8 quantisation (QDQ, per-channel) of a model, calibrated on real inputs",
@@ -25,6 +36,20 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("minmax", "percentile", "entropy"), default="minmax")
     p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
     p.set_defaults(func=_quantize)
+
+
+def _service(args: argparse.Namespace) -> int:
+    from services.inference.service import main
+
+    argv = ["--config", args.config] if args.config else []
+    for flag, values in (
+        ("--set", args.set),
+        ("--zenoh-connect", args.zenoh_connect),
+        ("--zenoh-listen", args.zenoh_listen),
+    ):
+        for value in values or []:
+            argv += [flag, value]
+    return main(argv)
 
 
 def _quantize(args: argparse.Namespace) -> int:

@@ -41,7 +41,7 @@ def make_frame(sensor, stamp_ns, spec, valid=True, spec_sha=None, seed=0):
     return f
 
 
-def start_service(tmp_path, model, spec, port):
+def start_service(tmp_path, model, spec, port, via_cli=True):
     cfg = {
         "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
         "health_period_ms": 200,
@@ -56,7 +56,8 @@ def start_service(tmp_path, model, spec, port):
     }
     path = tmp_path / "inference.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    cmd = [sys.executable, "-m", "services.inference.service", "--config", str(path)]
+    entry = ["services.cli", "inference"] if via_cli else ["services.inference.service"]
+    cmd = [sys.executable, "-m", *entry, "--config", str(path)]
     return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
 
 
@@ -147,7 +148,7 @@ def latest_health(sub, timeout_s=5.0) -> Health:
 @pytest.mark.integration
 def test_card_mismatch_stops_the_service_with_one_line(tmp_path, tiny_model, tiny_spec):
     other = tiny_spec.model_copy(update={"width": tiny_spec.width * 2})
-    proc = start_service(tmp_path, tiny_model, other, free_port())
+    proc = start_service(tmp_path, tiny_model, other, free_port(), via_cli=False)
     try:
         _, err = proc.communicate(timeout=30)
     finally:
