@@ -59,7 +59,8 @@ def test_sequence_meta_records_run_sensor_split_and_extrinsics(dataset):
         info = core.SensorInfo(json.dumps(meta["ouster_metadata"]))
         assert (info.h, info.w) == (32, 512)
         times = (dataset / "sequences" / f"{seq:02d}" / "times.txt").read_text().split()
-        assert [float(t) for t in times] == [0.0, 0.5]
+        t0, t1 = (float(t) for t in times)  # a random start along the route, then the frame period
+        assert t0 >= 0.0 and t1 - t0 == pytest.approx(0.5)
 
 
 def test_points_are_in_the_sensor_frame(dataset):

@@ -6,7 +6,7 @@ Layout (through services/common/lidar/kitti.py):
     OUT/sequences/SS/velodyne/NNNNNN.bin  H*W points, destaggered image row-major, sensor frame
     OUT/sequences/SS/labels/NNNNNN.label  class id (low 16 bits) | instance id << 16
     OUT/sequences/SS/forksense.json       height, width, sensor, extrinsics, run, split, Ouster metadata
-    OUT/sequences/SS/times.txt            capture time of each frame, seconds since the run started
+    OUT/sequences/SS/times.txt            scenario time of each frame (s); runs start at a random point
     OUT/sequences/SS/poses.txt            sensor -> yard pose per frame (KITTI: 12 numbers, 3x4 row-major)
     OUT/sequences/SS/sim.json             how it was made: seeds, scenario, mount, frame period
     OUT/osf/run_RR.osf                    (--osf) both sensors' staggered frames with label fields
@@ -38,6 +38,7 @@ class RunPlan:
     split: str  # "train" | "test"
     layout_seed: int  # fixes the yard
     sim_seed: int  # fixes the noise
+    start_fraction: float  # where along its route the run starts (0: the beginning)
 
 
 def plan_runs(n_runs: int, seed: int) -> list[RunPlan]:
@@ -47,8 +48,9 @@ def plan_runs(n_runs: int, seed: int) -> list[RunPlan]:
     for r in range(n_runs):
         split = "test" if r >= n_runs - n_test else "train"
         tag = 1 if split == "test" else 0  # different seed streams for train and test yards
-        layout, noise = np.random.SeedSequence([seed, tag, r]).generate_state(2)
-        plans.append(RunPlan(r, split, int(layout) & 0x7FFFFFFF, int(noise) & 0x7FFFFFFF))
+        layout, noise, start = np.random.SeedSequence([seed, tag, r]).generate_state(3)
+        fraction = float(start) / 2**32
+        plans.append(RunPlan(r, split, int(layout) & 0x7FFFFFFF, int(noise) & 0x7FFFFFFF, fraction))
     train = {p.layout_seed for p in plans if p.split == "train"}
     assert not any(p.layout_seed in train for p in plans if p.split == "test")
     return plans
@@ -83,12 +85,12 @@ def generate(
     for plan in plans:
         sim = YardSimulator(config, plan.sim_seed, _run_scenario(plan))
         seqs = {s: sequence_id(plan.run, all_ids.index(s), len(all_ids)) for s in chosen}
+        times = frame_times(sim, plan, n_frames, frame_period_s)
         for sid, seq in seqs.items():
             split[plan.split].append(seq)
-            _write_sequence_files(out, sim, sid, seq, plan, n_frames, frame_period_s)
+            _write_sequence_files(out, sim, sid, seq, plan, times, frame_period_s)
         osf_writer = _osf_writer(out, plan, sim, chosen) if osf else None
-        for i in range(n_frames):
-            t_s = i * frame_period_s
+        for i, t_s in enumerate(times):
             for k, sid in enumerate(chosen):
                 scan = sim.render(sid, t_s=t_s)
                 write_frame(out, seqs[sid], i, sim, scan)
@@ -131,11 +133,19 @@ def _info(sim: YardSimulator, sensor_id: str):
     return _INFO_CACHE[meta]
 
 
-def _write_sequence_files(out, sim: YardSimulator, sid, seq, plan: RunPlan, n_frames, period_s) -> None:
+def frame_times(sim: YardSimulator, plan: RunPlan, n_frames: int, period_s: float) -> list[float]:
+    """Scenario times of a run's frames: a random start along the route, so runs do not all begin
+    at the same end of the yard, while the frames still fit before the route ends."""
+    route = sim.yard.route
+    drive_s = route.length_m() / max(route.planned_speed_mps, 1e-6)
+    t0 = plan.start_fraction * max(0.0, drive_s - n_frames * period_s)
+    return [round(t0 + i * period_s, 3) for i in range(n_frames)]
+
+
+def _write_sequence_files(out, sim: YardSimulator, sid, seq, plan: RunPlan, times, period_s) -> None:
     sensor = sim.sensors[sid]
     kitti.write_sequence_meta(out, seq, sid, sim.metadata[sid], sensor.extrinsics, plan.run, plan.split)
     seq_dir = kitti.sequence_dir(out, seq)
-    times = [i * period_s for i in range(n_frames)]
     (seq_dir / "times.txt").write_text("".join(f"{t:.6f}\n" for t in times))
     poses = [sim.sensor_to_yard(sid, sim.truck_pose_at(t))[:3].reshape(-1) for t in times]
     (seq_dir / "poses.txt").write_text("".join(" ".join(f"{v:.9e}" for v in p) + "\n" for p in poses))
