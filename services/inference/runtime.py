@@ -205,8 +205,8 @@ class InferenceRuntime:
         self.session = self._open(path, card, chosen, ort)
         used = tuple(self.session.get_providers())
         log.info("model %s (sha256 %s) runs on %s", path.name, sha[:12], ", ".join(used))
-        inp = self.session.get_inputs()[0]
-        self.info = ModelInfo(path, sha, card, inp.name, card.output_name, _dims(inp.shape), (), used)
+        inp, out = self._ports
+        self.info = ModelInfo(path, sha, card, inp.name, out.name, _dims(inp.shape), _dims(out.shape), used)
         self._binding = self.session.io_binding() if config.io_binding else None
         self._outputs: dict[int, tuple[np.ndarray, ...]] = {}
         self.warm_up()
@@ -227,7 +227,8 @@ class InferenceRuntime:
                 f"{path}: expected one input and one output, found {len(graph_inputs)} and "
                 f"{len(model.graph.output)}"
             )
-        _check_io(path, card, _Port.of(graph_inputs[0]), _Port.of(model.graph.output[0]))
+        self._ports = _Port.of(graph_inputs[0]), _Port.of(model.graph.output[0])
+        _check_io(path, card, *self._ports)
         if self.config.fused_postprocess:
             first = 0 if self.config.predict_ignore_class else IGNORE_ID + 1
             model = fuse_postprocess(model, card.output_name, first)

@@ -80,7 +80,8 @@ def test_fused_ignore_class_option(tiny_model, tiny_spec):
 def test_names_and_shapes_read_from_model(tiny_model, tiny_spec):
     rt = make(tiny_model, tiny_spec)
     assert (rt.info.input_name, rt.info.output_name) == ("input", "logits")
-    assert rt.info.input_shape[1:] == (8, tiny_spec.height, tiny_spec.width)
+    assert rt.info.input_shape == ("batch", 8, tiny_spec.height, tiny_spec.width)  # dynamic batch
+    assert rt.info.output_shape == ("batch", 10, tiny_spec.height, tiny_spec.width)
     assert rt.num_classes == 10 and len(rt.info.sha256) == 64
 
 
