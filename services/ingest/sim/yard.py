@@ -371,7 +371,7 @@ def _inside(c: np.ndarray, p: Prim) -> bool:
 
 def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
     _near_route_things(b, route)
-    n_persons = b.spec.persons if b.spec.persons is not None else int(b.rng.integers(3, 10))
+    n_persons = b.spec.persons if b.spec.persons is not None else int(b.rng.integers(5, 15))
     for _ in range(n_persons):
         b.actors.append(_random_person(b, cross, route))
     n_fl = b.spec.moving_forklifts if b.spec.moving_forklifts is not None else int(b.rng.integers(1, 4))
@@ -396,7 +396,8 @@ def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
 
 
 def _random_person(b: _Builder, cross: list[float], route: RouteSpec) -> Actor:
-    mode = b.rng.choice(["near_route", "near_route", "cross_main", "along_main", "cross_aisle", "standing"])
+    modes = ["near_route"] * 3 + ["cross_main", "along_main", "cross_aisle", "standing"]
+    mode = b.rng.choice(modes)
     x = b.uniform(-b.L / 2 + 5, b.L / 2 - 5)
     if mode == "near_route":  # where the truck will be soon: most frames see these up close
         s = b.uniform(4.0, min(60.0, route.length_m()))
