@@ -88,6 +88,23 @@ class AugmentConfig:
     crop_width: int | None = 512  # None or >= width: the full scan
     roll: bool = True
     flip_probability: float = 0.5
+    # Rare classes (persons cover about 0.01 % of a yard scan's pixels): with this probability a crop is
+    # centred near a random pixel of one of them, when the scan has any.
+    focus_classes: tuple[int, ...] = ()
+    focus_probability: float = 0.0
+
+
+def crop_start(labels: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator) -> int:
+    """A uniform crop start, or one that puts a random focus-class pixel inside the crop."""
+    width = labels.shape[1]
+    if cfg.focus_classes and rng.random() < cfg.focus_probability:
+        cols = np.flatnonzero(np.isin(labels, cfg.focus_classes).any(axis=0))
+        if cols.size:
+            centre = int(rng.choice(cols))
+            return (
+                int(centre - rng.integers(cfg.crop_width // 8, cfg.crop_width - cfg.crop_width // 8)) % width
+            )
+    return int(rng.integers(width))
 
 
 def augment(
@@ -98,14 +115,14 @@ def augment(
     if cfg.roll:
         shift = int(rng.integers(width))
         if cfg.crop_width and cfg.crop_width < width:
-            # Rolling then cropping at a uniform start equals cropping at a uniform start: only the
-            # rotation of the 3D channels needs doing, on the small crop.
-            p, labels = crop(p, labels, int(rng.integers(width)), cfg.crop_width)
+            # Rolling then cropping equals cropping at a shifted start: only the rotation of the 3D
+            # channels needs doing, on the small crop (the start is uniform or focus-chosen either way).
+            p, labels = crop(p, labels, crop_start(labels, cfg, rng), cfg.crop_width)
             p = rotate_z(p, direction * 2.0 * np.pi * shift / width)
         else:
             p, labels = roll(p, labels, shift, direction)
     elif cfg.crop_width and cfg.crop_width < width:
-        p, labels = crop(p, labels, int(rng.integers(width)), cfg.crop_width)
+        p, labels = crop(p, labels, crop_start(labels, cfg, rng), cfg.crop_width)
     if rng.random() < cfg.flip_probability:
         p, labels = flip(p, labels)
     return p, labels

@@ -14,7 +14,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from models.network import ATTENTION_MODES, BACKBONES, resolve_backbone
-from services.common.classes import NUM_CLASSES
+from services.common.classes import BY_NAME, NUM_CLASSES
 
 
 class ConfigError(ValueError):
@@ -34,6 +34,8 @@ class DataConfig(Strict):
     crop_width: int | None = Field(512, gt=0)  # azimuth crop for training; None = full scans
     roll: bool = True
     flip_probability: float = Field(0.5, ge=0, le=1)
+    focus_classes: list[str] = []  # class names that crops are centred on now and then (rare classes)
+    focus_probability: float = Field(0.0, ge=0, le=1)
     stats_frames: int = Field(64, gt=0)  # frames used for the input mean/std
     valid_max_frames: int | None = Field(None, gt=0)  # cap on validation frames per epoch
 
@@ -43,7 +45,9 @@ class LossConfig(Strict):
     tversky_weight: float = Field(1.0, ge=0)
     alpha: float = Field(0.3, ge=0)  # weight of false positives
     beta: float = Field(0.7, ge=0)  # weight of false negatives (0.7 favours recall: persons)
-    class_weights: list[float] | None = None  # per class id for the cross-entropy
+    # Per class id for the cross-entropy, or "auto": (frequency in the training labels) ** -0.5,
+    # normalised to mean 1 over the labelled classes and clipped to [0.1, 10].
+    class_weights: list[float] | Literal["auto"] | None = None
 
 
 class OptimConfig(Strict):
@@ -82,7 +86,10 @@ class TrainConfig(Strict):
         self.backbone = resolve_backbone(self.backbone)
         if self.attention not in ATTENTION_MODES:
             raise ValueError(f"attention must be one of {ATTENTION_MODES}")
-        if self.loss.class_weights is not None and len(self.loss.class_weights) != self.num_classes:
+        unknown = [n for n in self.data.focus_classes if n not in BY_NAME]
+        if unknown:
+            raise ValueError(f"data.focus_classes: unknown class names {unknown}")
+        if isinstance(self.loss.class_weights, list) and len(self.loss.class_weights) != self.num_classes:
             raise ValueError(f"loss.class_weights needs {self.num_classes} entries")
         stride = BACKBONES[self.backbone].deep_stride
         crop = self.data.crop_width or self.width

@@ -24,7 +24,7 @@ from models.data import SegmentationDataset, build_cache, stats_for
 from models.losses import SegmentationLoss
 from models.metrics import confusion, scores
 from models.network import SegmentationNet
-from services.common.classes import CLASSES, IGNORE_ID
+from services.common.classes import BY_NAME, CLASSES, IGNORE_ID
 from services.common.modelcard import InputSpec
 
 CHECKPOINT_KEYS = ("model", "backbone", "attention", "num_classes", "input_spec")
@@ -134,6 +134,20 @@ def predict_labels(logits: torch.Tensor) -> torch.Tensor:
     return masked.argmax(dim=1)
 
 
+def auto_class_weights(entries, num_classes: int) -> list[float]:
+    """(class frequency) ** -0.5 over the training labels, mean 1 over labelled classes, in [0.1, 10]."""
+    counts = np.zeros(num_classes, np.int64)
+    for e in entries:
+        counts += np.bincount(np.load(e.labels_path).ravel(), minlength=num_classes)[:num_classes]
+    counts[IGNORE_ID] = 0
+    present = counts > 0
+    w = np.zeros(num_classes)
+    w[present] = (counts[present] / counts.sum()) ** -0.5
+    w[present] /= w[present].mean()
+    w[present] = np.clip(w[present], 0.1, 10.0)
+    return [float(v) for v in w]
+
+
 class Trainer:
     """One training run; build it (all checks happen here), then call run()."""
 
@@ -150,7 +164,8 @@ class Trainer:
         self.new_params = _load_init(self.model, cfg.init.checkpoint) if cfg.init.checkpoint else []
         self._build_data(resume_ckpt)
         self.model.to(self.device)
-        self.loss_fn = SegmentationLoss(**cfg.loss.model_dump()).to(self.device)
+        loss_kw = {**cfg.loss.model_dump(), "class_weights": self.class_weights}
+        self.loss_fn = SegmentationLoss(**loss_kw).to(self.device)
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay
         )
@@ -174,7 +189,13 @@ class Trainer:
             self.spec = InputSpec.model_validate(resume_ckpt["input_spec"])
         else:
             self.spec = stats_for(train, base, cfg.data.stats_frames, cfg.seed)
-        aug = AugmentConfig(cfg.data.crop_width, cfg.data.roll, cfg.data.flip_probability)
+        focus = tuple(BY_NAME[n].id for n in cfg.data.focus_classes)
+        aug = AugmentConfig(
+            cfg.data.crop_width, cfg.data.roll, cfg.data.flip_probability, focus, cfg.data.focus_probability
+        )
+        self.class_weights = cfg.loss.class_weights
+        if self.class_weights == "auto":
+            self.class_weights = auto_class_weights(train, cfg.num_classes)
         self.train_set = SegmentationDataset(train, self.spec, aug, cfg.seed)
         self.valid_set = SegmentationDataset(valid, self.spec, None)
         g = torch.Generator().manual_seed(cfg.seed)
@@ -213,6 +234,8 @@ class Trainer:
             losses.append(loss.item())
             bar.update(1)
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+            if not self.progress and step % 10 == 9:  # a log line now and then for log files
+                print(f"  epoch {epoch} step {step + 1}: loss {np.mean(losses[-10:]):.4f}", flush=True)
         bar.close()
         return float(np.mean(losses)) if losses else float("nan")
 

@@ -123,3 +123,25 @@ def test_train_resume_export_evaluate(tiny_kitti, tmp_path):
     assert a["miou"] == pytest.approx(b["miou"], abs=0.5)
     assert set(a) >= {"miou", "accuracy", "iou", "points"}
     json.dumps(a)
+
+
+def test_focus_crops_contain_the_rare_class(tiny_kitti, tmp_path):
+    from models.augment import AugmentConfig, augment
+
+    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    from models.data import load_cached
+
+    p, labels = load_cached(entries[0])
+    cfg = AugmentConfig(crop_width=16, focus_classes=(3,), focus_probability=1.0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        _, lab = augment(p, labels, cfg, rng, -1.0)
+        assert lab.shape == (16, 16) and (lab == 3).any()
+
+
+def test_auto_class_weights_favour_rare_classes(tiny_kitti, tmp_path):
+    from models.train import auto_class_weights
+
+    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    w = auto_class_weights(entries, 10)
+    assert w[0] == 0 and w[3] > w[5]  # person rarer than driveable ground
