@@ -66,9 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.baseline} (baseline)": _session(base, args.threads),
         }
         rng = np.random.default_rng(0)
-        print(
-            f"ONNX Runtime CPU, {args.threads} threads, input {spec.height}x{spec.width}, {args.runs} runs each"
-        )
+        size = f"{spec.height}x{spec.width}"
+        print(f"ONNX Runtime CPU, {args.threads} threads, input {size}, {args.runs} runs each")
         for batch in (1, 2):
             x = rng.standard_normal((batch, 8, spec.height, spec.width)).astype(np.float32)
             times = {name: [] for name in sessions}
@@ -79,9 +78,8 @@ def main(argv: list[str] | None = None) -> int:
                     times[name].append(_time(s, x))
             med = {n: float(np.median(t)) for n, t in times.items()}
             for name, t in times.items():
-                print(
-                    f"  batch {batch}  {name:<32} median {med[name]:7.1f} ms   p90 {np.percentile(t, 90):7.1f} ms"
-                )
+                p90 = np.percentile(t, 90)
+                print(f"  batch {batch}  {name:<32} median {med[name]:7.1f} ms   p90 {p90:7.1f} ms")
             a, b = med.values()
             print(f"  batch {batch}  ratio model / baseline = {a / b:.2f}")
     return 0
