@@ -33,6 +33,12 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="MODEL_int8.onnx")
     p.add_argument("--frames", type=int, default=16, help="calibration frames (default 16)")
     p.add_argument("--holdout", type=int, default=8, help="held-out frames for the comparison (default 8)")
+    p.add_argument(
+        "--heldout-data",
+        type=Path,
+        metavar="DATA2",
+        help="take the held-out frames from here (e.g. a test split)",
+    )
     p.add_argument("--method", choices=("minmax", "percentile", "entropy"), default="minmax")
     p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
     p.set_defaults(func=_quantize)
@@ -63,7 +69,9 @@ def _quantize(args: argparse.Namespace) -> int:
         print("forksense quantize: --frames and --holdout must be at least 1", file=sys.stderr)
         return 2
     try:
-        metrics = quantize(args.model, args.calib, args.out, args.frames, args.holdout, args.method)
+        metrics = quantize(
+            args.model, args.calib, args.out, args.frames, args.holdout, args.method, args.heldout_data
+        )
     except QuantizeError as exc:
         print(f"forksense quantize: {exc}", file=sys.stderr)
         return 2

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,8 +38,13 @@ class Sample:
     labels: np.ndarray | None  # uint8 H x W forksense ids, or None
 
 
-def iter_samples(data: Path, spec: InputSpec) -> Iterator[Sample]:
-    """Model inputs from a SemanticKITTI-layout folder or a folder of preprocessed `.npz` files."""
+def _evenly(n: int, count: int) -> list[int]:
+    """`count` indices spread over range(n), so that calibration sees every sequence, not the first one."""
+    return sorted({int(i) for i in np.linspace(0, n - 1, num=min(count, n))}) if n else []
+
+
+def load_samples(data: Path, spec: InputSpec, count: int) -> list[Sample]:
+    """Up to `count` model inputs, evenly spread over a SemanticKITTI-layout folder or `.npz` files."""
     from services.common.lidar.preprocessing import Preprocessed, PreprocessError, pack, preprocess_points
 
     try:
@@ -51,33 +55,40 @@ def iter_samples(data: Path, spec: InputSpec) -> Iterator[Sample]:
                 ds = KittiDataset(data, require_labels=False)
             except KittiFormatError as exc:
                 raise QuantizeError(str(exc)) from None
-            for i in range(len(ds)):
+            out = []
+            for i in _evenly(len(ds), count):
                 f = ds.read(i)
                 p = preprocess_points(f.xyz_m, f.reflectivity, f.extrinsics, normals=spec.normals)
-                yield Sample(pack(p, spec), p.valid.astype(bool), f.labels)
-            return
+                out.append(Sample(pack(p, spec), p.valid.astype(bool), f.labels))
+            return out
         files = sorted(data.glob("**/*.npz"))
         if not files:
             raise QuantizeError(f"{data}: neither a SemanticKITTI-layout folder nor a folder of .npz files")
-        for path in files:
-            with np.load(path) as z:
+        out = []
+        for i in _evenly(len(files), count):
+            with np.load(files[i]) as z:
                 p = Preprocessed.from_npz_dict(z)
                 labels = np.asarray(z["labels"], np.uint8) if "labels" in z else None
-            yield Sample(pack(p, spec), p.valid.astype(bool), labels)
+            out.append(Sample(pack(p, spec), p.valid.astype(bool), labels))
+        return out
     except PreprocessError as exc:
         raise QuantizeError(f"{data}: {exc}") from None
 
 
-def split_samples(data: Path, spec: InputSpec, calib_frames: int, holdout_frames: int):
-    samples = []
-    for s in iter_samples(data, spec):
-        samples.append(s)
-        if len(samples) >= calib_frames + holdout_frames:
-            break
+def split_samples(data: Path, spec: InputSpec, calib_frames: int, holdout_frames: int, heldout: Path | None):
+    """(calibration, held out): held-out frames from `heldout` if given, else every k-th frame of `data`."""
+    if heldout is not None:
+        calib, held = load_samples(data, spec, calib_frames), load_samples(heldout, spec, holdout_frames)
+        if not calib or not held:
+            raise QuantizeError(f"{data if not calib else heldout}: no frames")
+        return calib, held
+    samples = load_samples(data, spec, calib_frames + holdout_frames)
     if len(samples) < 2:
         raise QuantizeError(f"{data}: {len(samples)} frame(s); need at least 2 (calibration + held out)")
-    n_cal = min(calib_frames, len(samples) - 1)
-    return samples[:n_cal], samples[n_cal:]
+    n_held = max(1, min(holdout_frames, len(samples) - calib_frames, len(samples) - 1))
+    held_idx = set(_evenly(len(samples), n_held))
+    calib = [x for i, x in enumerate(samples) if i not in held_idx]
+    return calib, [samples[i] for i in sorted(held_idx)]
 
 
 def _reader(input_name: str, samples: list[Sample]):
@@ -123,9 +134,10 @@ def quantize(
     model: Path,
     data: Path,
     out: Path,
-    calib_frames: int = 32,
-    holdout_frames: int = 16,
+    calib_frames: int = 16,
+    holdout_frames: int = 8,
     method: str = "minmax",
+    heldout: Path | None = None,
 ) -> dict[str, float]:
     """Write `out` (INT8 QDQ) and its card; returns the held-out comparison with the fp32 model."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -139,7 +151,7 @@ def quantize(
         raise QuantizeError(
             f"{card_path(model)}: model card missing or unreadable: {str(exc).splitlines()[0]}"
         ) from None
-    calib, held = split_samples(data, card.input, calib_frames, holdout_frames)
+    calib, held = split_samples(data, card.input, calib_frames, holdout_frames, heldout)
     log.info("calibrating on %d frames, %d held out, method %s", len(calib), len(held), method)
     methods = {
         "minmax": CalibrationMethod.MinMax,
@@ -166,6 +178,7 @@ def quantize(
         )  # no CalibMaxIntermediateOutputs: in ORT 1.32 MinMax drops (not folds) the data it clears
     metrics = compare(model, out, card.input_name, held)
     note = f"static INT8 QDQ, per-channel weights, {method} calibration on {len(calib)} frames of {data}"
+    note += f", compared on {len(held)} held-out frames of {heldout or data}"
     card.model_copy(
         update={
             "name": card.name + "_int8",

@@ -136,3 +136,24 @@ def test_quantize_cli_on_simulator_frames_and_evaluate_both(tmp_path, capsys, ti
         assert main(["evaluate", "--model", str(model), "--data", str(sim), "--split", "all", "--json"]) == 0
         result = json.loads(capsys.readouterr().out)
         assert 0 <= result["miou"] <= 100 and result["points"] > 0
+
+
+@pytest.mark.parametrize("n,count,expected", [(10, 3, [0, 4, 9]), (3, 5, [0, 1, 2]), (0, 4, []), (5, 1, [0])])
+def test_calibration_frames_are_spread_over_the_data(n, count, expected):
+    from services.inference.quantize import _evenly
+
+    assert _evenly(n, count) == expected
+
+
+def test_heldout_frames_come_from_the_other_folder(tmp_path, tiny_spec):
+    from services.inference.quantize import split_samples
+
+    a = write_npz_frames(tmp_path / "a", tiny_spec, 4, seed=1)
+    b = write_npz_frames(tmp_path / "b", tiny_spec, 3, seed=2)
+    calib, held = split_samples(a, tiny_spec, 4, 2, b)
+    assert len(calib) == 4 and len(held) == 2
+    first_b = np.load(b / "000000.npz")["labels"]
+    np.testing.assert_array_equal(held[0].labels, first_b)
+    calib, held = split_samples(a, tiny_spec, 3, 1, None)  # without: disjoint frames of the same folder
+    assert len(calib) == 3 and len(held) == 1
+    assert not any(np.array_equal(held[0].input, c.input) for c in calib)
