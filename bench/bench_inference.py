@@ -85,8 +85,10 @@ def export_torch(net, spec: InputSpec, path: Path, name: str) -> Path:
     return path
 
 
-def pick_model(tmp: Path, backbone: str, spec: InputSpec):
+def pick_model(tmp: Path, backbone: str, spec: InputSpec, given: Path | None = None):
     """(onnx path, torch module or None, description)."""
+    if given is not None:
+        return given, None, f"given model {given}"
     shipped = sorted(p for p in SHIPPED_DIR.glob("*.onnx") if not p.stem.endswith("_int8"))
     if shipped:
         return shipped[0], None, f"shipped model {shipped[0].name}"
@@ -208,27 +210,37 @@ def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: Runtim
     print(f"  -> argmax/confidence in numpy costs {unfused - fused:.1f} ms more per batch than in the graph")
 
 
-def bench_int8(fp32: Path, rt: InferenceRuntime, spec: InputSpec, cfg: RuntimeConfig, runs: int, tmp: Path):
+def bench_int8(
+    fp32: Path,
+    rt: InferenceRuntime,
+    spec: InputSpec,
+    cfg: RuntimeConfig,
+    runs: int,
+    tmp: Path,
+    data: Path | None,
+):
     from services.inference.quantize import quantize
 
     print("4. INT8 (static QDQ, per-channel) vs fp32, batch of 2")
-    calib = tmp / "calib"
-    calib.mkdir()
-    rng = np.random.default_rng(2)
-    h, w = spec.height, spec.width
-    for i in range(6):  # timing only: random planes in the preprocessed layout
-        valid = rng.random((h, w)) > 0.2
-        planes = {
-            n: (rng.normal(size=(h, w)) * valid).astype(np.float32)
-            for n in ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
-        }
-        np.savez(calib / f"{i}.npz", valid=valid, **planes)
+    calib = data or tmp / "calib"
+    if data is None:  # timing only: random planes in the preprocessed layout
+        calib.mkdir()
+        rng = np.random.default_rng(2)
+        h, w = spec.height, spec.width
+        for i in range(6):
+            valid = rng.random((h, w)) > 0.2
+            planes = {
+                n: (rng.normal(size=(h, w)) * valid).astype(np.float32)
+                for n in ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
+            }
+            np.savez(calib / f"{i}.npz", valid=valid, **planes)
     t0 = time.perf_counter()
-    metrics = quantize(fp32, calib, tmp / "int8.onnx", calib_frames=4, holdout_frames=2)
-    print(
-        f"  quantised in {time.perf_counter() - t0:.1f} s; argmax agreement on held-out random inputs "
-        f"{metrics['int8_argmax_agreement_pct']:.1f} % (random weights: accuracy needs the shipped model)"
+    metrics = quantize(
+        fp32, calib, tmp / "int8.onnx", calib_frames=8 if data else 4, holdout_frames=4 if data else 2
     )
+    held = ", ".join(f"{k} {v:.2f}" for k, v in sorted(metrics.items()))
+    source = "data" if data else "random planes"
+    print(f"  quantised in {time.perf_counter() - t0:.1f} s; held out ({source}): {held}")
     rt8 = InferenceRuntime(cfg.model_copy(update={"model_path": tmp / "int8.onnx"}), spec)
     x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
     a, b = interleaved(lambda: rt.run(x), lambda: rt8.run(x), runs)
@@ -242,6 +254,10 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2, help="intra-op threads (and torch threads)")
     ap.add_argument("--backbone", default="shufflenet_s")
+    ap.add_argument(
+        "--model", type=Path, help="an ONNX model with its card (default: shipped, else exported)"
+    )
+    ap.add_argument("--calib", type=Path, help="calibration data for INT8 (default: random planes)")
     ap.add_argument("--height", type=int, default=128)
     ap.add_argument("--width", type=int, default=2048)
     ap.add_argument("--skip", action="append", default=[], choices=("torch", "overhead", "int8"))
@@ -249,7 +265,7 @@ def main() -> int:
     spec = InputSpec(height=args.height, width=args.width)
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        path, net, what = pick_model(tmp, args.backbone, spec)
+        path, net, what = pick_model(tmp, args.backbone, spec, args.model)
         spec = ModelCard.load(card_path(path)).input
         cfg = RuntimeConfig(
             model_path=path,
@@ -269,7 +285,7 @@ def main() -> int:
         if "overhead" not in args.skip:
             bench_overhead(rt, spec, args.runs, cfg)
         if "int8" not in args.skip:
-            bench_int8(path, rt, spec, cfg, args.runs, tmp)
+            bench_int8(path, rt, spec, cfg, args.runs, tmp, args.calib)
     return 0
 
 

@@ -25,6 +25,10 @@ from services.inference.postprocess import classify
 log = logging.getLogger("forksense.inference.quantize")
 
 METHODS = ("minmax", "percentile", "entropy")
+# Only the convolutions: they carry nearly all the compute. The attention's softmax over all H*W
+# positions gives weights of ~1/(H*W) (REFERENCE.md section 1) that an 8-bit activation range
+# flattens to zero; quantising every op type took a model from 85 % to 8 % accuracy (measured).
+QUANTIZED_OPS = ("Conv", "ConvTranspose")
 
 
 class QuantizeError(RuntimeError):
@@ -171,6 +175,7 @@ def quantize(
             out,
             _reader(card.input_name, calib),
             quant_format=QuantFormat.QDQ,
+            op_types_to_quantize=list(QUANTIZED_OPS),
             per_channel=True,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,

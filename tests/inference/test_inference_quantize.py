@@ -43,8 +43,14 @@ def test_quantize_writes_a_qdq_model_with_a_card(tmp_path, tiny_model, tiny_spec
     data = write_npz_frames(tmp_path / "calib", tiny_spec, 6)
     out = tmp_path / "tiny_int8.onnx"
     metrics = quantize(tiny_model, data, out, calib_frames=4, holdout_frames=2)
-    ops = {n.op_type for n in onnx.load(str(out)).graph.node}
+    graph = onnx.load(str(out)).graph
+    ops = {n.op_type for n in graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    # only convolutions run quantised: every dequantised tensor feeds a Conv (the attention's softmax
+    # weights of ~1/(H*W) must stay float, see QUANTIZED_OPS)
+    dq_out = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    consumers = {n.op_type for n in graph.node for i in n.input if i in dq_out}
+    assert consumers <= {"Conv", "ConvTranspose"}, consumers
     assert metrics["heldout_frames"] == 2
     assert 50.0 <= metrics["int8_argmax_agreement_pct"] <= 100.0
     assert "int8_accuracy_pct" in metrics
