@@ -17,6 +17,18 @@ SafetyState = pb.SafetyState
 Direction = pb.Direction
 
 __all__ = [
-    "pb", "Header", "StageStamp", "Tensor", "LidarScan", "Frame", "Segmentation", "SafetyCommand",
-    "VehicleState", "Health", "StreamStats", "GroundTruth", "SafetyState", "Direction",
+    "pb",
+    "Header",
+    "StageStamp",
+    "Tensor",
+    "LidarScan",
+    "Frame",
+    "Segmentation",
+    "SafetyCommand",
+    "VehicleState",
+    "Health",
+    "StreamStats",
+    "GroundTruth",
+    "SafetyState",
+    "Direction",
 ]

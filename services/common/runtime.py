@@ -71,7 +71,9 @@ def now_ns() -> int:
     return time.time_ns()
 
 
-def derive_header(parent: Header | None, frame_id: str, valid: bool = True, stamp_ns: int | None = None) -> Header:
+def derive_header(
+    parent: Header | None, frame_id: str, valid: bool = True, stamp_ns: int | None = None
+) -> Header:
     """A new header that keeps the parent's capture stamp and stage stamps."""
     h = Header(frame_id=frame_id, valid=valid)
     if parent is not None:
@@ -369,8 +371,13 @@ class Service:
 def _parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=f"forksense-{name}", description=f"forksense {name} service")
     p.add_argument("--config", help="YAML config file (see deploy/config/)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key (dotted; VALUE parsed as YAML)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (dotted; VALUE parsed as YAML)",
+    )
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
     return p.parse_args(argv)

@@ -63,13 +63,21 @@ STREAMS: tuple[Stream, ...] = (
     Stream("scan", "fk/{vehicle}/lidar/{sensor}/scan", m.LidarScan, 10, Qos.LATEST, "ingest", True, True),
     Stream("frame", "fk/{vehicle}/lidar/{sensor}/frame", m.Frame, 10, Qos.LATEST, "preprocess", False, True),
     Stream(
-        "segmentation", "fk/{vehicle}/perception/{sensor}/segmentation", m.Segmentation, 10,
-        Qos.LATEST, "inference", True, True,
+        "segmentation",
+        "fk/{vehicle}/perception/{sensor}/segmentation",
+        m.Segmentation,
+        10,
+        Qos.LATEST,
+        "inference",
+        True,
+        True,
     ),
     Stream("safety_command", "fk/{vehicle}/safety/command", m.SafetyCommand, 50, Qos.BLOCK, "safety", True),
     Stream("vehicle_state", "fk/{vehicle}/vehicle/state", m.VehicleState, 50, Qos.BLOCK, "safety", True),
     Stream("health", "fk/{vehicle}/health/{service}", m.Health, 1, Qos.BEST_EFFORT, "every service", True),
-    Stream("sim_truth", "fk/{vehicle}/sim/truth/{sensor}", m.GroundTruth, 10, Qos.LATEST, "ingest", True, True),
+    Stream(
+        "sim_truth", "fk/{vehicle}/sim/truth/{sensor}", m.GroundTruth, 10, Qos.LATEST, "ingest", True, True
+    ),
 )
 
 BY_NAME: dict[str, Stream] = {s.name: s for s in STREAMS}
