@@ -145,3 +145,12 @@ def test_auto_class_weights_favour_rare_classes(tiny_kitti, tmp_path):
     entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
     w = auto_class_weights(entries, 10)
     assert w[0] == 0 and w[3] > w[5]  # person rarer than driveable ground
+
+
+def test_shipped_configs_are_valid():
+    from pathlib import Path
+
+    configs = sorted((Path(__file__).resolve().parents[2] / "models" / "configs").glob("*.yaml"))
+    assert configs
+    for path in configs:
+        load_config(path)
