@@ -134,6 +134,13 @@ def compare(fp32: Path, int8: Path, input_name: str, samples: list[Sample]) -> d
     return out
 
 
+def _producers(model: Path, output: str) -> list[str]:
+    """The node that writes the logits: it stays float, so that 8-bit logits cannot tie the argmax."""
+    import onnx
+
+    return [n.name for n in onnx.load(str(model)).graph.node if output in n.output and n.name]
+
+
 def quantize(
     model: Path,
     data: Path,
@@ -176,6 +183,7 @@ def quantize(
             _reader(card.input_name, calib),
             quant_format=QuantFormat.QDQ,
             op_types_to_quantize=list(QUANTIZED_OPS),
+            nodes_to_exclude=_producers(prepared, card.output_name),
             per_channel=True,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,

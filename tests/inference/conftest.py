@@ -13,15 +13,28 @@ H, W = 16, 64
 
 
 def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int = 0) -> Path:
-    """A small conv net (input "input" B x 8 x H x W, output "logits" B x K x H x W, dynamic batch)."""
+    """A small conv net with a softmax attention (input "input" B x 8 x H x W, output "logits" B x K x H x W,
+    dynamic batch)."""
     import torch
     from torch import nn
+
+    class Attention(nn.Module):
+        """The paper's kind of attention: one softmax over all H*W positions scaling the features."""
+
+        def __init__(self, c: int) -> None:
+            super().__init__()
+            self.score = nn.Conv2d(c, 1, 1)
+
+        def forward(self, x):
+            w = torch.softmax(self.score(x).flatten(2), dim=-1).view_as(x[:, :1])
+            return x * w * (x.shape[2] * x.shape[3])
 
     torch.manual_seed(seed)
     net = nn.Sequential(
         nn.Conv2d(len(spec.channels), 16, 3, padding=1),
         nn.BatchNorm2d(16),
         nn.ReLU(),
+        Attention(16),
         nn.Conv2d(16, 16, 3, padding=1),
         nn.ReLU(),
         nn.Conv2d(16, classes, 1),
