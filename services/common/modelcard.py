@@ -39,6 +39,8 @@ class InputSpec(Strict):
     width: int = Field(2048, gt=0)
     reflectivity_scale: float = Field(255.0, gt=0)
     normals: str = Field("forward", pattern="^(forward|scharr)$")
+    normals_max_jump_m: float = Field(0.5, gt=0)  # neighbours further apart in range: no normal
+    normals_rel_jump: float = Field(0.1, ge=0)  # ... plus this fraction of the range
 
     @model_validator(mode="after")
     def _check(self) -> InputSpec:

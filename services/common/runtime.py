@@ -177,8 +177,17 @@ class Publisher:
 class Subscriber:
     """A ring channel of the table's depth; decodes with counted errors; `recv` honours stop."""
 
-    def __init__(self, svc: Service, message: type[Message] | None, key: str, depth: int, name: str) -> None:
+    def __init__(
+        self,
+        svc: Service,
+        message: type[Message] | None,
+        key: str,
+        depth: int,
+        name: str,
+        on_error: Callable[[str, bytes, PayloadError], None] | None = None,
+    ) -> None:
         self._svc, self._message, self.key, self.name = svc, message, key, name
+        self._on_error = on_error
         self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
         self.meter = StreamMeter(key)
         self.last_key = ""
@@ -213,12 +222,15 @@ class Subscriber:
             self.meter.error()
             self._svc.count(f"unknown_key:{self.name}")
             return None
+        payload = sample.payload.to_bytes()
         try:
-            msg = decode(message, sample.payload.to_bytes())
+            msg = decode(message, payload)
         except PayloadError as exc:
             self.meter.error()
             self._svc.count(f"malformed:{self.name}")
             self._svc.ratelog.warning(self.name, f"dropped a malformed message on {key}: {exc}")
+            if self._on_error is not None:
+                self._on_error(key, payload, exc)
             return None
         self.last_key = key
         self.meter.message(msg.header, t)
@@ -243,7 +255,8 @@ class Service:
         self.vehicle = settings.vehicle
         self.counters: Counter[str] = Counter()
         self.ratelog = _RateLimitedLog()
-        self.status = "starting"
+        self.status = "starting"  # one line for Health; services keep it current
+        self.ok = True  # a service sets it False while degraded (e.g. a silent sensor)
         self._stop = threading.Event()
         self._stage_ms: deque[float] = deque(maxlen=512)
         self._pubs: list[Publisher] = []
@@ -308,9 +321,17 @@ class Service:
         self._subs.append(sub)
         return sub
 
-    def tap(self, key_expr: str, depth: int = 4) -> Subscriber:
-        """Subscribe to any key expression; each sample is decoded by the stream its key matches."""
-        sub = Subscriber(self, None, key_expr, depth, key_expr)
+    def tap(
+        self,
+        key_expr: str,
+        depth: int = 4,
+        on_error: Callable[[str, bytes, PayloadError], None] | None = None,
+    ) -> Subscriber:
+        """Subscribe to any key expression; each sample is decoded by the stream its key matches.
+
+        `on_error(key, payload, error)` sees each payload that does not decode (after it is counted).
+        """
+        sub = Subscriber(self, None, key_expr, depth, key_expr, on_error)
         self._subs.append(sub)
         return sub
 
@@ -353,7 +374,7 @@ class Service:
             stage_p50_ms=float(np.percentile(stage, 50)) if stage is not None else -1.0,
             stage_p99_ms=float(np.percentile(stage, 99)) if stage is not None else -1.0,
             rss_bytes=psutil.Process().memory_info().rss,
-            ok=self.running,
+            ok=self.running and self.ok,
             status=self.status,
         )
         h.header.stamp_ns, h.header.valid, h.header.frame_id = t, True, ""

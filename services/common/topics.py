@@ -74,6 +74,9 @@ STREAMS: tuple[Stream, ...] = (
     ),
     Stream("safety_command", "fk/{vehicle}/safety/command", m.SafetyCommand, 50, Qos.BLOCK, "safety", True),
     Stream("vehicle_state", "fk/{vehicle}/vehicle/state", m.VehicleState, 50, Qos.BLOCK, "safety", True),
+    Stream(
+        "sim_pose", "fk/{vehicle}/sim/vehicle/pose", m.VehicleState, 50, Qos.BLOCK, "vehicle-sim", True
+    ),
     Stream("health", "fk/{vehicle}/health/{service}", m.Health, 1, Qos.BEST_EFFORT, "every service", True),
     Stream(
         "sim_truth", "fk/{vehicle}/sim/truth/{sensor}", m.GroundTruth, 10, Qos.LATEST, "ingest", True, True

@@ -27,6 +27,7 @@ class RawScan:
     range_mm: np.ndarray | None = None  # uint32 H x W, 0 = no return
     xyz_m: np.ndarray | None = None  # float32 H x W x 3
     signal: np.ndarray | None = None  # uint16 H x W
+    column_status: np.ndarray | None = None  # uint32 W
     labels: np.ndarray | None = None  # uint8 H x W
     instances: np.ndarray | None = None  # uint16 H x W
     destaggered: bool = False
