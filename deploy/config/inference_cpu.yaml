@@ -1,5 +1,7 @@
 # Inference service on a CPU-only edge unit (the 2-core demo box): CPU provider only, both cores for the
-# model, no spinning threads (other services share the cores). Expect ~2 Hz: the safety config must say so.
+# model, no spinning threads (other services share the cores). Measured on the 2-core dev box with the
+# shufflenet_xs network (bench/bench_inference.py, load ~2.5): dual inference ~510-550 ms at 128x2048
+# (~1.8 Hz), ~250 ms at 128x1024 (~4 Hz). The safety config's perception period must say so.
 vehicle: fk1
 pairing:
   sensors: [front, rear_down]
