@@ -55,7 +55,8 @@ class InferenceConfig(ServiceSettings):
     pairing: PairingConfig = PairingConfig()
     runtime: RuntimeConfig = RuntimeConfig()
     input: InputSpec = InputSpec()  # what preprocessing packs; must equal the model card's
-    idle_poll_ms: float = Field(2.0, gt=0)  # loop sleep while no frame is waiting
+    # loop sleep while no frame waits: adds <= 5 ms to a 100 ms period; idle CPU ~2 % (2 ms: ~4 %)
+    idle_poll_ms: float = Field(5.0, gt=0)
 
     @property
     def sensors(self) -> tuple[str, ...]:
