@@ -63,9 +63,10 @@ def from_tensor(
     ):
         raise PayloadError(f"Tensor shape {dims} where {shape} was expected")
     expected = int(np.prod(dims, dtype=np.int64)) * np_dtype.itemsize
-    if len(t.data) != expected:
-        raise PayloadError(f"Tensor of shape {dims} {np_dtype} needs {expected} bytes, has {len(t.data)}")
-    return np.frombuffer(t.data, dtype=np_dtype).reshape(dims)
+    data = t.data  # each access to a protobuf bytes field copies it: read it once
+    if len(data) != expected:
+        raise PayloadError(f"Tensor of shape {dims} {np_dtype} needs {expected} bytes, has {len(data)}")
+    return np.frombuffer(data, dtype=np_dtype).reshape(dims)
 
 
 def is_empty(t: Tensor) -> bool:

@@ -157,6 +157,9 @@ def body(svc: Service, cfg: InferenceConfig) -> None:
     Inference(svc, cfg).loop()
 
 
+CONFIG_MODEL = InferenceConfig
+
+
 def main(argv: list[str] | None = None) -> int:
     return run_service("inference", InferenceConfig, body, argv)
 

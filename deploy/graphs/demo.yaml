@@ -1,0 +1,46 @@
+# The main job on the embedded default (`forksense demo`): the whole graph on this machine, each box its
+# own process, one Zenoh router on loopback. Two simulated OS0-128, the shipped model on the CPU, the
+# safety stage on the project's Zenoh CAN bus with the simulated vehicle controller (closed loop: the
+# truck's pose goes back into the simulator), and the recorder. `forksense demo` fills in the output
+# paths and a free router port; `forksense up deploy/graphs/demo.yaml` runs the same graph until Ctrl-C.
+name: demo
+description: closed-loop simulation on one CPU-only machine
+vehicle: fk1
+units:
+  - name: local
+    router: {listen: ["tcp/127.0.0.1:7447"]}
+services:
+  - name: ingest_front
+    module: services.ingest.service
+    config: deploy/config/ingest_front.yaml
+    set: {source.period_ms: 200}   # 5 Hz per sensor: a 2-core box cannot ray-cast and segment 2 x 10 Hz
+    restart: {policy: always}
+  - name: ingest_rear_down
+    module: services.ingest.service
+    config: deploy/config/ingest_rear_down.yaml
+    set: {source.period_ms: 200}
+    restart: {policy: always}
+  - name: preprocess_front
+    module: services.preprocess.service
+    config: deploy/config/preprocess_front.yaml
+    restart: {policy: always}
+  - name: preprocess_rear_down
+    module: services.preprocess.service
+    config: deploy/config/preprocess_rear_down.yaml
+    restart: {policy: always}
+  - name: inference
+    module: services.inference.service
+    config: deploy/config/inference_cpu.yaml
+    restart: {policy: always}
+  - name: safety
+    module: services.safety.service
+    config: deploy/config/safety_cpu.yaml
+    restart: {policy: always, backoff_initial_ms: 200}
+  - name: vehicle_sim
+    module: services.vehicle.service
+    config: deploy/config/vehicle_sim.yaml
+    restart: {policy: always}
+  - name: recorder
+    module: services.recorder.service
+    config: deploy/config/recorder.yaml
+    restart: {policy: on-failure}
