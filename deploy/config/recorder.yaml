@@ -24,6 +24,7 @@ decimation:
     sim_truth: 5
     safety_command: 5
     vehicle_state: 5
+    sim_pose: 5
     health: 1
   points_every_nth: 4     # of each segmentation's labelled points
   image_columns_every_nth: 1

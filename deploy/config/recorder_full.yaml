@@ -6,5 +6,5 @@ file:
   path: recording.rrd
   rotate_mb: 256
 decimation:
-  every_nth: {scan: 1, frame: 1, segmentation: 1, sim_truth: 1, safety_command: 1, vehicle_state: 1, health: 1}
+  every_nth: {scan: 1, frame: 1, segmentation: 1, sim_truth: 1, safety_command: 1, vehicle_state: 1, sim_pose: 1, health: 1}
   points_every_nth: 1

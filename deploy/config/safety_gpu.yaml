@@ -8,7 +8,7 @@ can:
 rate_hz: 50
 decision_stale_ms: 60       # the cyclic sender sends FAULT if the decision loop stalls this long
 upstream_services: [inference]
-publish_vehicle_state: false  # the vehicle simulator publishes vehicle/state with the pose; true on a truck
+publish_vehicle_state: true  # the single producer of vehicle/state (from CAN); the simulator's pose is sim_pose
 policy:
   truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
   reaction:                 # T = 0.48 s

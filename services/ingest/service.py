@@ -3,7 +3,8 @@
 Streams out: `fk/{vehicle}/lidar/{sensor}/scan` (LidarScan, 10 Hz, staggered as the sensor delivers it),
 `fk/{vehicle}/sim/truth/{sensor}` (GroundTruth, 10 Hz, for labelled sources), Health (1 Hz). Queryable:
 `fk/{vehicle}/lidar/{sensor}/info` answers the sensor's metadata JSON (its sha256 is in every LidarScan).
-Stream in (simulator only): `fk/{vehicle}/vehicle/state` (50 Hz) for the truck pose (x_m, y_m, yaw_rad).
+Stream in (simulator only): `fk/{vehicle}/sim/vehicle/pose` (`sim_pose`, 50 Hz) for the truck pose (x_m, y_m,
+yaw_rad) that the vehicle simulator drives.
 
 A live sensor that goes quiet is reported (Health status, counter `silent_periods`), nothing stale is
 published, the loop never blocks beyond the source timeout, and scans flow again when packets do.
@@ -29,10 +30,10 @@ log = logging.getLogger("forksense.ingest")
 
 
 class PoseFromState:
-    """The latest truck pose from the vehicle state stream (None until one arrives: the route's)."""
+    """The latest truck pose from the simulator's pose stream (None until one arrives: the route's)."""
 
     def __init__(self, svc: Service) -> None:
-        self._states = svc.subscriber("vehicle_state", depth=1)
+        self._states = svc.subscriber("sim_pose", depth=1)
         self._pose: Pose | None = None
 
     def __call__(self) -> Pose | None:

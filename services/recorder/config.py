@@ -59,6 +59,7 @@ class DecimationConfig(StrictModel):
         "sim_truth": 5,
         "safety_command": 5,
         "vehicle_state": 5,
+        "sim_pose": 5,
         "health": 1,
     }
     points_every_nth: int = Field(4, ge=1)  # of a segmentation's points

@@ -84,6 +84,7 @@ class MessageLogger:
             "segmentation": self._segmentation,
             "safety_command": self._safety,
             "vehicle_state": self._vehicle,
+            "sim_pose": self._pose,
             "health": self._health,
             "sim_truth": self._truth,
         }
@@ -219,6 +220,9 @@ class MessageLogger:
         self._reversing = msg.direction == m.Direction.DIRECTION_REVERSE  # fields are drawn behind
         sign = -1.0 if self._reversing else 1.0
         rr_log.log_vehicle(self.rec, sign * msg.speed_mps, msg.steering_angle_rad)
+
+    def _pose(self, msg: m.VehicleState, fields: dict[str, str]) -> None:
+        rr_log.log_truck_pose(self.rec, msg.x_m, msg.y_m, msg.yaw_rad)
 
     def _health(self, msg: m.Health, fields: dict[str, str]) -> None:
         service = msg.service or fields.get("service", "?")

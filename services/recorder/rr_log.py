@@ -194,6 +194,13 @@ def log_vehicle(rec: rr.RecordingStream, speed_mps: float, steering_angle_rad: f
     rec.log("plots/steering_angle_rad", rr.Scalars(float(steering_angle_rad)))
 
 
+def log_truck_pose(rec: rr.RecordingStream, x_m: float, y_m: float, yaw_rad: float) -> None:
+    """The simulator's truck pose in the yard (plots only: the 3D view stays in the vehicle frame)."""
+    rec.log("plots/sim_pose/x_m", rr.Scalars(float(x_m)))
+    rec.log("plots/sim_pose/y_m", rr.Scalars(float(y_m)))
+    rec.log("plots/sim_pose/yaw_rad", rr.Scalars(float(yaw_rad)))
+
+
 def stage_latencies_ms(stamp_ns: int, stages: Iterable[tuple[str, int, int]]) -> dict[str, float]:
     """Per-stage processing time, and capture-to-end of the last stage as `end_to_end`."""
     out: dict[str, float] = {}

@@ -38,7 +38,7 @@ class SafetySettings(ServiceSettings):
     rate_hz: float = Field(50.0, gt=0, le=200)
     decision_stale_ms: float = Field(60.0, gt=0)  # the sender goes FAULT if no decision for this long
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
-    publish_vehicle_state: bool = True  # false where the vehicle simulator publishes vehicle/state
+    publish_vehicle_state: bool = True  # the single producer of vehicle/state (DESIGN.md section 2)
 
 
 def sensor_input(msg: Segmentation) -> policy.SensorInput:

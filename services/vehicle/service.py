@@ -1,12 +1,13 @@
 """Vehicle simulator (`forksense vehicle-sim`): the truck controller on the other end of the CAN bus.
 
 CAN in: SafetyCommand (every 20 ms) with E2E check (CRC, counter, 100 ms timeout from the DBC) and range
-check. CAN out: VehicleState at 50 Hz. Zenoh out: `fk/{vehicle}/vehicle/state` (50 Hz) with the pose
-(x_m, y_m, yaw_rad) so the simulated sensors render from it (closed loop). Drives the scenario's route
-(services/common/scenario.py) at v = min(v_plan, cap) (services/vehicle/dynamics.py); with no valid
-SafetyCommand for the DBC's E2ETimeoutMs (100 ms; checked every cycle, so it acts on 100 ms less one
-cycle) it brakes to a stop on its own and logs "safe state" with the time since
-the last valid frame.
+check. CAN out: VehicleState at 50 Hz. Zenoh out: `fk/{vehicle}/sim/vehicle/pose` (stream `sim_pose`,
+VehicleState, 50 Hz) with the pose (x_m, y_m, yaw_rad), speed and steering, so the simulated sensors render
+from it (closed loop); `vehicle/state` is the safety service's, read off CAN as on a real truck.
+Drives the scenario's route (services/common/scenario.py) at v = min(v_plan, cap)
+(services/vehicle/dynamics.py); with no valid SafetyCommand for the DBC's E2ETimeoutMs (100 ms; checked
+every cycle, so it acts on 100 ms less one cycle) it brakes to a stop on its own and logs "safe state"
+with the time since the last valid frame; its pose stream then carries crc_ok = false.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ def body(svc: Service, cfg: VehicleSimSettings) -> None:
     sender = GuardedSender(bus, allowlist.send_allowlist(db, dbc.VEHICLE_NODE), frame_log)
     for fn in (bus.shutdown, frame_log.stop, notifier.stop):
         svc.on_close(fn)
-    states = svc.publisher("vehicle_state")
+    poses = svc.publisher("sim_pose")
     params, dt = cfg.params(), 1.0 / cfg.rate_hz
     sim, counter, safe = D.start_state(route), 0, None
     next_t = time.monotonic()
@@ -132,7 +133,7 @@ def body(svc: Service, cfg: VehicleSimSettings) -> None:
         sender.send(
             can.Message(arbitration_id=codec_.vehicle.frame_id, is_extended_id=False, data=data), time.time()
         )
-        states.put(
+        poses.put(
             VehicleState(
                 header=derive_header(None, "yard", stamp_ns=t),
                 speed_mps=sim.speed_mps,

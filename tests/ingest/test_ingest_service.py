@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
+from services.common import topics
 from services.common.bus import ZenohSettings, open_session
 from services.common.codec import decode
 from services.common.messages import GroundTruth, Header, Health, LidarScan, VehicleState
@@ -146,7 +147,7 @@ def test_live_sensor_silence_is_reported_and_recovers(tmp_path, synthetic_ouster
 
 
 @pytest.mark.integration
-def test_sim_source_follows_vehicle_state_and_publishes_truth(tmp_path):
+def test_sim_source_follows_sim_pose_and_publishes_truth(tmp_path):
     import zenoh
 
     port = free_port()
@@ -160,7 +161,7 @@ def test_sim_source_follows_vehicle_state_and_publishes_truth(tmp_path):
         state = VehicleState(
             header=Header(stamp_ns=time.time_ns(), valid=True), x_m=3.0, y_m=-2.0, yaw_rad=0.5
         )
-        session.put("fk/fk1/vehicle/state", state.SerializeToString())
+        session.put(topics.stream("sim_pose").format(vehicle="fk1"), state.SerializeToString())
         got, gts = collect(scans, LidarScan, 3, 30), collect(truth, GroundTruth, 3, 30)
         assert len(got) == 3 and len(gts) == 3
         assert {m.metadata_sha256 for m in got} == {hashlib.sha256(served).hexdigest()}

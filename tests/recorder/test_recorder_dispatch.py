@@ -189,3 +189,13 @@ def test_unstamped_message_stays_off_the_capture_timeline_and_is_counted(tmp_pat
     rows = ent["/plots/speed/speed_mps"]
     assert [(r.capture_ns, r.seq) for r in rows] == [(None, 2), (sample.T0_NS, 1)]
     assert logger.counters["no_stamp:vehicle_state"] == 1 and logger.counters["invalid:vehicle_state"] == 1
+
+
+def test_the_simulator_pose_stream_is_logged_and_every_recorded_stream_has_a_handler(tmp_path):
+    pose = m.VehicleState(header=sample.header(sample.T0_NS, 1, "vehicle"), x_m=3.0, y_m=-2.0, yaw_rad=0.5)
+    key = topics.stream("sim_pose").format(vehicle="fk1")
+    logger, results, ent = run_logger(tmp_path / "r.rrd", [(key, pose.SerializeToString())])
+    assert results == [True] and logger.counters["received:sim_pose"] == 1
+    assert float(ent["/plots/sim_pose/y_m"][0].values["Scalars:scalars"][0]) == pytest.approx(-2.0)
+    assert "/plots/speed/speed_mps" not in ent  # the truck's speed is vehicle/state's, read off CAN
+    assert {s.name for s in topics.recorded()} <= set(logger._handlers)

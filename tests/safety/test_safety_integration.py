@@ -1,6 +1,7 @@
 """Real processes on 127.0.0.1: `forksense safety` and `forksense vehicle-sim` over ZenohBus.
 
-The test feeds fresh, empty segmentations for both sensors, watches the CAN bus and vehicle/state,
+The test feeds fresh, empty segmentations for both sensors, watches the CAN bus, the simulator's pose
+stream (its own link state in crc_ok) and vehicle/state (which only the safety service publishes), then
 kills the safety process (SIGKILL) and measures how long the vehicle takes to enter its own safe state.
 Timings are printed; only states and their order are asserted.
 """
@@ -48,19 +49,25 @@ def wait_for(pred, timeout_s: float) -> bool:
 
 
 class Observer:
-    """The test's own Zenoh peer: publishes segmentations, records CAN frames and vehicle states."""
+    """The test's own Zenoh peer: publishes segmentations, records CAN frames, poses, vehicle states."""
 
     def __init__(self, ports: list[int]) -> None:
         connect = [f"tcp/127.0.0.1:{p}" for p in ports]
         self.session = open_session(ZenohSettings(connect=connect, listen=[], shm_enabled=False))
         self.codec = dbc.CanCodec(dbc.load_database())
         self.commands: list[tuple[float, dbc.SafetyState]] = []
-        self.states: list[tuple[int, bool, float]] = []
+        self.states: list[tuple[int, bool, float]] = []  # the simulator's pose stream
+        self.reported: list[
+            tuple[str, float]
+        ] = []  # vehicle/state: (source, speed) as safety read it off CAN
         self.bus = can.Bus(interface="zenoh", channel="vcan0", session=self.session)
         self.notifier = can.Notifier(self.bus, [self._on_frame])
-        self.sub = self.session.declare_subscriber(
-            topics.stream("vehicle_state").format(vehicle="fk1"), self._on_state
-        )
+        self.subs = [
+            self.session.declare_subscriber(topics.stream("sim_pose").format(vehicle="fk1"), self._on_pose),
+            self.session.declare_subscriber(
+                topics.stream("vehicle_state").format(vehicle="fk1"), self._on_state
+            ),
+        ]
         self.feeding = threading.Event()
         self._thread = threading.Thread(target=self._feed, daemon=True)
         self._thread.start()
@@ -69,9 +76,13 @@ class Observer:
         if msg.arbitration_id == self.codec.safety.frame_id:
             self.commands.append((msg.timestamp, self.codec.decode_safety(bytes(msg.data)).state))
 
-    def _on_state(self, sample) -> None:
+    def _on_pose(self, sample) -> None:
         m = VehicleState.FromString(sample.payload.to_bytes())
         self.states.append((m.header.stamp_ns, m.crc_ok, m.speed_mps))
+
+    def _on_state(self, sample) -> None:
+        m = VehicleState.FromString(sample.payload.to_bytes())
+        self.reported.append((m.header.source, m.speed_mps))
 
     def _feed(self) -> None:
         empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.float16))
@@ -89,7 +100,8 @@ class Observer:
     def close(self) -> None:
         self.feeding.clear()
         self.notifier.stop()
-        self.sub.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
         self.bus.shutdown()
         self.session.close()
 
@@ -132,6 +144,9 @@ def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
         obs.feeding.set()
         assert wait_for(lambda: obs.states and obs.states[-1][2] > 0.2, 30)  # DRIVE: the truck moves
         assert obs.commands[-1][1] is dbc.SafetyState.DRIVE
+        # vehicle/state comes from the safety service alone, with the speed it read off CAN
+        assert wait_for(lambda: obs.reported and obs.reported[-1][1] > 0.2, 5)
+        assert {src for src, _ in obs.reported} == {"safety"}
         ts = [t for t, _ in obs.commands[-60:]]
         periods = np.diff(ts) * 1e3
         print(
