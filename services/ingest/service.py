@@ -105,8 +105,11 @@ def body(svc: Service, cfg: IngestSettings) -> None:
             truth.put(convert.truth_message(scan))
 
 
+CONFIG_MODEL = IngestSettings  # the launcher validates a graph's configs against it before starting
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("ingest", IngestSettings, body, argv, instance_field="sensor")
+    return run_service("ingest", CONFIG_MODEL, body, argv, instance_field="sensor")
 
 
 if __name__ == "__main__":

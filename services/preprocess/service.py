@@ -63,8 +63,11 @@ def body(svc: Service, cfg: PreprocessConfig) -> None:
         frames.put(frame)
 
 
+CONFIG_MODEL = PreprocessConfig  # the launcher validates a graph's configs against it before starting
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("preprocess", PreprocessConfig, body, argv, instance_field="sensor")
+    return run_service("preprocess", CONFIG_MODEL, body, argv, instance_field="sensor")
 
 
 if __name__ == "__main__":

@@ -102,8 +102,11 @@ def body(svc: Service, cfg: RecorderConfig) -> None:
     log.info("recorded: %s", dict(sorted(logger.counters.items())))
 
 
+CONFIG_MODEL = RecorderConfig  # the launcher validates a graph's configs against it before starting
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("recorder", RecorderConfig, body, argv)
+    return run_service("recorder", CONFIG_MODEL, body, argv)
 
 
 if __name__ == "__main__":

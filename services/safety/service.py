@@ -215,8 +215,11 @@ def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> 
         svc.wait(max(0.0, next_t - time.monotonic()))
 
 
+CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs against it before starting
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("safety", SafetySettings, body, argv)
+    return run_service("safety", CONFIG_MODEL, body, argv)
 
 
 if __name__ == "__main__":

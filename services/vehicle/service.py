@@ -151,8 +151,11 @@ def body(svc: Service, cfg: VehicleSimSettings) -> None:
         svc.wait(max(0.0, next_t - time.monotonic()))
 
 
+CONFIG_MODEL = VehicleSimSettings  # the launcher validates a graph's configs against it before starting
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("vehicle", VehicleSimSettings, body, argv)
+    return run_service("vehicle", CONFIG_MODEL, body, argv)
 
 
 if __name__ == "__main__":
