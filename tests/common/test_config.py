@@ -1,0 +1,106 @@
+"""services.common.config: strict YAML configs with one-line errors naming the file and the key."""
+
+import pytest
+from pydantic import Field
+
+from services.common.config import ConfigError, ServiceSettings, StrictModel, load, read_yaml
+
+
+class Inner(StrictModel):
+    period_ms: int = Field(100, gt=0)
+
+
+class Settings(ServiceSettings):
+    sensor: str = "front"
+    inner: Inner = Inner()
+
+
+def write(tmp_path, text: str):
+    p = tmp_path / "svc.yaml"
+    p.write_text(text)
+    return p
+
+
+def one_line(exc: pytest.ExceptionInfo) -> str:
+    msg = str(exc.value)
+    assert "\n" not in msg
+    return msg
+
+
+def test_defaults_without_a_file():
+    cfg = load(Settings, None)
+    assert (cfg.vehicle, cfg.sensor, cfg.inner.period_ms, cfg.health_period_ms) == ("fk1", "front", 100, 1000)
+    assert cfg.zenoh.shm_enabled
+
+
+def test_file_values(tmp_path):
+    cfg = load(Settings, write(tmp_path, "sensor: rear_down\ninner: {period_ms: 5}\n"))
+    assert (cfg.sensor, cfg.inner.period_ms) == ("rear_down", 5)
+
+
+def test_empty_file_gives_defaults(tmp_path):
+    assert load(Settings, write(tmp_path, "")).sensor == "front"
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("sensr: x\n", "sensr"),
+        ("inner: {period: 5}\n", "inner.period"),
+        ("zenoh: {lisen: []}\n", "zenoh.lisen"),
+    ],
+)
+def test_unknown_key_names_file_and_key(tmp_path, text, key):
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, p)
+    msg = one_line(exc)
+    assert str(p) in msg and f"{key}: unknown key" in msg
+
+
+def test_invalid_value_names_file_and_key(tmp_path):
+    p = write(tmp_path, "inner: {period_ms: -1}\nvehicle: 'bad id'\n")
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, p)
+    msg = one_line(exc)
+    assert str(p) in msg and "inner.period_ms" in msg and "vehicle" in msg
+
+
+def test_missing_file(tmp_path):
+    p = tmp_path / "absent.yaml"
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, p)
+    assert one_line(exc) == f"{p}: no such file"
+
+
+@pytest.mark.parametrize("text", ["a: [1, 2\n", "a: b: c\n", "\tx: 1\n", "key: 'unterminated\n"])
+def test_bad_yaml(tmp_path, text):
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        read_yaml(p)
+    assert one_line(exc).startswith(f"{p}: cannot read YAML")
+
+
+@pytest.mark.parametrize("text", ["- a\n- b\n", "42\n", "just a string\n"])
+def test_top_level_must_be_a_mapping(tmp_path, text):
+    with pytest.raises(ConfigError, match="mapping"):
+        load(Settings, write(tmp_path, text))
+
+
+def test_unreadable_path_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError) as exc:
+        read_yaml(tmp_path)  # a directory
+    assert str(tmp_path) in one_line(exc)
+
+
+def test_dotted_overrides(tmp_path):
+    p = write(tmp_path, "sensor: rear_down\ninner: {period_ms: 5}\n")
+    cfg = load(Settings, p, {"inner.period_ms": 7, "zenoh.connect": ["tcp/127.0.0.1:1"], "vehicle": "fk2"})
+    assert (cfg.sensor, cfg.inner.period_ms, cfg.vehicle) == ("rear_down", 7, "fk2")
+    assert cfg.zenoh.connect == ["tcp/127.0.0.1:1"]
+
+
+def test_override_of_unknown_key_is_rejected():
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, None, {"inner.nope": 1})
+    assert one_line(exc) == "<defaults>: inner.nope: unknown key"
