@@ -1,4 +1,4 @@
-"""The committed generated code matches proto/ (regenerated with grpc_tools.protoc, compared byte for byte)."""
+"""The committed generated code matches proto/ (regenerated with grpc_tools.protoc, byte for byte)."""
 
 from pathlib import Path
 
