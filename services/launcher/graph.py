@@ -57,6 +57,9 @@ class Graph(StrictModel):
     name: str
     description: str = ""
     vehicle: str = "fk1"
+    # The model the graph runs. Model-coupled parameters ship with the model: the launcher gives the
+    # card's input section to every preprocess and inference service and the file to inference.
+    model: Path | None = None
     units: list[UnitSpec] = [UnitSpec(name="local")]
     services: list[ServiceSpec]
 
@@ -91,6 +94,32 @@ def load_graph(path: str | Path) -> Graph:
         if cfg is not None and not cfg.is_file():
             raise ConfigError(f"{path}: services.{s.name}.config: no such file {s.config}")
     return graph
+
+
+MODEL_USERS = {"services.preprocess.service": False, "services.inference.service": True}
+
+
+def model_overrides(graph: Graph, model: Path | None = None) -> dict[str, dict[str, Any]]:
+    """--set overrides that make preprocessing and inference agree with the model card."""
+    from services.common.modelcard import ModelCard, card_path
+
+    path = resolve(model or graph.model)
+    if path is None:
+        return {}
+    try:
+        card = ModelCard.load(card_path(path))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(
+            f"{card_path(path)}: model card cannot be read: {str(exc).splitlines()[0]}"
+        ) from None
+    spec = card.input.model_dump(mode="json")
+    out: dict[str, dict[str, Any]] = {}
+    for s in graph.services:
+        if s.module in MODEL_USERS:
+            out[s.name] = {"input": spec}
+            if MODEL_USERS[s.module]:
+                out[s.name]["runtime.model_path"] = str(path)
+    return out
 
 
 def config_model(module_name: str) -> type[StrictModel] | None:

@@ -16,6 +16,7 @@ from services.common import topics
 from services.common.messages import Health, SafetyCommand, SafetyState
 from services.common.runtime import Service
 
+OWN_SESSIONS = ("launcher", "cli")
 STATE_NAMES = {v: SafetyState.Name(v).removeprefix("SAFETY_STATE_") for v in SafetyState.values()}
 
 
@@ -89,6 +90,8 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
     inference = obs.health.get("inference")
     drops: dict[str, int] = defaultdict(int)
     for h in obs.health.values():
+        if h.service in OWN_SESSIONS:
+            continue  # the launcher's own monitor skips on purpose
         for i in h.inputs:
             hit = topics.match(i.key.replace("*", "x"))
             name = hit[0].name if hit else i.key
@@ -107,7 +110,13 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
         "safety_events": obs.events,
         "model": model,
         "services": {
-            name: {"ok": h.ok, "status": h.status, "rss_mb": round(h.rss_bytes / 2**20, 1)}
+            name: {
+                "ok": h.ok,
+                "status": h.status,
+                "rss_mb": round(h.rss_bytes / 2**20, 1),
+                "stage_ms": {"p50": round(h.stage_p50_ms, 2), "p99": round(h.stage_p99_ms, 2)},
+                "counters": dict(h.counters),
+            }
             for name, h in sorted(obs.health.items())
         },
     }

@@ -1,0 +1,100 @@
+"""The demo run: supervise the graph, watch it, then write summary.json and judge the run.
+
+Success means the pipeline ran end to end: scans came in from both sensors, frames were segmented, the
+safety stage sent its cyclic CAN frame, and the recording and the CAN log were written.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from pathlib import Path
+
+from services.common.can import dbc
+from services.common.config import ServiceSettings
+from services.common.runtime import Service
+from services.launcher.graph import Graph
+from services.launcher.monitor import Monitor, summarise
+from services.launcher.supervisor import Supervisor
+
+CANDUMP_LINE = re.compile(r"^\(\d+\.\d+\)\s+\S+\s+([0-9A-Fa-f]+)#")
+
+
+def count_can_frames(path: Path, frame_id: int) -> int:
+    if not path.is_file():
+        return 0
+    n = 0
+    for line in path.read_text(errors="replace").splitlines():
+        hit = CANDUMP_LINE.match(line)
+        if hit and int(hit.group(1), 16) == frame_id:
+            n += 1
+    return n
+
+
+def judge(summary: dict, out: Path) -> list[str]:
+    """What went wrong, as lines; empty when the run counts as a success."""
+    problems = []
+    for sensor, n in summary["frames_in"].items():
+        if n == 0:
+            problems.append(f"no scans from sensor {sensor}")
+    if summary["frames_segmented"] == 0:
+        problems.append("no frame was segmented")
+    if summary["can_frames_sent"] == 0:
+        problems.append("no SafetyCommand frame in can.log")
+    rrd = sorted(out.glob("recording*.rrd"))
+    if not rrd or sum(p.stat().st_size for p in rrd) == 0:
+        problems.append("no recording.rrd written")
+    for name, info in summary["processes"].items():
+        if info["gave_up"]:
+            problems.append(f"process {name} died and was not restarted")
+    return problems
+
+
+class Demo:
+    def __init__(self, graph: Graph, sup: Supervisor, settings: ServiceSettings, out: Path, model: str):
+        self.graph, self.sup, self.settings, self.out, self.model = graph, sup, settings, out, model
+        self.summary: dict = {}
+        self.sensors = [
+            s.set.get("sensor") or s.name.removeprefix("ingest_")
+            for s in graph.services
+            if s.module == "services.ingest.service"
+        ]
+
+    def run(self, duration_s: float, live: bool, stop: threading.Event) -> int:
+        from services.launcher.view import LiveView
+
+        self.sup.start()
+        svc = Service("launcher", self.settings).open()
+        monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
+        view = LiveView(live, title=f"forksense demo ({duration_s:.0f} s) -> {self.out}")
+        t_end = time.monotonic() + duration_s
+        try:
+            with view:
+                while not stop.is_set() and time.monotonic() < t_end:
+                    for line in self.sup.poll():
+                        view.note(line)
+                    monitor.poll()
+                    view.update(monitor.obs, self.sup, t_end - time.monotonic())
+                    stop.wait(0.1)
+                monitor.poll()
+        finally:
+            self.sup.stop()
+            svc.close()
+        return self._finish(monitor)
+
+    def _finish(self, monitor: Monitor) -> int:
+        frame_id = dbc.load_database().get_message_by_name("SafetyCommand").frame_id
+        can_frames = count_can_frames(self.out / "can.log", frame_id)
+        summary = summarise(monitor.obs, self.sensors, can_frames, self.model)
+        summary["processes"] = {
+            st.spec.name: {"restarts": st.restarts, "exit_codes": st.exit_codes, "gave_up": st.gave_up}
+            for st in self.sup.states
+        }
+        summary["problems"] = judge(summary, self.out)
+        self.summary = summary
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        for p in summary["problems"]:
+            print(f"forksense demo: {p}")
+        return 0 if not summary["problems"] else 1

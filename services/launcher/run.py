@@ -1,0 +1,140 @@
+"""`forksense up` and `forksense demo`: graph -> routers + service processes under the supervisor."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from services.common.bus import REPO_ROOT, ZenohSettings
+from services.common.config import ConfigError, ServiceSettings
+from services.launcher.graph import (
+    Graph,
+    RestartPolicy,
+    check_service_configs,
+    load_graph,
+    model_overrides,
+    resolve,
+    service_argv,
+)
+from services.launcher.supervisor import ProcessSpec, Supervisor
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def process_specs(graph: Graph, units: list[str] | None, extra: dict[str, dict[str, Any]] | None = None):
+    """Routers first (one per unit run here), then the services in graph order."""
+    run_units = [u for u in graph.units if not units or u.name in units]
+    specs = []
+    for u in run_units:
+        argv = ["-m", "services.launcher.router"]
+        if u.router.config:
+            argv += ["--config", str(resolve(u.router.config))]
+        argv += [a for e in u.router.listen for a in ("--listen", e)]
+        argv += [a for e in u.router.connect for a in ("--connect", e)]
+        specs.append(ProcessSpec(f"router_{u.name}", argv, RestartPolicy(policy="always"), 2.0))
+    names = {u.name for u in run_units}
+    for s in graph.services:
+        if s.unit in names:
+            argv = service_argv(graph, s, (extra or {}).get(s.name))
+            specs.append(ProcessSpec(s.name, argv, s.restart, s.stop_timeout_ms / 1000, s.env))
+    return specs
+
+
+class StopSignal:
+    """SIGINT/SIGTERM set a flag the main loop watches (the supervisor then stops the processes)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.event.set())
+
+
+def apply_overrides(graph: Graph, extra: dict[str, dict[str, Any]]) -> None:
+    for s in graph.services:
+        s.set.update(extra.get(s.name, {}))
+
+
+def run_up(args: argparse.Namespace) -> int:
+    try:
+        graph = load_graph(args.graph)
+        apply_overrides(graph, model_overrides(graph))
+        check_service_configs(graph, args.graph)
+        unknown = sorted(set(args.unit or []) - {u.name for u in graph.units})
+        if unknown:
+            raise ConfigError(f"{args.graph}: no unit named {unknown[0]}")
+    except ConfigError as exc:
+        print(f"forksense up: {exc}", file=sys.stderr)
+        return 2
+    stop = StopSignal()
+    sup = Supervisor(process_specs(graph, args.unit), log_dir=args.logs)
+    print(f"forksense up: {graph.name}: starting {len(sup.states)} processes", file=sys.stderr)
+    sup.start()
+    deadline = time.monotonic() + args.duration if args.duration else None
+    try:
+        while not stop.event.wait(0.2):
+            for line in sup.poll():
+                print(f"forksense up: {line}", file=sys.stderr)
+            if deadline and time.monotonic() > deadline:
+                break
+    finally:
+        sup.stop()
+    print("forksense up: all processes stopped", file=sys.stderr)
+    return 0
+
+
+def shipped_model() -> Path | None:
+    found = sorted((REPO_ROOT / "models" / "shipped").glob("*.onnx"))
+    found = [p for p in found if "int8" not in p.name]
+    return found[0] if found else None
+
+
+def demo_overrides(out: Path, scenario: str, port: int) -> dict[str, dict[str, Any]]:
+    scenario_path = str(resolve(Path(scenario)))
+    return {
+        "ingest_front": {"source.scenario_path": scenario_path},
+        "ingest_rear_down": {"source.scenario_path": scenario_path},
+        "vehicle_sim": {"scenario": scenario_path},
+        "safety": {"can.log_path": str(out / "can.log")},
+        "recorder": {"file.path": str(out / "recording.rrd")},
+    }
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from services.launcher.demo import Demo
+
+    model = args.model or shipped_model()
+    if model is None or not Path(model).is_file():
+        print(
+            "forksense demo: no model: models/shipped/*.onnx is missing (see models/README.md)",
+            file=sys.stderr,
+        )
+        return 2
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    try:
+        graph = load_graph(args.graph)
+        graph.units[0].router.listen = [f"tcp/127.0.0.1:{port}"]
+        apply_overrides(graph, model_overrides(graph, Path(model).resolve()))
+        apply_overrides(graph, demo_overrides(out, args.scenario, port))
+        check_service_configs(graph, args.graph)
+    except ConfigError as exc:
+        print(f"forksense demo: {exc}", file=sys.stderr)
+        return 2
+    sup = Supervisor(process_specs(graph, None), log_dir=out / "logs", echo=None)
+    zenoh = ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"])
+    demo = Demo(graph, sup, ServiceSettings(vehicle=graph.vehicle, zenoh=zenoh), out, Path(model).name)
+    code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
+    print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {out / 'summary.json'}")
+    return code

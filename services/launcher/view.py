@@ -1,0 +1,193 @@
+"""Terminal views: the live status table (demo, top) and `forksense echo`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import deque
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from services.common import topics
+from services.launcher.monitor import STATE_NAMES, Observed
+from services.launcher.supervisor import Supervisor
+
+STATE_STYLE = {"DRIVE": "bold green", "SLOW": "bold yellow", "STOP": "bold red", "FAULT": "bold magenta"}
+
+
+def services_table(obs: Observed, sup: Supervisor | None) -> Table:
+    t = Table(title="services", expand=True)
+    for col in (
+        "service",
+        "alive",
+        "restarts",
+        "in Hz",
+        "out Hz",
+        "latency p50 ms",
+        "stage p50/p99 ms",
+        "drops",
+        "RSS MB",
+        "status",
+    ):
+        t.add_column(col, overflow="fold")
+    procs = {st.spec.name: st for st in sup.states} if sup else {}
+    names = sorted(set(obs.health) | set(procs))
+    now = time.monotonic()
+    for name in names:
+        h, st = obs.health.get(name), procs.get(name)
+        fresh = h is not None and now - obs.health_at.get(name, 0) < 3.0
+        alive = (st.alive if st else fresh) and (fresh or name.startswith("router"))
+        row = [name, "[green]yes[/]" if alive else "[red]no[/]", str(st.restarts) if st else "-"]
+        if h is None:
+            t.add_row(*row, "", "", "", "", "", "", "")
+            continue
+        rate_in = sum(i.rate_hz for i in h.inputs)
+        rate_out = sum(o.rate_hz for o in h.outputs)
+        lat = [i.latency_p50_ms for i in h.inputs if i.latency_p50_ms >= 0]
+        drops = sum(i.dropped + i.errors for i in h.inputs)
+        row += [
+            f"{rate_in:.1f}",
+            f"{rate_out:.1f}",
+            f"{max(lat):.0f}" if lat else "",
+            f"{h.stage_p50_ms:.1f}/{h.stage_p99_ms:.1f}" if h.stage_p50_ms >= 0 else "",
+            str(drops),
+            f"{h.rss_bytes / 2**20:.0f}",
+            h.status[:40],
+        ]
+        t.add_row(*row)
+    return t
+
+
+def safety_line(obs: Observed) -> Text:
+    c = obs.last_command
+    if c is None:
+        return Text("safety: no SafetyCommand yet", style="dim")
+    state = STATE_NAMES.get(c.state, "?")
+    person = f"{c.nearest_person_m:.1f} m" if c.nearest_person_m >= 0 else "-"
+    obstacle = f"{c.nearest_obstacle_m:.1f} m" if c.nearest_obstacle_m >= 0 else "-"
+    t = Text("safety: ")
+    t.append(f"{state:5s}", style=STATE_STYLE.get(state, ""))
+    t.append(
+        f"  cap {c.speed_cap_mps:.2f} m/s  speed {obs.speed_mps:.2f} m/s  person {person}  "
+        f"obstacle {obstacle}  perception age {c.perception_age_ms:.0f} ms  "
+        f"events {len(obs.events)}  pose ({obs.pose[0]:.1f}, {obs.pose[1]:.1f})"
+    )
+    return t
+
+
+class LiveView:
+    """A rich Live table when `live`, else a progress line every few seconds."""
+
+    def __init__(self, live: bool, title: str) -> None:
+        self.live, self.title = live, title
+        self.notes: deque[str] = deque(maxlen=6)
+        self._live: Live | None = None
+        self._last_line = 0.0
+
+    def __enter__(self) -> LiveView:
+        if self.live:
+            self._live = Live(Text(self.title), refresh_per_second=2, console=Console(stderr=True))
+            self._live.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._live:
+            self._live.__exit__(*exc)
+
+    def note(self, line: str) -> None:
+        self.notes.append(line)
+        if not self.live:
+            print(f"forksense: {line}", file=sys.stderr)
+
+    def update(self, obs: Observed, sup: Supervisor | None, left_s: float) -> None:
+        if self._live:
+            parts = [
+                Text(f"{self.title}   {max(0, left_s):.0f} s left", style="bold"),
+                services_table(obs, sup),
+                safety_line(obs),
+            ]
+            parts += [Text(n, style="yellow") for n in self.notes]
+            self._live.update(Group(*parts))
+        elif time.monotonic() - self._last_line > 5:
+            self._last_line = time.monotonic()
+            print(f"[{max(0, left_s):4.0f} s left] {safety_line(obs).plain}", file=sys.stderr)
+
+
+def _session(args: argparse.Namespace):
+    from services.common.bus import ZenohSettings
+    from services.common.config import ServiceSettings
+    from services.common.runtime import Service
+
+    zs = ZenohSettings(connect=args.connect or ["tcp/127.0.0.1:7447"])
+    return Service("cli", ServiceSettings(vehicle=args.vehicle, zenoh=zs)).open()
+
+
+def run_top(args: argparse.Namespace) -> int:
+    from services.common.can import dbc
+    from services.launcher.monitor import Monitor
+
+    svc = _session(args)
+    monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
+    try:
+        if args.once:
+            t_end = time.monotonic() + args.wait
+            while time.monotonic() < t_end:
+                monitor.poll()
+                time.sleep(0.1)
+            Console().print(services_table(monitor.obs, None), safety_line(monitor.obs))
+            return 0
+        with Live(refresh_per_second=2) as live:
+            while True:
+                monitor.poll()
+                live.update(Group(services_table(monitor.obs, None), safety_line(monitor.obs)))
+                time.sleep(0.25)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        svc.close()
+
+
+def describe(msg, full: bool) -> str:
+    """Text format of a message with Tensors shortened to dtype and shape."""
+    from google.protobuf import text_format
+
+    from services.common.messages import pb
+
+    if full:
+        return text_format.MessageToString(msg)
+    clone = type(msg)()
+    clone.CopyFrom(msg)
+    for fd, value in clone.ListFields():
+        if fd.message_type is not None and fd.message_type.name == "Tensor":
+            value.data = (
+                f"<{len(value.data)} bytes: {pb.DType.Name(value.dtype)} {list(value.shape)}>".encode()
+            )
+    return text_format.MessageToString(clone)
+
+
+def run_echo(args: argparse.Namespace) -> int:
+    svc = _session(args)
+    sub = svc.tap(args.key, depth=16)
+    n = 0
+    try:
+        while args.count <= 0 or n < args.count:
+            msg = sub.recv(timeout_s=1.0)
+            if msg is None:
+                continue
+            n += 1
+            print(f"--- {sub.last_key} ({type(msg).__name__})")
+            print(describe(msg, args.full), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if svc.counters:
+            print(f"counted: {dict(svc.counters)}", file=sys.stderr)
+        svc.close()
+    return 0
+
+
+__all__ = ["LiveView", "run_echo", "run_top", "services_table", "topics"]
