@@ -1,0 +1,100 @@
+"""The demo's reduction of what it saw (summary.json) and its verdict: pure, no Zenoh."""
+
+from __future__ import annotations
+
+from services.common.messages import Health, SafetyCommand, StageStamp, StreamStats
+from services.launcher.demo import count_can_frames, judge
+from services.launcher.monitor import Observed, percentiles, reasons, summarise
+
+NAMES = {1: "NO_INPUT", 2: "STALE_INPUT", 1024: "PERSON_STOP"}
+
+
+def _cmd(state: int, reason: int, stamp_ns: int, publish_ns: int, stages=()) -> SafetyCommand:
+    c = SafetyCommand(state=state, reason_bits=reason)
+    c.header.stamp_ns, c.header.publish_ns = stamp_ns, publish_ns
+    c.header.stages.extend(StageStamp(stage=s, start_ns=a, end_ns=b) for s, a, b in stages)
+    return c
+
+
+def test_state_changes_become_events_and_latency_is_counted_once_per_perception_result():
+    obs = Observed(t0_ns=0)
+    stages = [("ingest", 10_000_000, 20_000_000), ("safety", 90_000_000, 100_000_000)]
+    obs.command(_cmd(3, 1, 0, 1_000_000_000), NAMES)
+    obs.command(_cmd(3, 1, 0, 1_020_000_000), NAMES)
+    obs.command(_cmd(1, 0, 5_000_000, 2_000_000_000, stages), NAMES)
+    obs.command(_cmd(1, 0, 5_000_000, 2_020_000_000, stages), NAMES)  # same perception result again
+    obs.command(_cmd(3, 1024 | 2, 6_000_000, 3_500_000_000), NAMES)
+    assert [e["state"] for e in obs.events] == ["STOP", "DRIVE", "STOP"]
+    assert obs.events[0] == {"t_s": 1.0, "state": "STOP", "reason": "NO_INPUT"}
+    assert obs.events[2]["reason"] == "STALE_INPUT|PERSON_STOP"
+    assert obs.end_to_end_ms == [95.0]
+    assert obs.stage_ms["ingest"] == [10.0] and obs.commands == 5
+
+
+def test_reasons_and_percentiles():
+    assert reasons(0, NAMES) == "none"
+    assert percentiles([]) == {"p50": None, "p99": None, "n": 0}
+    assert percentiles([1.0, 2.0, 3.0])["p50"] == 2.0
+
+
+def _health(service: str, outputs=(), inputs=(), counters=None) -> Health:
+    h = Health(service=service, outputs=list(outputs), inputs=list(inputs))
+    for k, v in (counters or {}).items():
+        h.counters[k] = v
+    return h
+
+
+def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_own_session():
+    obs = Observed()
+    obs.health["ingest_front"] = _health(
+        "ingest_front", [StreamStats(key="fk/fk1/lidar/front/scan", received=42)]
+    )
+    obs.health["inference"] = _health(
+        "inference",
+        [
+            StreamStats(key="fk/fk1/perception/front/segmentation", received=7),
+            StreamStats(key="fk/fk1/perception/rear_down/segmentation", received=6),
+        ],
+        [StreamStats(key="fk/fk1/lidar/front/frame", dropped=3, errors=1)],
+        {"skipped_invalid": 2, "batches": 9},
+    )
+    obs.health["launcher"] = _health(
+        "launcher", inputs=[StreamStats(key="fk/fk1/sim/vehicle/pose", dropped=99)]
+    )
+    s = summarise(obs, ["front", "rear_down"], can_frames_sent=10, model="m.onnx")
+    assert s["frames_in"] == {"front": 42, "rear_down": 0}
+    assert s["frames_segmented"] == 13
+    assert s["drops"] == {"frame": 4, "inference:skipped_invalid": 2}
+    assert s["can_frames_sent"] == 10 and s["model"] == "m.onnx"
+
+
+def test_can_frames_are_counted_from_a_candump_log(tmp_path):
+    log = tmp_path / "can.log"
+    log.write_text(
+        "(1.000000) vcan0 100#0011223344556677\n(1.020000) vcan0 200#00\n(1.040000) vcan0 100#00\n"
+    )
+    assert count_can_frames(log, 0x100) == 2
+    assert count_can_frames(tmp_path / "missing.log", 0x100) == 0
+
+
+def test_judge_names_what_went_wrong(tmp_path):
+    summary = {
+        "frames_in": {"front": 3, "rear_down": 0},
+        "frames_segmented": 0,
+        "can_frames_sent": 0,
+        "processes": {"safety": {"gave_up": True}},
+    }
+    problems = judge(summary, tmp_path)
+    assert "no scans from sensor rear_down" in problems
+    assert "no frame was segmented" in problems
+    assert "no SafetyCommand frame in can.log" in problems
+    assert "no recording.rrd written" in problems
+    assert "process safety died and was not restarted" in problems
+    (tmp_path / "recording.rrd").write_bytes(b"x")
+    summary = {
+        "frames_in": {"front": 3},
+        "frames_segmented": 2,
+        "can_frames_sent": 5,
+        "processes": {"safety": {"gave_up": False}},
+    }
+    assert judge(summary, tmp_path) == []

@@ -1,0 +1,99 @@
+"""The supervisor: restart policy and backoff (pure), and real processes: restart, clean stop."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import pytest
+
+from services.launcher.graph import RestartPolicy
+from services.launcher.supervisor import ProcessSpec, Supervisor, next_backoff, should_restart
+
+
+@pytest.mark.parametrize(
+    ("policy", "code", "restarts", "stopping", "expected"),
+    [
+        ("always", 0, 0, False, True),
+        ("always", 1, 0, False, True),
+        ("on-failure", 0, 0, False, False),
+        ("on-failure", 1, 0, False, True),
+        ("on-failure", -9, 3, False, True),
+        ("never", 1, 0, False, False),
+        ("always", 1, 0, True, False),  # stopping: nothing restarts
+        ("always", 1, 5, False, False),  # max_restarts reached
+    ],
+)
+def test_should_restart(policy, code, restarts, stopping, expected):
+    p = RestartPolicy(policy=policy, max_restarts=5)
+    assert should_restart(p, code, restarts, stopping) is expected
+
+
+def test_backoff_doubles_up_to_the_ceiling_and_resets_after_a_long_run():
+    p = RestartPolicy(backoff_initial_ms=500, backoff_max_ms=3000)
+    b = next_backoff(p, 0.0, 0.1)
+    seq = [b]
+    for _ in range(4):
+        b = next_backoff(p, b, 0.1)
+        seq.append(b)
+    assert seq == [0.5, 1.0, 2.0, 3.0, 3.0]
+    assert next_backoff(p, 3.0, 60.0) == 0.5
+
+
+def _wait(cond, timeout_s: float = 10.0) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_crashing_process_is_restarted_and_stop_leaves_nothing_behind(tmp_path):
+    crash = ProcessSpec(
+        "crasher",
+        ["-c", "import sys; print('up', flush=True); sys.exit(3)"],
+        RestartPolicy(policy="on-failure", backoff_initial_ms=50, max_restarts=2),
+    )
+    sleeper = ProcessSpec("sleeper", ["-c", "import time; print('up', flush=True); time.sleep(60)"])
+    sup = Supervisor([crash, sleeper], log_dir=tmp_path, echo=None)
+    sup.start()
+    try:
+        assert _wait(lambda: (sup.poll() or True) and sup.state("crasher").gave_up)
+        st = sup.state("crasher")
+        assert st.restarts == 2 and st.exit_codes == [3, 3, 3]
+        assert sup.state("sleeper").alive
+    finally:
+        sup.stop()
+    assert not sup.state("sleeper").alive
+    assert sup.state("sleeper").popen.returncode in (-15, 0)
+    assert (tmp_path / "crasher.log").read_text().count("up") == 3
+
+
+def test_a_process_that_ignores_sigterm_is_killed_after_its_grace_period(tmp_path):
+    code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
+    stubborn = ProcessSpec("stubborn", ["-c", code], stop_timeout_s=0.5)
+    sup = Supervisor([stubborn], log_dir=tmp_path, echo=None)
+    sup.start()
+    log = tmp_path / "stubborn.log"
+    assert _wait(lambda: log.is_file() and "up" in log.read_text())
+    t0 = time.monotonic()
+    sup.stop()
+    assert not sup.state("stubborn").alive
+    assert sup.state("stubborn").popen.returncode == -9
+    assert time.monotonic() - t0 < 5
+
+
+def test_output_lines_are_prefixed_with_the_process_name(tmp_path):
+    import io
+
+    out = io.StringIO()
+    sup = Supervisor(
+        [ProcessSpec("talker", ["-c", "print('hello'); print('world')"], RestartPolicy(policy="never"))],
+        echo=out,
+    )
+    sup.start()
+    assert _wait(lambda: (sup.poll() or True) and sup.state("talker").gave_up)
+    time.sleep(0.2)
+    assert "[talker] hello\n[talker] world\n" in out.getvalue()
+    assert sys.executable  # processes run on this interpreter
