@@ -1,11 +1,8 @@
 # Preprocess service of the forward-facing roof sensor (OS0-128, 2048x10).
-# mount: sensor -> vehicle (ISO 8855: origin rear-axle centre, x forward, y left, z up).
-# These values equal the simulator's DEFAULT_MOUNTS (services/ingest/sim/simulator.py); a test checks it.
+# Its sensor -> vehicle pose is the `front` entry of the mounts file (the simulator's, the recorder's).
 vehicle: fk1
 sensor: front
-mount:
-  xyz_m: [1.3, 0.0, 2.3]
-  rpy_deg: [0.0, 0.0, 0.0]     # roll, pitch (+ = nose down), yaw
+mounts_file: deploy/config/mounts.yaml   # relative to the repository root
 input:                         # must equal the shipped model card's input and deploy/config/inference.yaml
   channels: [range, reflectivity, x, y, z, nx, ny, nz]
   height: 128

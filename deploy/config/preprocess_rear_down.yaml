@@ -1,11 +1,9 @@
 # Preprocess service of the rear, downward-angled roof sensor (OS0-128, 2048x10): it looks backwards
 # (yaw 180 deg) and 35 deg down, covering the ground right behind the counterweight.
-# These values equal the simulator's DEFAULT_MOUNTS (services/ingest/sim/simulator.py); a test checks it.
+# Its sensor -> vehicle pose is the `rear_down` entry of the mounts file.
 vehicle: fk1
 sensor: rear_down
-mount:
-  xyz_m: [-0.7, 0.0, 2.3]
-  rpy_deg: [0.0, 35.0, 180.0]  # roll, pitch (+ = nose down), yaw
+mounts_file: deploy/config/mounts.yaml
 input:
   channels: [range, reflectivity, x, y, z, nx, ny, nz]
   height: 128

@@ -32,14 +32,4 @@ truck:                    # where the drawn safety fields start (vehicle frame, 
   front_x_m: 2.3
   rear_x_m: -0.6
   wheelbase_m: 1.6
-extrinsics:               # sensor -> vehicle, 4 x 4 row-major (keep equal to the preprocessing config)
-  front:
-    - [1.0, 0.0, 0.0, 1.0]
-    - [0.0, 1.0, 0.0, 0.0]
-    - [0.0, 0.0, 1.0, 2.2]
-    - [0.0, 0.0, 0.0, 1.0]
-  rear_down:              # pitched 30 degrees nose down
-    - [0.866025, 0.0, 0.5, 0.2]
-    - [0.0, 1.0, 0.0, 0.0]
-    - [-0.5, 0.0, 0.866025, 2.3]
-    - [0.0, 0.0, 0.0, 1.0]
+mounts_file: deploy/config/mounts.yaml  # sensor -> vehicle poses of `sensors`, drawn as static transforms

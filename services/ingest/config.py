@@ -1,10 +1,15 @@
-"""Ingest service config (deploy/config/ingest_*.yaml): one sensor id and its source."""
+"""Ingest service config (deploy/config/ingest_*.yaml): one sensor id and its source.
+
+A simulated source renders the sensor at its mount in the mounts file (deploy/config/mounts.yaml);
+a sensor missing there is a config error at load, before any process starts.
+"""
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from services.common.config import ServiceSettings
+from services.common.mounts import mount_of
 from services.ingest.sources import SimSource, SourceSettings
 
 
@@ -16,3 +21,9 @@ class IngestSettings(ServiceSettings):
     publish_truth: bool = (
         True  # simulated and labelled sources: ground truth on fk/{vehicle}/sim/truth/{sensor}
     )
+
+    @model_validator(mode="after")
+    def _sim_sensor_is_mounted(self) -> IngestSettings:
+        if isinstance(self.source, SimSource):
+            mount_of(self.sensor, self.source.mounts_file)  # MountsError (a ValueError) names the file
+        return self

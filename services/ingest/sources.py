@@ -24,6 +24,7 @@ from pydantic import Field
 
 from services.common.config import StrictModel
 from services.common.lidar.scan import RawScan
+from services.common.mounts import DEFAULT_MOUNTS_FILE
 
 Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the yard
 
@@ -73,6 +74,7 @@ class SimSource(StrictModel):
     metadata_path: str | None = None
     backend: Literal["embree", "numpy"] = "embree"
     period_ms: float = Field(100.0, gt=0.0)
+    mounts_file: Path = DEFAULT_MOUNTS_FILE  # the one file of extrinsics (relative: from the repo root)
 
 
 SourceSettings = Annotated[
@@ -244,7 +246,7 @@ class _Sim:
     """Renders the simulator at the wall-clock time since start, at the truck pose `pose()` gives."""
 
     def __init__(self, cfg: SimSource, sensor: str, clock: Clock, pose: Callable[[], Pose | None]) -> None:
-        from services.ingest.sim.simulator import SimConfig, YardSimulator
+        from services.ingest.sim.simulator import SimConfig, YardSimulator, default_mounts
 
         scenario = None
         if cfg.scenario_path:
@@ -252,7 +254,11 @@ class _Sim:
 
             scenario = load_scenario(cfg.scenario_path)
         sim_cfg = SimConfig(
-            columns=cfg.columns, rows=cfg.rows, metadata_path=cfg.metadata_path, backend=cfg.backend
+            columns=cfg.columns,
+            rows=cfg.rows,
+            metadata_path=cfg.metadata_path,
+            backend=cfg.backend,
+            sensors=default_mounts(cfg.mounts_file),
         )
         self.sim = YardSimulator(sim_cfg, cfg.seed, scenario=scenario)
         if sensor not in self.sim.sensor_ids:

@@ -24,13 +24,19 @@ def register(subparsers) -> None:
     p.add_argument("path", type=Path, help=".pcap, .osf or a SemanticKITTI-layout folder")
     p.add_argument("--out", type=Path, required=True, help="output folder (created)")
     p.add_argument(
-        "--extrinsics",
-        type=Path,
+        "--sensor",
         action="append",
         default=[],
+        metavar="ID",
+        help="mount the recording's sensors (in its order) as these sensor ids of --mounts, e.g. "
+        "--sensor front; default: identity for recordings, forksense.json for KITTI folders",
+    )
+    p.add_argument(
+        "--mounts",
+        type=Path,
+        default=None,
         metavar="YAML",
-        help="a YAML with a 'mount' section (e.g. deploy/config/preprocess_front.yaml), one per sensor in "
-        "the recording's order; default: identity for recordings, forksense.json for KITTI folders",
+        help="the mounts file the --sensor ids are read from (default: deploy/config/mounts.yaml)",
     )
     p.add_argument("--normals", choices=("forward", "scharr"), default="forward")
     p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
@@ -45,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from services.common.lidar.ouster_io import RecordingError
 
     try:
-        mounts = [_load_mount(p) for p in args.extrinsics]
+        mounts = _load_mounts(args.sensor, args.mounts)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.path.is_dir():
             written = _run_kitti(args, mounts)
@@ -61,10 +67,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_mount(path: Path):
-    from services.preprocess.config import load_mount
+def _load_mounts(sensors: list[str], path: Path | None) -> list:
+    """The 4x4 of each named sensor from the mounts file (ConfigError naming the file otherwise)."""
+    from services.common.config import ConfigError
+    from services.common.mounts import DEFAULT_MOUNTS_FILE, MountsError, mount_of
 
-    return load_mount(path).transform()
+    if path is not None and not sensors:
+        raise ConfigError(f"{path}: --mounts needs --sensor ID for each sensor of the recording")
+    try:
+        return [mount_of(s, path or DEFAULT_MOUNTS_FILE).transform() for s in sensors]
+    except MountsError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _mount_for(mounts, index: int, sensors: int, path: Path):
@@ -75,7 +88,7 @@ def _mount_for(mounts, index: int, sensors: int, path: Path):
     if not mounts:
         return np.eye(4)
     if len(mounts) != sensors:
-        raise ConfigError(f"{path}: {sensors} sensors but {len(mounts)} --extrinsics files given")
+        raise ConfigError(f"{path}: {sensors} sensors but {len(mounts)} --sensor ids given")
     return mounts[index]
 
 
@@ -119,7 +132,7 @@ def _run_kitti(args, mounts) -> dict[str, int]:
 
     if len(mounts) > 1:
         raise ConfigError(
-            f"{args.path}: a KITTI folder takes one --extrinsics file (or none), got {len(mounts)}"
+            f"{args.path}: a KITTI folder takes one --sensor id (or none), got {len(mounts)}"
         )
     data = KittiDataset(args.path, require_labels=False, check_label_ids=False)
     written: dict[str, int] = {}

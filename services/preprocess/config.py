@@ -1,7 +1,8 @@
 """The preprocess service's config (deploy/config/preprocess_*.yaml): strict pydantic, units in names.
 
-`mount` is the sensor -> vehicle pose (ISO 8855, origin rear axle centre); the same YAML is the one
-source of a sensor's extrinsics (`forksense preprocess --extrinsics` reads it too). `input` is the
+The sensor -> vehicle pose (ISO 8855, origin rear axle centre) is the sensor's entry in `mounts_file`
+(deploy/config/mounts.yaml, the one file of extrinsics that the simulator, `forksense preprocess` and
+the recorder read too); a sensor missing there is a config error at load. `input` is the
 model card's input section; the inference service and the shipped card must agree with it.
 """
 
@@ -9,56 +10,35 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, PrivateAttr, model_validator
 
-from services.common.config import ConfigError, ServiceSettings, StrictModel, read_yaml, validate
-from services.common.lidar.geometry import PreprocessError, check_extrinsics, mount_transform
+from services.common.config import ConfigError, ServiceSettings
 from services.common.lidar.normals import MAX_JUMP_M, REL_JUMP
 from services.common.modelcard import InputSpec, ModelCard
-
-
-class Mount(StrictModel):
-    """Sensor -> vehicle pose: position and roll/pitch/yaw (+pitch tilts the sensor's x axis down),
-    or a full 4x4 `matrix` instead."""
-
-    xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    matrix: tuple[tuple[float, float, float, float], ...] | None = None
-
-    @field_validator("matrix")
-    @classmethod
-    def _rigid(cls, m):
-        if m is not None:
-            try:
-                check_extrinsics(np.asarray(m))
-            except PreprocessError as exc:
-                raise ValueError(str(exc)) from None
-        return m
-
-    def transform(self) -> np.ndarray:
-        if self.matrix is not None:
-            return np.asarray(self.matrix, dtype=np.float64)
-        return mount_transform(self.xyz_m, self.rpy_deg)
+from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
 
 
 class PreprocessConfig(ServiceSettings):
     sensor: str = Field("front", pattern=r"^[A-Za-z0-9_-]+$")
-    mount: Mount = Mount()
+    mounts_file: Path = DEFAULT_MOUNTS_FILE  # relative: from the repository root
     input: InputSpec = InputSpec()  # normals method = input.normals
     model_card: Path | None = None  # if set, `input` is checked against this card at start
     max_jump_m: float = Field(MAX_JUMP_M, gt=0)  # neighbours further apart in range have no shared normal
     rel_jump: float = Field(REL_JUMP, ge=0)  # ... plus this fraction of the range
     max_invalid_fraction: float = Field(0.01, ge=0, le=1)  # more NaN/inf pixels than this: Frame invalid
     metadata_timeout_s: float = Field(1.0, gt=0)  # waiting for .../info
+    _mount: Mount | None = PrivateAttr(None)
 
+    @model_validator(mode="after")
+    def _mounted(self) -> PreprocessConfig:
+        self._mount = mount_of(self.sensor, self.mounts_file)  # MountsError (a ValueError) names the file
+        return self
 
-def load_mount(path: str | Path) -> Mount:
-    """The `mount` section of a preprocess config YAML (ConfigError naming the file otherwise)."""
-    data = read_yaml(path)
-    if "mount" not in data:
-        raise ConfigError(f"{path}: no 'mount' section (sensor -> vehicle pose)")
-    return validate(Mount, data["mount"], f"{path}: mount")
+    @property
+    def mount(self) -> Mount:
+        """This sensor's entry in the mounts file (read once, when the config is validated)."""
+        assert self._mount is not None
+        return self._mount
 
 
 def check_card(cfg: PreprocessConfig) -> None:

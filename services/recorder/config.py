@@ -1,5 +1,7 @@
 """Recorder config: which keys to tap, where to write (rotated .rrd files, a live viewer on 127.0.0.1),
-how much to decimate, and the display geometry of the truck. Strict pydantic (unknown keys rejected).
+how much to decimate, the display geometry of the truck, and the mounts file whose sensor poses it draws
+(deploy/config/mounts.yaml, the same one the simulator and the preprocessing use). Strict pydantic
+(unknown keys rejected).
 """
 
 from __future__ import annotations
@@ -7,9 +9,11 @@ from __future__ import annotations
 from pathlib import Path
 from urllib.parse import urlparse
 
-from pydantic import Field, field_validator, model_validator
+import numpy as np
+from pydantic import Field, PrivateAttr, field_validator, model_validator
 
 from services.common.config import ServiceSettings, StrictModel
+from services.common.mounts import DEFAULT_MOUNTS_FILE, mount_of
 
 LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
 
@@ -90,16 +94,21 @@ class RecorderConfig(ServiceSettings):
     grpc: GrpcSinkConfig | None = None
     decimation: DecimationConfig = DecimationConfig()
     truck: TruckGeometry = TruckGeometry()
-    # sensor id -> 4 x 4 sensor-to-vehicle pose (row-major), logged once as static transforms
-    extrinsics: dict[str, list[list[float]]] = {}
+    # the one file of sensor -> vehicle poses; those of `sensors` are logged once as static transforms
+    mounts_file: Path | None = DEFAULT_MOUNTS_FILE  # relative: from the repo root; None: no transforms
     application_id: str = "forksense"
     recording_id: str | None = None  # None = a fresh one per run; a shared id lets `rerun rrd merge` join
+    _extrinsics: dict[str, np.ndarray] = PrivateAttr(default_factory=dict)
 
     @model_validator(mode="after")
     def _some_sink(self) -> RecorderConfig:
         if self.file is None and self.grpc is None:
             raise ValueError("no sink: set file, grpc or both")
-        for sensor, pose in self.extrinsics.items():
-            if len(pose) != 4 or any(len(row) != 4 for row in pose):
-                raise ValueError(f"extrinsics.{sensor} must be a 4 x 4 matrix")
+        if self.mounts_file is not None:  # MountsError (a ValueError) names the file and the sensor
+            self._extrinsics = {s: mount_of(s, self.mounts_file).transform() for s in self.sensors}
         return self
+
+    @property
+    def extrinsics(self) -> dict[str, np.ndarray]:
+        """sensor id -> 4 x 4 sensor-to-vehicle pose of each of `sensors`, from the mounts file."""
+        return dict(self._extrinsics)

@@ -30,16 +30,16 @@ def _module_of(path: Path) -> str | None:
     return MODULES.get(path.stem.split("_")[0])
 
 
-@pytest.mark.parametrize("path", sorted(CONFIG_DIR.glob("*.yaml")), ids=lambda p: p.name)
+SERVICE_CONFIGS = sorted(p for p in CONFIG_DIR.glob("*.yaml") if _module_of(p))
+
+
+@pytest.mark.parametrize("path", SERVICE_CONFIGS, ids=lambda p: p.name)
 def test_shipped_config_validates_against_the_module_config_model(path):
-    name = _module_of(path)
-    if name is None:
-        pytest.skip(f"{path.name} is not a service config")
-    module = importlib.import_module(name)
+    module = importlib.import_module(_module_of(path))
     model = module.CONFIG_MODEL
     assert load(model, path) is not None
     assert list(inspect.signature(module.main).parameters) == ["argv"]
 
 
 def test_every_service_module_is_covered():
-    assert {p.stem.split("_")[0] for p in CONFIG_DIR.glob("*.yaml")} - set(MODULES) <= {"mounts"}
+    assert {p.stem.split("_")[0] for p in CONFIG_DIR.glob("*.yaml")} - set(MODULES) == {"mounts"}

@@ -71,7 +71,10 @@ def test_a_crashing_process_is_restarted_and_stop_leaves_nothing_behind(tmp_path
 
 
 def test_a_process_that_ignores_sigterm_is_killed_after_its_grace_period(tmp_path):
-    code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
+    code = (
+        "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+        "print('up', flush=True); time.sleep(60)"
+    )
     stubborn = ProcessSpec("stubborn", ["-c", code], stop_timeout_s=0.5)
     sup = Supervisor([stubborn], log_dir=tmp_path, echo=None)
     sup.start()

@@ -12,7 +12,6 @@ from services.common.lidar import kitti
 from services.common.lidar.geometry import mount_transform, transform_points
 from services.common.lidar.preprocessing import NPZ_ARRAYS
 
-FRONT_YAML = Path(__file__).resolve().parents[2] / "deploy" / "config" / "preprocess_front.yaml"
 
 
 def _arrays(path: Path) -> dict[str, np.ndarray]:
@@ -23,7 +22,7 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
 
 def test_pcap_to_npz_in_the_vehicle_frame(shared_data, tmp_path, capsys):
     pcap = shared_data / "OS-0-128-U1_v2.3.0_1024x10.pcap"
-    assert main(["preprocess", str(pcap), "--out", str(tmp_path), "--extrinsics", str(FRONT_YAML)]) == 0
+    assert main(["preprocess", str(pcap), "--out", str(tmp_path), "--sensor", "front"]) == 0
     files = sorted(tmp_path.glob("*.npz"))
     assert len(files) == 1 and "wrote 1 frames" in capsys.readouterr().out
     a = _arrays(files[0])
@@ -65,7 +64,10 @@ def test_unreadable_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["preprocess", str(tmp_path / "none.pcap"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "none.pcap" in err
-    (tmp_path / "bad.yaml").write_text("mount: {xyz_m: [1, 2]}\n")
-    args = ["preprocess", str(tmp_path / "none.pcap"), "--out", str(tmp_path / "o"), "--extrinsics"]
-    assert main([*args, str(tmp_path / "bad.yaml")]) == 2
-    assert "bad.yaml" in capsys.readouterr().err
+    (tmp_path / "bad.yaml").write_text("mounts: {front: {xyz_m: [1, 2]}}\n")
+    args = ["preprocess", str(tmp_path / "none.pcap"), "--out", str(tmp_path / "o"), "--sensor", "front"]
+    assert main([*args, "--mounts", str(tmp_path / "bad.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "bad.yaml" in err and "xyz_m" in err
+    assert main([*args[:-1], "side"]) == 2
+    assert "no mount for sensor 'side'" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The shipped preprocess configs: valid, equal to the simulator's mounts and to the inference input."""
+"""The shipped preprocess configs: valid, mounted from the mounts file, equal to the inference input."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 from services.common.config import ConfigError, load, read_yaml
 from services.common.lidar.geometry import mount_transform
 from services.common.modelcard import InputSpec, ModelCard
-from services.preprocess.config import PreprocessConfig, check_card, load_mount
+from services.common.mounts import MountsError, mount_of
+from services.preprocess.config import PreprocessConfig, check_card
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "config"
 CONFIGS = {"front": DEPLOY / "preprocess_front.yaml", "rear_down": DEPLOY / "preprocess_rear_down.yaml"}
@@ -25,11 +26,9 @@ def test_shipped_configs_load_and_name_their_sensor(sensor):
 
 
 @pytest.mark.parametrize("sensor", list(CONFIGS))
-def test_mounts_equal_the_simulators(sensor):
-    from services.ingest.sim.simulator import DEFAULT_MOUNTS
-
-    sim = {m.sensor_id: m.transform() for m in DEFAULT_MOUNTS}
-    np.testing.assert_allclose(load_mount(CONFIGS[sensor]).transform(), sim[sensor], atol=1e-12)
+def test_mounts_come_from_the_mounts_file(sensor):
+    cfg = load(PreprocessConfig, CONFIGS[sensor])
+    np.testing.assert_array_equal(cfg.mount.transform(), mount_of(sensor).transform())
 
 
 def test_input_equals_the_inference_config():
@@ -39,7 +38,7 @@ def test_input_equals_the_inference_config():
 
 
 def test_mount_convention_rear_sensor_looks_back_and_down():
-    T = load_mount(CONFIGS["rear_down"]).transform()
+    T = load(PreprocessConfig, CONFIGS["rear_down"]).mount.transform()
     forward_axis = T[:3, :3] @ [1, 0, 0]
     assert forward_axis[0] < -0.5 and forward_axis[2] < -0.5  # backwards, 35 deg down
     np.testing.assert_allclose(
@@ -49,15 +48,20 @@ def test_mount_convention_rear_sensor_looks_back_and_down():
 
 def test_bad_configs_are_one_line_errors(tmp_path):
     bad = tmp_path / "p.yaml"
-    bad.write_text("sensor: front\nmount: {xyz_m: [0, 0, 2], speed: 3}\n")
-    with pytest.raises(ConfigError, match="mount.speed: unknown key"):
+    bad.write_text("sensor: front\nmount: {xyz_m: [0, 0, 2]}\n")  # mounts live in the mounts file only
+    with pytest.raises(ConfigError, match="mount: unknown key"):
         load(PreprocessConfig, bad)
-    bad.write_text("mount: {matrix: [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}\n")
+    mounts = tmp_path / "mounts.yaml"
+    mounts.write_text("mounts: {front: {matrix: [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}\n")
+    bad.write_text(f"sensor: front\nmounts_file: {mounts}\n")
     with pytest.raises(ConfigError, match="orthonormal"):
         load(PreprocessConfig, bad)
-    with pytest.raises(ConfigError, match="no 'mount' section"):
-        bad.write_text("sensor: front\n")
-        load_mount(bad)
+    mounts.write_text("mounts: {front: {xyz_m: [1, 0, 2]}}\n")
+    bad.write_text(f"sensor: side\nmounts_file: {mounts}\n")
+    with pytest.raises(ConfigError, match="no mount for sensor 'side'"):
+        load(PreprocessConfig, bad)
+    with pytest.raises(MountsError, match="no such file"):
+        mount_of("front", tmp_path / "none.yaml")
 
 
 def test_model_card_must_match_the_input(tmp_path):

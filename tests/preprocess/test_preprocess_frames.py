@@ -12,7 +12,7 @@ from services.common.lidar.geometry import SensorGeometry, destagger
 from services.common.lidar.preprocessing import pack, preprocess_ranges
 from services.common.messages import Header, LidarScan, StageStamp
 from services.common.modelcard import InputSpec
-from services.preprocess.config import Mount, PreprocessConfig
+from services.preprocess.config import PreprocessConfig
 from services.preprocess.frames import FrameBuilder
 
 INFO = core.SensorInfo.from_default(core.LidarMode._512x10)  # OS-1-64 512x10: small, no files needed
@@ -23,7 +23,7 @@ H, W = INFO.h, INFO.w
 
 def _cfg(**kw) -> PreprocessConfig:
     spec = InputSpec(height=H, width=W, mean=(1.0,) * 8, std=(2.0,) * 8)
-    return PreprocessConfig(sensor="front", mount=Mount(xyz_m=(1.3, 0, 2.3)), input=spec, **kw)
+    return PreprocessConfig(sensor="front", input=spec, **kw)  # the mounts file's front sensor
 
 
 def _ranges(seed=0):

@@ -38,7 +38,6 @@ def start_service(tmp_path, port):
         "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
         "health_period_ms": 200,
         "sensor": "front",
-        "mount": {"xyz_m": [1.3, 0.0, 2.3]},
         "input": SPEC.model_dump(mode="json"),
     }
     path = tmp_path / "preprocess.yaml"

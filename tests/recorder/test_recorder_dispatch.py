@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rerun as rr
+import yaml
 
 from services.common import messages as m
 from services.common import topics
@@ -20,8 +21,15 @@ def small_sequence(frames: int = FRAMES) -> list[tuple[str, bytes]]:
     return list(sample.sequence(frames=frames, rows=16, cols=64, safety_per_frame=5))
 
 
+def sample_mounts(folder) -> str:
+    """A mounts file with the sample's own sensor poses (its synthetic scans are cast from those)."""
+    path = folder / "mounts.yaml"
+    path.write_text(yaml.safe_dump({"mounts": {k: {"matrix": v.tolist()} for k, v in sample.EXTRINSICS.items()}}))
+    return str(path)
+
+
 def run_logger(path, payloads, **cfg_fields):
-    cfg = RecorderConfig(extrinsics={k: v.tolist() for k, v in sample.EXTRINSICS.items()}, **cfg_fields)
+    cfg = RecorderConfig(mounts_file=sample_mounts(path.parent), **cfg_fields)
     rec = rr.RecordingStream("forksense_test", recording_id="dispatch")
     rec.save(str(path))
     logger = MessageLogger(rec, cfg)

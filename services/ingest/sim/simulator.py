@@ -13,12 +13,14 @@ Deterministic: the same (seed, sensor, t_s, pose) gives the same scan, whatever 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.common.lidar.scan import RawScan
+from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, load_mounts
 from services.common.scenario import Scenario, YardSpec
 from services.ingest.sim.prims import Prim, box
 from services.ingest.sim.raycast import (
@@ -33,7 +35,6 @@ from services.ingest.sim.returns import SurfaceSamples, detect
 from services.ingest.sim.sensor import (
     SensorRays,
     load_metadata,
-    mount_transform,
     nominal_metadata,
     pose2d_transform,
     sensor_rays,
@@ -43,22 +44,15 @@ from services.ingest.sim.yard import Yard, build_yard
 FRAME_PERIOD_NS = 100_000_000  # 10 Hz
 
 
-class MountSpec(BaseModel):
+class MountSpec(Mount):
     """Where a sensor sits on the truck (sensor -> vehicle, ISO 8855: origin rear axle centre)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
     sensor_id: str
-    xyz_m: tuple[float, float, float]
-    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # +pitch tilts the sensor's x axis down
-
-    def transform(self) -> np.ndarray:
-        return mount_transform(self.xyz_m, self.rpy_deg)
 
 
-DEFAULT_MOUNTS = (
-    MountSpec(sensor_id="front", xyz_m=(1.3, 0.0, 2.3), rpy_deg=(0.0, 0.0, 0.0)),
-    MountSpec(sensor_id="rear_down", xyz_m=(-0.7, 0.0, 2.3), rpy_deg=(0.0, 35.0, 180.0)),
-)
+def default_mounts(path: str | Path = DEFAULT_MOUNTS_FILE) -> tuple[MountSpec, ...]:
+    """The sensors of the mounts file (deploy/config/mounts.yaml), in its order."""
+    return tuple(MountSpec(sensor_id=s, **m.model_dump()) for s, m in load_mounts(path).items())
 
 
 class SimConfig(BaseModel):
@@ -68,7 +62,7 @@ class SimConfig(BaseModel):
     columns: Literal[512, 1024, 2048] = 2048
     rows: Literal[32, 64, 128] = 128
     metadata_path: str | None = None  # a real Ouster metadata JSON instead of the nominal OS0
-    sensors: tuple[MountSpec, ...] = DEFAULT_MOUNTS
+    sensors: tuple[MountSpec, ...] = Field(default_factory=default_mounts)
     backend: Literal["embree", "numpy"] = "embree"
     noise: bool = True  # False: noise-free ranges, no dropouts (geometry checks)
     # The truck's own body (vehicle frame boxes: x0, x1, half width, height): its returns are masked.
