@@ -131,9 +131,7 @@ def _run_kitti(args, mounts) -> dict[str, int]:
     from services.common.lidar.preprocessing import preprocess_points
 
     if len(mounts) > 1:
-        raise ConfigError(
-            f"{args.path}: a KITTI folder takes one --sensor id (or none), got {len(mounts)}"
-        )
+        raise ConfigError(f"{args.path}: a KITTI folder takes one --sensor id (or none), got {len(mounts)}")
     data = KittiDataset(args.path, require_labels=False, check_label_ids=False)
     written: dict[str, int] = {}
     total = len(data) if args.limit is None else min(args.limit, len(data))

@@ -13,7 +13,6 @@ from services.common.lidar.geometry import mount_transform, transform_points
 from services.common.lidar.preprocessing import NPZ_ARRAYS
 
 
-
 def _arrays(path: Path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         assert sorted(z.files) == sorted(NPZ_ARRAYS)

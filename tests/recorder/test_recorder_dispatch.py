@@ -24,7 +24,9 @@ def small_sequence(frames: int = FRAMES) -> list[tuple[str, bytes]]:
 def sample_mounts(folder) -> str:
     """A mounts file with the sample's own sensor poses (its synthetic scans are cast from those)."""
     path = folder / "mounts.yaml"
-    path.write_text(yaml.safe_dump({"mounts": {k: {"matrix": v.tolist()} for k, v in sample.EXTRINSICS.items()}}))
+    path.write_text(
+        yaml.safe_dump({"mounts": {k: {"matrix": v.tolist()} for k, v in sample.EXTRINSICS.items()}})
+    )
     return str(path)
 
 
