@@ -119,3 +119,22 @@ def markdown_table() -> str:
             f"{'yes' if s.record else 'no'} | {'yes' if s.shm else 'no'} |"
         )
     return "\n".join(rows)
+
+
+README_BEGIN, README_END = "<!-- streams:begin -->", "<!-- streams:end -->"
+
+
+def readme_with_table(text: str) -> str:
+    """README text with the generated stream table between its markers."""
+    head, _, rest = text.partition(README_BEGIN)
+    _, _, tail = rest.partition(README_END)
+    return f"{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}"
+
+
+if __name__ == "__main__":  # python -m services.common.topics README.md: refresh the README's table
+    import sys
+    from pathlib import Path
+
+    for arg in sys.argv[1:]:
+        p = Path(arg)
+        p.write_text(readme_with_table(p.read_text()))
