@@ -85,6 +85,7 @@ def truth_message(scan: RawScan) -> GroundTruth:
     gt = GroundTruth(
         header=Header(stamp_ns=int(scan.stamp_ns), frame_id=sensor_frame_id(scan.sensor), valid=True),
         sensor=scan.sensor,
+        destaggered=bool(scan.destaggered),  # laid out like the LidarScan it belongs to
     )
     codec.to_tensor(np.asarray(scan.labels, np.uint8), gt.labels)
     if scan.instances is not None:

@@ -73,7 +73,6 @@ class MessageLogger:
         # queries the sensor metadata on Zenoh; tests set pixel_shifts directly)
         self.shift_source: Callable[[str], np.ndarray | None] = lambda sensor: None
         self._asked: set[str] = set()
-        self._staggered: dict[str, bool] = {}  # sensor -> its scans arrive staggered (truth follows them)
         self._reasons = reason_names()
         self._last_state: int | None = None
         self._reversing = False
@@ -110,6 +109,19 @@ class MessageLogger:
             self._reject(f"malformed:{stream.name}", key, str(exc))
             return False
         return self.handle_message(stream.name, fields, msg, key)
+
+    def handle_decoded(self, key: str, msg: Message) -> bool:
+        """Log one message the runtime's tap has decoded already (by the stream its key matches)."""
+        hit = topics.match(key)
+        if hit is None:
+            self._reject("unknown_key", key, "no stream in the table matches this key")
+            return False
+        return self.handle_message(hit[0].name, hit[1], msg, key)
+
+    def reject_payload(self, key: str, payload: bytes, error: PayloadError) -> None:
+        """A payload the tap could not decode: counted per stream and noted in the recording."""
+        hit = topics.match(key)
+        self._reject(f"malformed:{hit[0].name if hit else key}", key, str(error))
 
     def handle_message(self, stream: str, fields: dict[str, str], msg: Message, key: str = "") -> bool:
         self._count_gaps(stream, key or stream, msg.header)
@@ -161,7 +173,7 @@ class MessageLogger:
     # -- one handler per stream ------------------------------------------------------------------------
     def _scan(self, msg: m.LidarScan, fields: dict[str, str]) -> None:
         sensor = msg.sensor or fields["sensor"]
-        staggered = self._staggered[sensor] = not msg.destaggered
+        staggered = not msg.destaggered
         if not is_empty(msg.range_mm):
             range_mm = from_tensor(msg.range_mm, np.uint32, (None, None))
         else:  # point sources (SemanticKITTI layout) carry xyz only
@@ -233,8 +245,9 @@ class MessageLogger:
     def _truth(self, msg: m.GroundTruth, fields: dict[str, str]) -> None:
         sensor = msg.sensor or fields["sensor"]
         labels = from_tensor(msg.labels, np.uint8, (None, None))
-        staggered = self._staggered.get(sensor, True)  # "staggered like the LidarScan it belongs to"
-        rr_log.log_label_image(self.rec, sensor, self._image(labels, sensor, staggered), name="truth")
+        rr_log.log_label_image(
+            self.rec, sensor, self._image(labels, sensor, not msg.destaggered), name="truth"
+        )
 
     def _latency(self, stream: str, header: m.Header) -> None:
         stages = [(s.stage, s.start_ns, s.end_ns) for s in header.stages]

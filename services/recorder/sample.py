@@ -145,7 +145,7 @@ def lidar_messages(sensor: str, c: Cast, stamp_ns: int, seq: int) -> list[tuple[
     to_tensor(c.labels, seg.labels)
     to_tensor(c.xyz_m[valid], seg.points_xyz_m)
     to_tensor(c.labels[valid], seg.point_labels)
-    truth = m.GroundTruth(header=header(stamp_ns, seq, f"ingest_{sensor}"), sensor=sensor)
+    truth = m.GroundTruth(header=header(stamp_ns, seq, f"ingest_{sensor}"), sensor=sensor, destaggered=True)
     to_tensor(c.labels, truth.labels)
     return [("scan", scan), ("frame", frame), ("segmentation", seg), ("sim_truth", truth)]
 

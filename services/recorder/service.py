@@ -1,8 +1,10 @@
 """The recorder service: taps key expressions on Zenoh and writes them to rerun. Thin glue.
 
 In: any key expressions (default: every stream services/common/topics.py marks as recorded, for this
-vehicle), each through its own ring channel (latest wins) so the recorder never back-pressures the
-pipeline; what a ring channel or the network skipped is counted from the publishers' sequence numbers.
+vehicle), each through the runtime's tap (its own ring channel, latest wins, decoded by the stream its key
+matches) so the recorder never back-pressures the pipeline; Health `inputs` carry each tap's rate and
+age; what a ring channel or the network skipped is counted from the publishers' sequence numbers, and an
+undecodable payload is counted and noted as a TextLog in the recording (the tap's on_error).
 Out: rotated .rrd files and/or a live viewer on 127.0.0.1 (sinks.py), Health at 1 Hz with the counters.
 The decoding, decimation and logging are in dispatch.py / rr_log.py and are tested without Zenoh.
 """
@@ -19,8 +21,9 @@ import rerun as rr
 import zenoh
 
 from services.common import topics
+from services.common.codec import PayloadError
 from services.common.config import ConfigError
-from services.common.runtime import Service, run_service
+from services.common.runtime import Service, Subscriber, run_service
 from services.recorder import blueprint
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, shifts_from_metadata
@@ -70,25 +73,36 @@ def sync_counters(svc: Service, logger: MessageLogger, sinks: Sinks) -> None:
         svc.counters[k] = v
 
 
-def poll(sub: zenoh.Subscriber, logger: MessageLogger, sinks: Sinks, svc: Service) -> int:
-    """Take at most one sample from a ring channel (round robin keeps one busy key from starving)."""
-    sample = sub.try_recv()
-    if sample is None:
+def poll(sub: Subscriber, logger: MessageLogger, sinks: Sinks, svc: Service) -> int:
+    """Take at most one message from a tap (round robin keeps one busy key from starving)."""
+    msg = sub.poll()
+    if msg is None:
         return 0
     if not sinks.active:
         logger.counters["sink_paused"] += 1  # nowhere to write: counted, not queued
         sinks.retry(time.monotonic())
         return 1
     with svc.stage("record"):
-        logger.handle(str(sample.key_expr), sample.payload.to_bytes())
+        logger.handle_decoded(sub.last_key, msg)
     return 1
+
+
+def on_undecodable(logger: MessageLogger, sinks: Sinks):
+    """The tap's on_error: a TextLog in the recording while it is being written, else only counted."""
+
+    def note(key: str, payload: bytes, error: PayloadError) -> None:
+        if sinks.active:
+            logger.reject_payload(key, payload, error)
+        else:
+            logger.counters["sink_paused"] += 1
+
+    return note
 
 
 def body(svc: Service, cfg: RecorderConfig) -> None:
     logger, sinks = open_recording(svc, cfg)
     logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
-    subs = [svc.session.declare_subscriber(k, zenoh.handlers.RingChannel(d)) for k, d in tap_keys(cfg)]
-    svc.on_close(lambda: [s.undeclare() for s in subs])
+    subs = [svc.tap(k, d, on_error=on_undecodable(logger, sinks)) for k, d in tap_keys(cfg)]
     log.info("recording %s to %s", [k for k, _ in tap_keys(cfg)], sinks.current or cfg.grpc.url)
     handled = 0
     while svc.running:

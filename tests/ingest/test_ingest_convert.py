@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -52,6 +54,8 @@ def test_truth_round_trip(synthetic_ouster):
     np.testing.assert_array_equal(labels, scan.labels)
     np.testing.assert_array_equal(inst, scan.instances)
     assert gt.header.stamp_ns == scan.stamp_ns
+    assert gt.destaggered is False and scan.destaggered is False  # staggered, like its LidarScan
+    assert _through_bytes(convert.truth_message(dataclasses.replace(scan, destaggered=True))).destaggered
     with pytest.raises(codec.PayloadError):
         convert.truth_arrays(gt, (scan.shape[0], scan.shape[1] + 1))
 

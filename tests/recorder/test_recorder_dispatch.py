@@ -9,7 +9,7 @@ import yaml
 
 from services.common import messages as m
 from services.common import topics
-from services.common.codec import decode
+from services.common.codec import decode, to_tensor
 from services.recorder import sample, snapshot
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, reason_names, reason_text
@@ -139,17 +139,27 @@ def test_staggered_scan_is_destaggered_with_the_pixel_shifts(tmp_path):
     scan.range_mm.dtype = m.pb.DTYPE_UINT32
     scan.range_mm.shape.extend([rows, cols])
     scan.range_mm.data = range_mm.tobytes()
-    cfg = RecorderConfig()
+    cfg = RecorderConfig(decimation={"every_nth": {"sim_truth": 1}})
     rec = rr.RecordingStream("t", recording_id="s")
     rec.save(str(tmp_path / "s.rrd"))
     logger = MessageLogger(rec, cfg)
     logger.shift_source = lambda sensor: np.array([0, 2, 4, 6])
     assert logger.handle("fk/fk1/lidar/front/scan", scan.SerializeToString())
+    labels = (np.arange(rows * cols).reshape(rows, cols) % 10).astype(np.uint8)
+    for seq, destaggered in ((1, False), (2, True)):  # the truth's own flag, not the last scan's
+        gt = m.GroundTruth(header=sample.header(sample.T0_NS + seq, seq, "ingest_front"), sensor="front")
+        gt.destaggered = destaggered
+        gt.labels.CopyFrom(to_tensor(labels))
+        assert logger.handle("fk/fk1/sim/truth/front", gt.SerializeToString())
     rec.flush()
     rec.disconnect()
-    got = snapshot.image(snapshot.read(tmp_path / "s.rrd")["/images/front/range"][0], "DepthImage")
+    ent = snapshot.read(tmp_path / "s.rrd")
+    got = snapshot.image(ent["/images/front/range"][0], "DepthImage")
+    truth = [snapshot.image(r, "SegmentationImage") for r in ent["/images/front/truth"]]
     for r, shift in enumerate([0, 2, 4, 6]):
         np.testing.assert_array_equal(got[r], np.roll(range_mm[r], shift))
+        np.testing.assert_array_equal(truth[0][r], np.roll(labels[r], shift))
+    np.testing.assert_array_equal(truth[1], labels)
 
 
 def test_reason_bits_are_named_from_the_dbc():

@@ -96,7 +96,8 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
             time.sleep(0.02)  # about the real rates; the ring channels keep only the latest
         session.put("fk/fk1/safety/command", b"\x0a\xff\xff\xff")  # undecodable, on a tapped key
         time.sleep(0.6)
-        counters = decode(Health, health.try_recv().payload.to_bytes()).counters
+        last = decode(Health, health.try_recv().payload.to_bytes())
+        counters = last.counters
     finally:
         session.close()
         rc, err = stop(proc)
@@ -113,6 +114,9 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
     assert any(t.startswith("STOP") for r in ent["/safety/log"] for t in r.values["TextLog:text"])
     assert any("cannot decode SafetyCommand" in r.values["TextLog:text"][0] for r in ent["/recorder/log"])
     assert counters["malformed:safety_command"] == 1 and counters["logged:segmentation"] == 12
+    inputs = {i.key: i for i in last.inputs}  # the runtime's taps report each key expression
+    assert inputs["fk/fk1/perception/*/segmentation"].received == 12
+    assert inputs["fk/fk1/safety/**"].errors == 1
     verify = subprocess.run([str(RERUN), "rrd", "verify", str(files[0])], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
     printed = subprocess.run([str(RERUN), "rrd", "print", str(files[0])], capture_output=True, text=True)
