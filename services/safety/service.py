@@ -24,8 +24,8 @@ from services.common.can import allowlist, dbc, e2e
 from services.common.can.interface import CanBusSettings, open_bus
 from services.common.can.log import FrameLog
 from services.common.config import ConfigError, ServiceSettings, validate
-from services.common.messages import SafetyCommand, Segmentation, VehicleState
-from services.common.runtime import Service, derive_header, now_ns, run_service
+from services.common.messages import Header, SafetyCommand, Segmentation, VehicleState
+from services.common.runtime import Service, derive_header, now_ns, run_service, stamp
 from services.safety import policy
 from services.safety.config import SafetyLimits
 
@@ -130,9 +130,21 @@ def load_limits(cfg: SafetySettings) -> SafetyLimits | None:
         return None
 
 
-def command_message(d: policy.Decision, counter: int, vehicle: policy.VehicleInput | None) -> SafetyCommand:
+def command_header(perception: list[Header], decide_start_ns: int) -> Header:
+    """The oldest perception input the decision used is the command's parent: its capture stamp and
+    stage stamps make capture-to-CAN latency readable off every SafetyCommand."""
+    parent = min(perception, key=lambda h: h.stamp_ns) if perception else None
+    header = derive_header(parent, frame_id="vehicle", stamp_ns=None if parent else now_ns())
+    header.valid = True  # the command itself is always a valid statement of what was sent
+    stamp(header, "safety", decide_start_ns)
+    return header
+
+
+def command_message(
+    d: policy.Decision, counter: int, vehicle: policy.VehicleInput | None, header: Header
+) -> SafetyCommand:
     msg = SafetyCommand(
-        header=derive_header(None, frame_id="vehicle", stamp_ns=now_ns()),
+        header=header,
         state=int(d.state),
         speed_cap_mps=d.speed_cap_mps,
         reason_bits=int(d.reason),
@@ -176,6 +188,7 @@ def body(svc: Service, cfg: SafetySettings) -> None:
 
 def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> None:
     latest: dict[str, policy.SensorInput] = {}
+    headers: dict[str, Header] = {}
     unhealthy: set[str] = set()
     state = policy.INITIAL_STATE
     period_s = 1.0 / cfg.rate_hz
@@ -185,19 +198,21 @@ def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> 
             while (msg := sub.poll()) is not None:
                 try:
                     latest[name] = sensor_input(msg)
+                    headers[name] = msg.header
                 except codec.PayloadError:
                     svc.count(f"bad_segmentation:{name}")
         while (h := health.poll()) is not None:
             if h.service in cfg.upstream_services:
                 (unhealthy.discard if h.ok else unhealthy.add)(h.service)
         inputs = policy.Inputs(dict(latest), receiver.latest, frozenset(unhealthy))
-        with svc.stage("decide"):
+        with svc.stage("decide") as decide:
             if limits is None:
                 decision, state = policy.fault_decision(dbc.Reason.CONFIG_ERROR)
             else:
                 decision, state = policy.decide(inputs, state, limits, now_ns())
         sender.update(decision)
-        commands.put(command_message(decision, sender.counter, receiver.latest))
+        header = command_header(list(headers.values()), decide.start_ns)
+        commands.put(command_message(decision, sender.counter, receiver.latest, header))
         if states is not None and receiver.last_frame is not None:
             f = receiver.last_frame
             states.put(
