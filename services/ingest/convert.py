@@ -40,9 +40,8 @@ def scan_to_message(scan: RawScan, metadata_sha: str, valid: bool = True) -> Lid
         codec.to_tensor(np.asarray(scan.xyz_m, np.float32), msg.xyz_m)
     if scan.signal is not None:
         codec.to_tensor(np.asarray(scan.signal, np.uint16), msg.signal)
-    status = getattr(scan, "column_status", None)  # OusterScan until RawScan carries it
-    if status is not None:
-        codec.to_tensor(np.asarray(status, np.uint32), msg.column_status)
+    if scan.column_status is not None:
+        codec.to_tensor(np.asarray(scan.column_status, np.uint32), msg.column_status)
     return msg
 
 
@@ -67,15 +66,10 @@ def message_to_scan(msg: LidarScan) -> RawScan:
         range_mm=range_mm,
         xyz_m=xyz,
         signal=_optional(msg.signal, np.uint16, (h, w)),
+        column_status=_optional(msg.column_status, np.uint32, (w,)),
         destaggered=bool(msg.destaggered),
     )
     return scan
-
-
-def column_status(msg: LidarScan) -> np.ndarray | None:
-    """The message's per-column status (uint32 W), if the source had one."""
-    w = int(msg.reflectivity.shape[1]) if len(msg.reflectivity.shape) == 2 else None
-    return _optional(msg.column_status, np.uint32, (w,))
 
 
 def truth_message(scan: RawScan) -> GroundTruth:

@@ -8,6 +8,7 @@ on their scan streams (and labels on the truth streams), paced by their stamps, 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from pathlib import Path
@@ -87,9 +88,7 @@ def record(
 
 
 def _scan_of(svc: Service, msg, sensor: str):
-    scan = convert.message_to_scan(msg)
-    status = convert.column_status(msg)
-    return ouster_io.OusterScan(**{**scan.__dict__, "sensor": sensor}, column_status=status)
+    return dataclasses.replace(convert.message_to_scan(msg), sensor=sensor)
 
 
 def replay(svc: Service, path: Path, rate: float, loop: bool, restamp: bool, meta: str | None = None) -> dict:

@@ -25,10 +25,9 @@ def test_ouster_scan_round_trip(synthetic_ouster):
     assert msg.header.stamp_ns == scan.stamp_ns and msg.header.valid and msg.metadata_sha256 == sha
     assert msg.header.frame_id == "os_sensor/front" and not msg.destaggered
     back = convert.message_to_scan(msg)
-    for name in ("range_mm", "reflectivity", "signal", "column_timestamp_ns"):
+    for name in ("range_mm", "reflectivity", "signal", "column_timestamp_ns", "column_status"):
         np.testing.assert_array_equal(getattr(back, name), getattr(scan, name), err_msg=name)
     assert back.xyz_m is None and back.frame_counter == 3
-    np.testing.assert_array_equal(convert.column_status(msg), scan.column_status)
 
 
 def test_point_scan_round_trip():

@@ -33,9 +33,8 @@ class RecordingError(RuntimeError):
 
 @dataclass
 class OusterScan(RawScan):
-    """A RawScan plus what only Ouster sources carry."""
+    """A RawScan plus what only Ouster sources carry (column_status is RawScan's: bit 0 = column valid)."""
 
-    column_status: np.ndarray | None = None  # uint32 W, bit 0 = column valid
     complete: bool = True  # every column of the frame arrived
 
 
@@ -141,7 +140,7 @@ def scan_to_frame(
         frame.add_field(LABEL_FIELD, staggered(scan.labels, np.uint8))
         frame.add_field(INSTANCE_FIELD, staggered(scan.instances, np.uint16))
     frame.timestamp[:] = scan.column_timestamp_ns
-    status = column_status if column_status is not None else getattr(scan, "column_status", None)
+    status = column_status if column_status is not None else scan.column_status
     frame.status[:] = 1 if status is None else status
     frame.frame_id = int(scan.frame_counter)
     return frame
