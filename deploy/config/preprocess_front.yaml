@@ -9,6 +9,6 @@ input:                         # must equal the shipped model card's input and d
   width: 2048
   reflectivity_scale: 255.0
   normals: forward
-max_jump_m: 0.5                # neighbours further apart in range than this + rel_jump * range share no normal
-rel_jump: 0.1
+  normals_max_jump_m: 0.5      # neighbours further apart in range than this + rel_jump * range: no normal
+  normals_rel_jump: 0.1
 max_invalid_fraction: 0.01     # more NaN/inf pixels than this marks the Frame invalid

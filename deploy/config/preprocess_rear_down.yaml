@@ -10,6 +10,6 @@ input:
   width: 2048
   reflectivity_scale: 255.0
   normals: forward
-max_jump_m: 0.5
-rel_jump: 0.1
+  normals_max_jump_m: 0.5      # neighbours further apart in range than this + rel_jump * range: no normal
+  normals_rel_jump: 0.1
 max_invalid_fraction: 0.01

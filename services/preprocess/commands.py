@@ -38,7 +38,15 @@ def register(subparsers) -> None:
         metavar="YAML",
         help="the mounts file the --sensor ids are read from (default: deploy/config/mounts.yaml)",
     )
-    p.add_argument("--normals", choices=("forward", "scharr"), default="forward")
+    p.add_argument(
+        "--model-card",
+        type=Path,
+        default=None,
+        metavar="CARD",
+        help="take the normals method and depth-jump thresholds from this model card's input "
+        "(default: the InputSpec defaults, as the shipped preprocess configs)",
+    )
+    p.add_argument("--normals", choices=("forward", "scharr"), default=None, help="override the method")
     p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
     p.add_argument("--meta", type=Path, default=None, help="metadata JSON of a pcap (default: beside it)")
     p.set_defaults(func=run)
@@ -51,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from services.common.lidar.ouster_io import RecordingError
 
     try:
+        args.normals_kw = _normals_settings(args.model_card, args.normals)
         mounts = _load_mounts(args.sensor, args.mounts)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.path.is_dir():
@@ -65,6 +74,24 @@ def run(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {v}" for k, v in written.items())
     )
     return 0
+
+
+def _normals_settings(card_path: Path | None, method: str | None) -> dict:
+    """preprocess_* normals keywords from the model card's InputSpec (or the defaults), one source."""
+    from services.common.config import ConfigError
+    from services.common.modelcard import InputSpec, ModelCard
+    from services.preprocess.frames import normals_settings
+
+    spec = InputSpec()
+    if card_path is not None:
+        try:
+            spec = ModelCard.load(card_path).input
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{card_path}: model card cannot be read: {str(exc).splitlines()[0]}") from None
+    kw = normals_settings(spec)
+    if method is not None:
+        kw["normals"] = method
+    return kw
 
 
 def _load_mounts(sensors: list[str], path: Path | None) -> list:
@@ -114,7 +141,7 @@ def _run_recording(args, mounts) -> dict[str, int]:
         ]
         _write_settings(args, {rec.sensor_names[i]: extrinsics[i] for i in range(n)})
         for index, scan in tqdm(rec, desc="preprocess", unit="frame", total=args.limit, file=sys.stderr):
-            p = preprocess_ranges(scan.range_mm, scan.reflectivity, geos[index], normals=args.normals)
+            p = preprocess_ranges(scan.range_mm, scan.reflectivity, geos[index], **args.normals_kw)
             count = written.get(scan.sensor, 0)
             _save(args.out, f"{scan.sensor}_{count:06d}", p)
             written[scan.sensor] = count + 1
@@ -140,7 +167,7 @@ def _run_kitti(args, mounts) -> dict[str, int]:
         frame = data.read(i)
         T = mounts[0] if mounts else frame.extrinsics  # forksense.json's (identity without one)
         used.setdefault(frame.sensor, T)
-        p = preprocess_points(frame.xyz_m, frame.reflectivity, T, normals=args.normals)
+        p = preprocess_points(frame.xyz_m, frame.reflectivity, T, **args.normals_kw)
         _save(args.out, f"{frame.sequence:02d}_{frame.sensor}_{frame.index:06d}", p)
         written[frame.sensor] = written.get(frame.sensor, 0) + 1
     _write_settings(args, used)
@@ -150,7 +177,7 @@ def _run_kitti(args, mounts) -> dict[str, int]:
 def _write_settings(args, extrinsics_by_sensor: dict) -> None:
     settings = {
         "source": str(args.path),
-        "normals": args.normals,
+        "normals": args.normals_kw,
         "arrays": ["x", "y", "z", "range", "reflectivity", "nx", "ny", "nz", "valid"],
         "frame": "vehicle (ISO 8855), destaggered",
         "extrinsics": {k: [list(map(float, row)) for row in v] for k, v in extrinsics_by_sensor.items()},

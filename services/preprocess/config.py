@@ -13,7 +13,6 @@ from pathlib import Path
 from pydantic import Field, PrivateAttr, model_validator
 
 from services.common.config import ConfigError, ServiceSettings
-from services.common.lidar.normals import MAX_JUMP_M, REL_JUMP
 from services.common.modelcard import InputSpec, ModelCard
 from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
 
@@ -21,10 +20,8 @@ from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
 class PreprocessConfig(ServiceSettings):
     sensor: str = Field("front", pattern=r"^[A-Za-z0-9_-]+$")
     mounts_file: Path = DEFAULT_MOUNTS_FILE  # relative: from the repository root
-    input: InputSpec = InputSpec()  # normals method = input.normals
+    input: InputSpec = InputSpec()  # normals method and depth-jump thresholds: input.normals*
     model_card: Path | None = None  # if set, `input` is checked against this card at start
-    max_jump_m: float = Field(MAX_JUMP_M, gt=0)  # neighbours further apart in range have no shared normal
-    rel_jump: float = Field(REL_JUMP, ge=0)  # ... plus this fraction of the range
     max_invalid_fraction: float = Field(0.01, ge=0, le=1)  # more NaN/inf pixels than this: Frame invalid
     metadata_timeout_s: float = Field(1.0, gt=0)  # waiting for .../info
     _mount: Mount | None = PrivateAttr(None)

@@ -19,9 +19,19 @@ from services.common import codec
 from services.common.lidar.geometry import PreprocessError, SensorGeometry
 from services.common.lidar.preprocessing import Preprocessed, pack, preprocess_points, preprocess_ranges
 from services.common.messages import Frame, Header, LidarScan
+from services.common.modelcard import InputSpec
 from services.preprocess.config import PreprocessConfig
 
 VEHICLE_FRAME_ID = "vehicle"
+
+
+def normals_settings(spec: InputSpec) -> dict:
+    """The normals keywords of preprocess_ranges/points: the model's input spec decides them all."""
+    return {
+        "normals": spec.normals,
+        "max_jump_m": spec.normals_max_jump_m,
+        "rel_jump": spec.normals_rel_jump,
+    }
 
 
 class FrameBuilder:
@@ -50,7 +60,7 @@ class FrameBuilder:
 
     def preprocess(self, scan: LidarScan, fetch_metadata: Callable[[], str | None]) -> Preprocessed | None:
         refl = codec.from_tensor(scan.reflectivity, np.uint8, (None, None))
-        kw = {"normals": self.spec.normals, "max_jump_m": self.cfg.max_jump_m, "rel_jump": self.cfg.rel_jump}
+        kw = normals_settings(self.spec)
         if not codec.is_empty(scan.xyz_m):
             xyz = codec.from_tensor(scan.xyz_m, np.float32, (*refl.shape, 3))
             return preprocess_points(xyz, refl, self.extrinsics, **kw)

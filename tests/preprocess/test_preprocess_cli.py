@@ -70,3 +70,36 @@ def test_unreadable_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "bad.yaml" in err and "xyz_m" in err
     assert main([*args[:-1], "side"]) == 2
     assert "no mount for sensor 'side'" in capsys.readouterr().err
+
+
+def test_normal_settings_come_from_the_model_card(tmp_path, capsys):
+    import json
+
+    from services.common.modelcard import InputSpec, ModelCard
+
+    h, w = 16, 64
+    xyz = np.zeros((h, w, 3), np.float32)
+    xyz[:, :, 0] = np.where(np.arange(w) % 2 == 0, 5.0, 5.3)[None]  # 0.3 m steps between columns
+    xyz[:, :, 1] = np.linspace(-1, 1, w)[None]
+    xyz[:, :, 2] = np.linspace(1, -1, h)[:, None]
+    kitti.write_sequence_meta(
+        tmp_path / "d", 0, "front", "", np.eye(4), run=0, split="train", height=h, width=w
+    )
+    kitti.write_scan(tmp_path / "d", 0, 0, xyz, np.full((h, w), 40, np.uint8), None)
+    card = tmp_path / "m.card.json"
+    ModelCard(name="m", backbone="x", input=InputSpec(normals_max_jump_m=0.05, normals_rel_jump=0.0)).save(
+        card
+    )
+    normals_valid = {}
+    for name, extra in (("default", []), ("card", ["--model-card", str(card)])):
+        assert main(["preprocess", str(tmp_path / "d"), "--out", str(tmp_path / name), *extra]) == 0
+        used = json.loads((tmp_path / name / "preprocess.json").read_text())["normals"]
+        a = _arrays(tmp_path / name / "00_front_000000.npz")
+        normals_valid[name] = float((np.abs(a["nx"]) + np.abs(a["ny"]) + np.abs(a["nz"]) > 0).mean())
+        assert used["normals"] == "forward"
+        assert used["max_jump_m"] == (0.05 if name == "card" else InputSpec().normals_max_jump_m)
+    assert normals_valid["card"] < normals_valid["default"], normals_valid  # 0.3 m steps: no normal
+    (tmp_path / "bad.card.json").write_text("{")
+    args = ["preprocess", str(tmp_path / "d"), "--out", str(tmp_path / "x"), "--model-card"]
+    assert main([*args, str(tmp_path / "bad.card.json")]) == 2
+    assert "bad.card.json" in capsys.readouterr().err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 
 import numpy as np
+import pytest
 from ouster.sdk import core
 
 from services.common import codec
@@ -69,6 +70,21 @@ def test_frame_carries_packed_input_mask_points_and_stamps():
     np.testing.assert_array_equal(mask.astype(bool), destagger(r, INFO.format.pixel_shift_by_row) > 0)
     xyz = codec.from_tensor(frame.xyz_m, np.float32, (3, H, W))
     np.testing.assert_array_equal(xyz[2], expected.z)
+
+
+def test_normal_thresholds_come_from_the_input_spec():
+    r, refl = _ranges()
+    geo = SensorGeometry.from_metadata(META, _cfg().mount.transform())
+    tight = dict(normals_max_jump_m=0.01, normals_rel_jump=0.0)
+    spec = InputSpec(height=H, width=W, mean=(1.0,) * 8, std=(2.0,) * 8, **tight)
+    frame, _ = FrameBuilder(PreprocessConfig(sensor="front", input=spec)).build(_scan(r, refl), Fetcher())
+    x = codec.from_tensor(frame.input, np.float32, (8, H, W))
+    expected = preprocess_ranges(r, refl, geo, max_jump_m=0.01, rel_jump=0.0)
+    np.testing.assert_allclose(x, pack(expected, spec), atol=1e-6)
+    loose = pack(preprocess_ranges(r, refl, geo), spec)
+    assert not np.allclose(x[5:], loose[5:], atol=1e-3)  # the thresholds do change the normals
+    with pytest.raises(ValueError, match="max_jump_m"):
+        PreprocessConfig(sensor="front", max_jump_m=0.5)  # no second copy of the threshold
 
 
 def test_metadata_fetched_once_and_again_when_the_hash_changes():
