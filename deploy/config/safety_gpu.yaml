@@ -1,5 +1,8 @@
-# Safety service, GPU unit: both sensors segmented at 10 Hz (REFERENCE section 7 budget, T = 0.48 s).
-# Fields at 2 m/s: stop 3.61 m, slowdown 6.61 m (persons +0.8 m long, +0.8 m each side).
+# Safety service, GPU unit: both sensors segmented at 10 Hz (~100 ms inference). The watchdog accepts
+# segmentations up to 250 ms old (capture to decision), so the reaction budget covers that whole age:
+# scan age 150 ms + inference 100 ms = 250 ms, T = 0.25 s + 20 + 10 + 50 + 200 ms = 0.53 s (REFERENCE
+# section 7's worked 0.48 s assumed 200 ms). Fields at 2 m/s: stop 3.72 m, slowdown 6.72 m (persons +0.8 m
+# long, +0.8 m each side).
 vehicle: fk1
 can:
   interface: zenoh          # socketcan on a truck (channel can0); zenoh for the simulated vehicle
@@ -11,8 +14,8 @@ upstream_services: [inference]
 publish_vehicle_state: true  # the single producer of vehicle/state (from CAN); the simulator's pose is sim_pose
 policy:
   truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
-  reaction:                 # T = 0.48 s
-    scan_age_ms: 100
+  reaction:                 # T = 0.53 s; scan_age_ms + inference_ms = the watchdog's stale bound (250 ms)
+    scan_age_ms: 150
     inference_ms: 100
     output_cycle_ms: 20
     can_ms: 10
