@@ -111,7 +111,8 @@ def test_unit_certificate_is_the_identity_on_tls_links(
     routers: dict[str, Unit], certs: Path, router: str
 ) -> None:
     """Sessions on a router's TLS endpoint with another unit's certificate (as that unit's router comes in):
-    only the safety unit's may publish safety commands and CAN frames. On the safety router itself the
+    only the safety unit's may publish safety commands and CAN frames, only the sensor unit's raw scans.
+    On the safety router itself the
     publisher is its own service; its own certificate is no subject there (a router never dials itself)."""
     target = routers[router]
     others = [u for u in UNITS if u != router]
@@ -126,6 +127,8 @@ def test_unit_certificate_is_the_identity_on_tls_links(
                 allowed.append((session, SAFETY_KEY, b"safety"))
             else:
                 denied += [(session, SAFETY_KEY, name.encode()), (session, "fk/fk1/can/0x101", name.encode())]
+            scan = (session, "fk/fk1/lidar/front/scan", name.encode())
+            (allowed if name == "sensor" else denied).append(scan)
         if router == "safety":
             allowed.append((own, SAFETY_KEY, b"own"))
         deliver(allowed=allowed, denied=denied, tap=tap)
@@ -148,6 +151,7 @@ def test_unknown_certificate_name_gets_nothing_through(routers: dict[str, Unit],
         )
 
 
+@pytest.mark.slow  # each refused handshake waits out the client's 2 s connect timeout
 def test_tls_endpoint_needs_a_certificate_from_the_vehicle_ca(
     routers: dict[str, Unit], certs: Path, tmp_path: Path
 ) -> None:
