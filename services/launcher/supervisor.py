@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from services.common.bus import REPO_ROOT
 from services.launcher.graph import RestartPolicy
 
 RESET_BACKOFF_AFTER_S = 10.0  # a process that ran this long starts over with the initial backoff
@@ -93,6 +94,7 @@ class Supervisor:
             stdin=subprocess.DEVNULL,
             env=env,
             start_new_session=True,
+            cwd=REPO_ROOT,  # relative paths in configs (certificates, models) are repository-relative
             text=True,
             bufsize=1,
         )
