@@ -1,0 +1,167 @@
+"""services.common.runtime without other processes: headers, meters, command line, one local session."""
+
+import time
+
+import numpy as np
+import pytest
+
+from services.common import codec, runtime
+from services.common.bus import ZenohSettings
+from services.common.config import ServiceSettings
+from services.common.messages import Frame, Header, Health, SafetyCommand, StageStamp
+from services.common.runtime import Service, StreamMeter, derive_header, stamp
+
+
+def test_derive_header_keeps_capture_stamp_stages_and_validity():
+    parent = Header(stamp_ns=123, publish_ns=9, seq=7, source="ingest_front", frame_id="os", valid=True)
+    parent.stages.append(StageStamp(stage="ingest", start_ns=1, end_ns=2))
+    h = derive_header(parent, frame_id="vehicle")
+    assert (h.stamp_ns, h.frame_id, h.valid, [s.stage for s in h.stages]) == (
+        123,
+        "vehicle",
+        True,
+        ["ingest"],
+    )
+    assert (h.seq, h.source, h.publish_ns) == (0, "", 0), "publisher fields are the new publisher's"
+    stamp(h, "preprocess", 5, 6)
+    assert [s.stage for s in parent.stages] == ["ingest"], "the parent is not modified"
+
+
+@pytest.mark.parametrize(
+    ("parent_valid", "valid", "expected"), [(True, True, True), (False, True, False), (True, False, False)]
+)
+def test_derive_header_validity_is_anded(parent_valid, valid, expected):
+    assert derive_header(Header(valid=parent_valid), "f", valid=valid).valid is expected
+
+
+def test_derive_header_without_parent_and_stamp_override():
+    assert derive_header(None, "f").stamp_ns == 0 and derive_header(None, "f", valid=False).valid is False
+    assert derive_header(Header(stamp_ns=5, valid=True), "f", stamp_ns=9).stamp_ns == 9
+
+
+def test_stamp_defaults_end_to_now():
+    h = Header()
+    before = time.time_ns()
+    stamp(h, "x", 10)
+    assert h.stages[0].stage == "x" and h.stages[0].start_ns == 10 and h.stages[0].end_ns >= before
+
+
+def test_meter_counts_gaps_per_source_and_reports_stats():
+    m = StreamMeter("k")
+    t0 = 10**18
+    for i, (src, seq) in enumerate([("a", 1), ("a", 2), ("b", 1), ("a", 5), ("b", 2), ("a", 4)]):
+        m.message(
+            Header(source=src, seq=seq, stamp_ns=t0 + i * 100_000_000 - 2_000_000), t0 + i * 100_000_000
+        )
+    m.error()
+    st = m.stats(t0 + 5 * 100_000_000 + 50_000_000)
+    assert (st.received, st.dropped, st.errors) == (6, 2, 1)  # a: 3 and 4 missing at 5; 4 late is no gain
+    assert st.rate_hz == pytest.approx(10.0) and st.age_ms == pytest.approx(50.0)
+    assert st.latency_p50_ms == pytest.approx(2.0) and st.latency_p99_ms == pytest.approx(2.0)
+
+
+def test_meter_without_messages():
+    st = StreamMeter("k").stats(1)
+    assert (st.rate_hz, st.age_ms, st.latency_p50_ms, st.received) == (0.0, -1.0, -1.0, 0)
+
+
+def test_meter_rate_uses_the_last_5_s_only():
+    m = StreamMeter("k")
+    for i in range(10):
+        m.message(None, i * 1_000_000_000)  # 1 Hz for 10 s
+    assert m.stats(10 * 1_000_000_000).rate_hz == pytest.approx(1.0)
+    assert m.received == 10
+
+
+def test_command_line_overrides():
+    args = runtime._parse_args(
+        "x", ["--set", "a.b=[1, 2]", "--set", "s=text", "--zenoh-connect", "tcp/127.0.0.1:1"]
+    )
+    assert runtime.overrides_from(args) == {"a.b": [1, 2], "s": "text", "zenoh.connect": ["tcp/127.0.0.1:1"]}
+
+
+def test_run_service_with_a_bad_config_exits_2_with_one_line(tmp_path, capsys):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("vehicle: fk1\nnope: 1\n")
+    called = []
+    rc = runtime.run_service("x", ServiceSettings, lambda svc, c: called.append(1), ["--config", str(cfg)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not called and err == f"forksense x: {cfg}: nope: unknown key"
+
+
+def test_health_without_a_session_reports_counters_and_stage_times():
+    svc = Service("svc", ServiceSettings(), instance="front")
+    svc.count("malformed:scan", 2)
+    with svc.stage() as st:
+        pass
+    assert st.end_ns >= st.start_ns > 0
+    h = svc.health()
+    assert h.service == "svc_front" and h.counters["malformed:scan"] == 2 and h.stage_p50_ms >= 0
+    assert h.ok and h.header.valid and h.rss_bytes > 0
+    svc.stop()
+    assert not svc.health().ok and not svc.running and svc.wait(0)
+
+
+@pytest.fixture
+def local_service():
+    """One service on a session that neither listens nor connects: it delivers to itself only."""
+    svc = Service("local", ServiceSettings(zenoh=ZenohSettings(listen=[], connect=[], shm_enabled=False)))
+    svc.open()
+    try:
+        yield svc
+    finally:
+        svc.close()
+
+
+def frame(n: int) -> Frame:
+    f = Frame(header=Header(stamp_ns=time.time_ns(), valid=True), sensor="front")
+    codec.to_tensor(np.full(3, n, np.uint8), out=f.input)
+    return f
+
+
+def recv_until(sub, pub, make, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s  # local delivery may miss puts right after declaring
+    while time.monotonic() < deadline:
+        pub() if pub else None
+        got = sub.recv(timeout_s=0.05)
+        if got is not None and make(got):
+            return got
+    return None
+
+
+def test_local_publish_subscribe_and_malformed_is_counted(local_service):
+    svc = local_service
+    sub, pub = svc.subscriber("frame", sensor="front"), svc.publisher("frame", sensor="front")
+    got = recv_until(sub, lambda: pub.put(frame(1)), lambda m: True)
+    assert got is not None and got.header.source == "local" and got.header.seq >= 1
+    assert codec.from_tensor(got.input).tolist() == [1, 1, 1]
+    for _ in range(3):
+        svc.session.put(pub.key, b"\xff\xff\xff")
+    pub.put(frame(2))
+    assert recv_until(sub, None, lambda m: codec.from_tensor(m.input)[0] == 2) is not None
+    assert svc.counters["malformed:frame"] >= 1 and sub.meter.errors == svc.counters["malformed:frame"]
+    assert svc.health().inputs[0].errors == sub.meter.errors
+
+
+def test_publisher_refuses_the_wrong_message_type(local_service):
+    pub = local_service.publisher("safety_command")
+    with pytest.raises(TypeError, match="SafetyCommand"):
+        pub.put(Health())
+    pub.put(SafetyCommand())  # the right type goes out
+
+
+def test_tap_decodes_by_key_and_reports_bad_payloads(local_service):
+    svc = local_service
+    errors = []
+    tap = svc.tap("fk/fk1/**", on_error=lambda key, payload, exc: errors.append((key, payload)))
+    key = svc.key("frame", sensor="front")
+    assert recv_until(tap, lambda: svc.session.put(key, codec.encode(frame(3))), lambda m: True) is not None
+    assert tap.last_key == key
+    bad_key = "fk/fk1/not/a/stream"
+    deadline = time.monotonic() + 5
+    while not (errors and svc.counters["unknown_key:fk/fk1/**"]) and time.monotonic() < deadline:
+        svc.session.put(key, b"\x0a\x05ab")
+        svc.session.put(bad_key, codec.encode(frame(4)))
+        tap.poll()
+    assert errors and errors[0] == (key, b"\x0a\x05ab")
+    assert svc.counters["malformed:fk/fk1/**"] >= 1 and svc.counters["unknown_key:fk/fk1/**"] >= 1
