@@ -76,6 +76,9 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=10_000, help="scans for the RSS run")
     ap.add_argument("--repeats", type=int, default=200, help="scans per timing")
     ap.add_argument("--normals", choices=("forward", "scharr"), default="forward")
+    ap.add_argument(
+        "--reference", action="store_true", help="also time the numpy + OpenCV path the kernels replaced"
+    )
     ap.add_argument("--meta", type=Path, default=None, help="Ouster metadata JSON (default: the OS0-128)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
@@ -96,20 +99,25 @@ def main() -> int:
         whole()
         core.destagger(info, lut(r))
     p = preprocess_ranges(r, refl, geo, normals=args.normals)
-    base, ours, pre, packed = _time(
-        [
-            lambda: core.destagger(info, lut(r)),
-            whole,
-            lambda: preprocess_ranges(r, refl, geo, normals=args.normals),
-            lambda: pack(p, spec),
-        ],
-        args.repeats,
-    )
+    fns = [
+        lambda: core.destagger(info, lut(r)),
+        whole,
+        lambda: preprocess_ranges(r, refl, geo, normals=args.normals),
+        lambda: pack(p, spec),
+    ]
+    if args.reference:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "common"))
+        import preprocess_reference as ref
+
+        fns.append(lambda: ref.pack(p, spec) + ref.preprocess_ranges(r, refl, geo, normals=args.normals)["x"])
+    base, ours, pre, packed, *old = _time(fns, args.repeats)
     b = float(np.median(base))
     _row("ouster-sdk XYZLut + destagger", base, b)
     _row("forksense whole (incl. normals, pack)", ours, b)
     _row("  preprocess_ranges (no pack)", pre, b)
     _row("  pack", packed, b)
+    if old:
+        _row("reference (numpy + OpenCV) whole", old[0], b)
     print(
         f"ratio whole / ouster-sdk: {np.median(ours) / b:.2f} (target <= 2); median {np.median(ours):.2f} ms "
         "(target <= 3 ms)"

@@ -104,6 +104,7 @@ class SensorGeometry:
     metadata_sha256: str = ""
     _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    _identity: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _sdk_info: object = field(default=None, repr=False)  # ouster SensorInfo: its destagger is ~3x faster
 
     @property
@@ -187,6 +188,18 @@ class SensorGeometry:
 
             return core.destagger(self._sdk_info, np.ascontiguousarray(img))
         return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
+
+    def gather_index(self, staggered: bool = True) -> np.ndarray:
+        """(H, W) flat source index of each destaggered pixel (the identity for destaggered input)."""
+        if not staggered:
+            if self._identity is None:
+                self._identity = np.arange(self.height * self.width, dtype=np.intp).reshape(self.shape)
+            return self._identity
+        return self._index
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
 
     def points(self, range_m: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """Vehicle-frame points (3, H, W) float32 for a destaggered range image in metres (0 stays 0)."""

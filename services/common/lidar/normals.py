@@ -18,6 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from services.common.lidar import kernels
 from services.common.lidar.geometry import PreprocessError
 
 METHODS = ("forward", "scharr")
@@ -71,14 +72,22 @@ def normals_planar(
 
     `rays` (3, H, W), if given, are the viewing directions (sensor to point; any length), used
     instead of p - viewpoint to orient the normals (a sensor's lookup has them for free).
-    Works in blocks of `tile_rows` rows plus one halo row each side: the same result as one block
-    (each pixel only sees its 3x3 neighbourhood), about 8x faster on a 128 x 2048 scan here because the
-    intermediates stay in cache.
+    'forward' runs as one compiled pass (kernels.forward_normals). 'scharr' works in blocks of
+    `tile_rows` rows plus one halo row each side: the same result as one block (each pixel only sees
+    its 3x3 neighbourhood), about 8x faster on a 128 x 2048 scan here because the intermediates stay
+    in cache.
     """
     if method not in METHODS:
         raise PreprocessError(f"unknown normals method {method!r}; known: {list(METHODS)}")
     if rays is None:
         rays = p - np.asarray(viewpoint, dtype=np.float32)[:, None, None]
+    if method == "forward":  # one compiled pass (kernels.forward_normals), same result as the blocks
+        n = np.empty(p.shape, np.float32)
+        ok = np.empty(p.shape[1:], bool)
+        args = (p, valid, range_m, rays)
+        c = [np.ascontiguousarray(a, dtype=bool if a is valid else np.float32) for a in args]
+        kernels.forward_normals(*c, rel_jump, max_jump_m, n, ok)
+        return n, ok
     h = p.shape[1]
     n = np.empty(p.shape, np.float32)
     ok = np.empty(p.shape[1:], bool)

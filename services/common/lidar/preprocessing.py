@@ -21,15 +21,15 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
+from services.common.lidar import kernels
 from services.common.lidar.geometry import (
     PreprocessError,
     SensorGeometry,
     check_extrinsics,
 )
-from services.common.lidar.normals import MAX_JUMP_M, REL_JUMP, normals_planar
+from services.common.lidar.normals import MAX_JUMP_M, METHODS, REL_JUMP, normals_planar
 from services.common.modelcard import DEFAULT_CHANNELS, InputSpec
 
 __all__ = [
@@ -72,8 +72,12 @@ class Preprocessed:
     def xyz_chw(self) -> np.ndarray:
         """Vehicle-frame points as one (3, H, W) float32 array (the Frame's xyz_m)."""
         base = self.x.base
-        if base is not None and base.shape == (3, *self.shape) and self.y.base is base:
-            return base  # x, y, z are planes of one block: no copy
+        if base is not None and base.ndim == 3 and base.shape[1:] == self.shape and self.y.base is base:
+            xyz = base[:3]
+            planes = zip(xyz, (self.x, self.y, self.z), strict=True)
+            same = (a.ctypes.data == b.ctypes.data for a, b in planes)
+            if all(same) and self.x.strides == xyz[0].strides:
+                return xyz  # x, y, z are the first planes of one block: no copy
         return np.stack([self.x, self.y, self.z])
 
     def as_npz_dict(self) -> dict[str, np.ndarray]:
@@ -97,22 +101,6 @@ def _check_image(name: str, img: np.ndarray, shape: tuple[int, int]) -> None:
         raise PreprocessError(f"{name} has shape {got}, expected {shape}")
 
 
-def _finite_ranges_m(range_mm: np.ndarray) -> tuple[np.ndarray, int]:
-    """Range image in metres (float32) with non-finite or negative values zeroed and counted."""
-    if np.issubdtype(range_mm.dtype, np.integer):
-        r = range_mm.astype(np.float32)
-        bad = int(np.count_nonzero(r < 0)) if np.issubdtype(range_mm.dtype, np.signedinteger) else 0
-    else:
-        r = np.asarray(range_mm, dtype=np.float32).copy()
-        badmask = ~np.isfinite(r) | (r < 0)
-        bad = int(np.count_nonzero(badmask))
-        r[badmask] = 0
-    if bad and np.issubdtype(range_mm.dtype, np.integer):
-        r[r < 0] = 0
-    r *= np.float32(0.001)
-    return r, bad
-
-
 def _assemble(
     xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, viewpoint, rays=None
 ) -> Preprocessed:
@@ -121,6 +109,11 @@ def _assemble(
         x=xyz[0], y=xyz[1], z=xyz[2], range=rng, reflectivity=refl,
         nx=n[0], ny=n[1], nz=n[2], valid=valid, invalid_returns=bad, normal_valid=nvalid,
     )  # fmt: skip
+
+
+def _source(img: np.ndarray) -> np.ndarray:
+    """A flat C-contiguous view (or copy) of an image, for the kernel's gather."""
+    return np.ascontiguousarray(img).reshape(-1)
 
 
 def preprocess_ranges(
@@ -135,20 +128,34 @@ def preprocess_ranges(
     """An Ouster scan: STAGGERED range (uint32 mm, 0 = no return) and reflectivity (uint8) images.
 
     `staggered=False` takes images that are already destaggered (LidarScan.destaggered).
+    One compiled sweep (kernels.scan_kernel) destaggers by the geometry's gather index, converts to
+    metres, masks non-finite ranges, and computes points, sensor range and forward normals.
     """
     shape = (geometry.height, geometry.width)
     _check_image("range image", range_mm, shape)
     _check_image("reflectivity image", reflectivity, shape)
-    order = geometry.destagger if staggered else np.asarray
-    r_m, bad = _finite_ranges_m(order(range_mm))
-    valid = r_m > 0
-    xyz = geometry.points(r_m, valid)
-    rng = geometry.sensor_range(r_m, valid)
-    refl = order(reflectivity).astype(np.float32)
-    refl *= valid
-    return _assemble(
-        xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, geometry.sensor_origin, geometry.direction
-    )
+    if normals not in METHODS:
+        raise PreprocessError(f"unknown normals method {normals!r}; known: {list(METHODS)}")
+    h, w = shape
+    index = geometry.gather_index(staggered)
+    blk = np.empty((8, h, w), np.float32)  # x y z | nx ny nz | range reflectivity: one allocation
+    xyz, n, rng, refl = blk[0:3], blk[3:6], blk[6], blk[7]
+    valid = np.empty(shape, bool)
+    nvalid = np.empty(shape, bool)
+    forward = normals == "forward"
+    bad = kernels.scan_kernel(
+        _source(range_mm), _source(reflectivity), index, geometry.direction, geometry.offset,
+        geometry.sensor_origin.astype(np.float32), forward, rel_jump, max_jump_m,
+        xyz, rng, refl, valid, n, nvalid,
+    )  # fmt: skip
+    if not forward:
+        n[...], nvalid[...] = normals_planar(
+            xyz, valid, rng, normals, max_jump_m, rel_jump, geometry.sensor_origin, geometry.direction
+        )
+    return Preprocessed(
+        x=xyz[0], y=xyz[1], z=xyz[2], range=rng, reflectivity=refl,
+        nx=n[0], ny=n[1], nz=n[2], valid=valid, invalid_returns=int(bad), normal_valid=nvalid,
+    )  # fmt: skip
 
 
 def preprocess_points(
@@ -199,13 +206,14 @@ def pack(p: Preprocessed, spec: InputSpec, out: np.ndarray | None = None) -> np.
     c = len(spec.channels)
     if out is None:
         out = np.empty((c, spec.height, spec.width), dtype=np.float32)
-    validf = p.valid.astype(np.float32)
+    scale = np.empty(c, np.float32)
+    offset = np.empty(c, np.float32)
     for i, name in enumerate(spec.channels):
-        scale = 1.0 / spec.std[i]
-        if name == "reflectivity":
-            scale /= spec.reflectivity_scale
-        # a*v + g*valid in one pass; exact 0 at invalid pixels because v is 0 there (Preprocessed invariant)
-        cv2.addWeighted(_channel(p, name), scale, validf, -spec.mean[i] / spec.std[i], 0.0, dst=out[i])
+        scale[i] = 1.0 / spec.std[i] / (spec.reflectivity_scale if name == "reflectivity" else 1.0)
+        offset[i] = -spec.mean[i] / spec.std[i]
+    planes = tuple(np.ascontiguousarray(_channel(p, name), dtype=np.float32) for name in spec.channels)
+    # v * scale + offset * valid in one pass; exact 0 at invalid pixels because v is 0 there
+    kernels.pack_kernel(planes, np.ascontiguousarray(p.valid, dtype=bool), scale, offset, out)
     return out
 
 

@@ -1,0 +1,181 @@
+"""Compiled (numba) per-pixel kernels of the preprocessing hot path, one pass over the scan each.
+
+`scan_kernel` does destagger + metres + non-finite masking + vehicle-frame points + sensor range +
+forward-difference normals in one row-lagged sweep (row i's normals are computed right after row i+1's
+points, so every neighbour is still in cache); `forward_normals` is the same normals on given points;
+`pack_kernel` writes the normalised model input. They compute exactly what the numpy + OpenCV steps
+they replace compute (tests/common/test_preprocess_regression.py compares them against that code), in
+float32, on one thread (no parallel=True: the service owns one core per sensor).
+
+cache=True keeps the compiled code under __pycache__, so only the first start after an install compiles
+(a few seconds); `warm_up()` compiles up front so the first scan is not late.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy", "boundscheck": False}
+_F0 = np.float32(0.0)
+
+
+@njit(**_JIT)
+def _edges_u(r, valid, i, rel, jump, fu):
+    """fu[i, j]: pixel j and its right neighbour (the azimuth wraps) are one surface.
+
+    Branch-free (& not `and`): the masks are noisy, a branch per pixel costs more than the test.
+    """
+    w = valid.shape[1]
+    for j in range(w):
+        jn = j + 1 if j + 1 < w else 0
+        near = abs(r[i, jn] - r[i, j]) <= r[i, j] * rel + jump
+        fu[i, j] = valid[i, j] & valid[i, jn] & near
+
+
+@njit(**_JIT)
+def _edges_v(r, valid, i, rel, jump, fv):
+    """fv[i, j]: pixel (i, j) and the one below are one surface; the last row has none below."""
+    h, w = valid.shape
+    if i + 1 >= h:
+        for j in range(w):
+            fv[i, j] = False
+        return
+    for j in range(w):
+        near = abs(r[i + 1, j] - r[i, j]) <= r[i, j] * rel + jump
+        fv[i, j] = valid[i, j] & valid[i + 1, j] & near
+
+
+@njit(**_JIT)
+def _normals_row(p, rays, fu, fv, i, n, ok):
+    """Forward normals of row i (backward fallback per direction), unit length, facing the rays.
+
+    Every pixel takes the same instructions (selects, not branches); no-normal pixels get 0.
+    """
+    h, w = fu.shape
+    up = max(i - 1, 0)
+    for j in range(w):
+        jb = j - 1 if j > 0 else w - 1
+        u, v = fu[i, j], fv[i, j]
+        bu, bv = fu[i, jb], fv[up, j] & (i > 0)
+        good = (u | bu) & (v | bv)
+        ju = j if u else jb  # the pixels whose forward difference is the tangent
+        iv = i if v else up
+        jn = ju + 1 if ju + 1 < w else 0
+        ivn = min(iv + 1, h - 1)
+        a0 = p[0, i, jn] - p[0, i, ju]
+        a1 = p[1, i, jn] - p[1, i, ju]
+        a2 = p[2, i, jn] - p[2, i, ju]
+        b0 = p[0, ivn, j] - p[0, iv, j]
+        b1 = p[1, ivn, j] - p[1, iv, j]
+        b2 = p[2, ivn, j] - p[2, iv, j]
+        c0 = a1 * b2 - a2 * b1
+        c1 = a2 * b0 - a0 * b2
+        c2 = a0 * b1 - a1 * b0
+        mag = np.float32(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2))
+        good &= mag > 1e-10  # collinear neighbours (duplicated points) have no normal
+        facing = -(c0 * rays[0, i, j] + c1 * rays[1, i, j] + c2 * rays[2, i, j])
+        s = np.float32(1.0) / max(mag, np.float32(1e-30)) if good else _F0
+        s = np.float32(math.copysign(s, facing))  # point against the ray: towards the sensor
+        ok[i, j] = good
+        n[0, i, j] = c0 * s
+        n[1, i, j] = c1 * s
+        n[2, i, j] = c2 * s
+
+
+@njit(**_JIT)
+def forward_normals(p, valid, r, rays, rel, jump, n, ok):
+    """Forward normals of a whole (3, H, W) point image into n (3, H, W) and ok (H, W)."""
+    rel32, jump32 = np.float32(rel), np.float32(jump)
+    fu = np.empty(valid.shape, np.bool_)
+    fv = np.empty(valid.shape, np.bool_)
+    for i in range(valid.shape[0]):
+        _edges_u(r, valid, i, rel32, jump32, fu)
+        _edges_v(r, valid, i, rel32, jump32, fv)
+    for i in range(valid.shape[0]):
+        _normals_row(p, rays, fu, fv, i, n, ok)
+
+
+@njit(**_JIT)
+def _points_row(src_r, src_refl, index, d, o, t, i, xyz, rng, refl, valid):
+    """Row i: gather (destagger), mm -> m, mask non-finite/negative, points, sensor range, reflectivity."""
+    w = valid.shape[1]
+    bad = 0
+    mm = np.float32(0.001)
+    t0, t1, t2 = t[0], t[1], t[2]
+    for j in range(w):
+        k = index[i, j]
+        v = np.float32(src_r[k])
+        if not (v >= 0 and math.isfinite(v)):  # NaN, inf, negative: counted and treated as no return
+            bad += 1
+            v = _F0
+        rm = v * mm
+        refl[i, j] = np.float32(src_refl[k]) * (np.float32(1.0) if rm > 0 else _F0)
+        if rm > 0:
+            valid[i, j] = True
+            q0 = d[0, i, j] * rm + (o[0, i, j] - t0)  # sensor origin to point, vehicle axes
+            q1 = d[1, i, j] * rm + (o[1, i, j] - t1)
+            q2 = d[2, i, j] * rm + (o[2, i, j] - t2)
+            xyz[0, i, j] = d[0, i, j] * rm + o[0, i, j]
+            xyz[1, i, j] = d[1, i, j] * rm + o[1, i, j]
+            xyz[2, i, j] = d[2, i, j] * rm + o[2, i, j]
+            rng[i, j] = np.float32(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2))
+        else:
+            valid[i, j] = False
+            xyz[0, i, j] = xyz[1, i, j] = xyz[2, i, j] = _F0
+            rng[i, j] = _F0
+    return bad
+
+
+@njit(**_JIT)
+def scan_kernel(src_r, src_refl, index, d, o, t, normals, rel, jump, xyz, rng, refl, valid, n, ok):
+    """The whole range-image path in one sweep; returns the count of non-finite/negative ranges.
+
+    src_r / src_refl: flat images (H*W) in sensor order; index (H, W): the flat source of each
+    destaggered pixel; d, o (3, H, W): vehicle-frame rays and beam origins; t (3,): the sensor origin.
+    normals=False leaves n and ok untouched (the Scharr variant runs separately).
+    """
+    h = valid.shape[0]
+    rel32, jump32 = np.float32(rel), np.float32(jump)
+    fu = np.empty(valid.shape, np.bool_)
+    fv = np.empty(valid.shape, np.bool_)
+    bad = 0
+    for i in range(h + 1):
+        if i < h:
+            bad += _points_row(src_r, src_refl, index, d, o, t, i, xyz, rng, refl, valid)
+        if normals and i < h:
+            _edges_u(rng, valid, i, rel32, jump32, fu)
+        if normals and i > 0:  # rows i-2..i are done: row i-1's edges, then its normals
+            _edges_v(rng, valid, i - 1, rel32, jump32, fv)
+            _normals_row(xyz, d, fu, fv, i - 1, n, ok)
+    return bad
+
+
+@njit(**_JIT)
+def pack_kernel(planes, valid, scale, offset, out):
+    """out[c] = planes[c] * scale[c] + offset[c] * valid (planes are 0 where not valid, so 0 there)."""
+    h, w = valid.shape
+    for c in range(len(planes)):
+        src = planes[c]
+        a, b = scale[c], offset[c]
+        for i in range(h):
+            for j in range(w):
+                out[c, i, j] = src[i, j] * a + (b if valid[i, j] else _F0)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels for the dtypes the services use."""
+    h, w = 3, 4
+    f3 = np.zeros((3, h, w), np.float32)
+    f = np.zeros((h, w), np.float32)
+    b = np.zeros((h, w), bool)
+    idx = np.arange(h * w, dtype=np.intp).reshape(h, w)
+    n3, ok = np.zeros_like(f3), np.zeros_like(b)
+    for rdt in (np.uint32, np.float32):
+        r = np.zeros(h * w, rdt)
+        scan_kernel(r, np.zeros(h * w, np.uint8), idx, f3, f3, np.zeros(3, np.float32), True, 0.1, 0.5,
+                    f3.copy(), f.copy(), f.copy(), b.copy(), n3, ok)  # fmt: skip
+    forward_normals(f3, b, f, f3, 0.1, 0.5, n3, ok)
+    pack_kernel((f, f), b, np.ones(2, np.float32), np.zeros(2, np.float32), np.zeros((2, h, w), np.float32))
