@@ -6,6 +6,8 @@ decoding is a zero-copy read-only view over the message's bytes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
@@ -62,11 +64,14 @@ def from_tensor(
         len(shape) != len(dims) or any(w is not None and w != d for w, d in zip(shape, dims, strict=True))
     ):
         raise PayloadError(f"Tensor shape {dims} where {shape} was expected")
-    expected = int(np.prod(dims, dtype=np.int64)) * np_dtype.itemsize
+    expected = math.prod(dims) * np_dtype.itemsize  # Python ints: a crafted shape cannot wrap to 0
     data = t.data  # each access to a protobuf bytes field copies it: read it once
     if len(data) != expected:
         raise PayloadError(f"Tensor of shape {dims} {np_dtype} needs {expected} bytes, has {len(data)}")
-    return np.frombuffer(data, dtype=np_dtype).reshape(dims)
+    try:
+        return np.frombuffer(data, dtype=np_dtype).reshape(dims)
+    except ValueError as exc:  # numpy's own limits (more than 64 dims, an empty array too big to index)
+        raise PayloadError(f"Tensor of shape {dims[:8]}... cannot be an array: {exc}") from None
 
 
 def is_empty(t: Tensor) -> bool:

@@ -154,3 +154,13 @@ def test_is_empty():
     assert codec.is_empty(Tensor())
     assert not codec.is_empty(codec.to_tensor(np.zeros(0, np.uint8)))
     assert not codec.is_empty(codec.to_tensor(np.float32(1.0)))
+
+
+@pytest.mark.parametrize(
+    ("shape", "data"),
+    [([65536] * 4, b""), ([0] + [2**32 - 1] * 3, b""), ([1] * 65, b"\x00"), ([0] * 65, b"")],
+    ids=["product-wraps-int64", "empty-but-too-big", "65-dims", "empty-65-dims"],
+)
+def test_shapes_numpy_cannot_hold_are_payload_errors(shape, data):
+    with pytest.raises(codec.PayloadError):
+        codec.from_tensor(Tensor(dtype=pb.DTYPE_UINT8, shape=shape, data=data))
