@@ -52,6 +52,15 @@ def judge(summary: dict, out: Path) -> list[str]:
     return problems
 
 
+def write_latency(obs, path: Path) -> None:
+    """The raw samples behind summary.json's percentiles (bench/latency_report.py reads them)."""
+    raw = {
+        "stage_ms": {k: list(v) for k, v in sorted(obs.stage_ms.items())},
+        "end_to_end_ms": obs.end_to_end_ms,
+    }
+    path.write_text(json.dumps(raw) + "\n")
+
+
 class Demo:
     def __init__(self, graph: Graph, sup: Supervisor, settings: ServiceSettings, out: Path, model: str):
         self.graph, self.sup, self.settings, self.out, self.model = graph, sup, settings, out, model
@@ -95,6 +104,53 @@ class Demo:
         summary["problems"] = judge(summary, self.out)
         self.summary = summary
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_latency(monitor.obs, self.out / "latency.json")
         for p in summary["problems"]:
             print(f"forksense demo: {p}")
         return 0 if not summary["problems"] else 1
+
+
+class LiveGraph:
+    """A started graph with its monitor polled on a thread: the programmatic API of tests/system and
+    bench/soak.py (start the graph, kill a service, watch the safety commands, stop everything)."""
+
+    def __init__(self, sup: Supervisor, settings: ServiceSettings, poll_s: float = 0.02) -> None:
+        self.sup, self.settings, self.poll_s = sup, settings, poll_s
+        self.svc: Service | None = None
+        self.monitor: Monitor | None = None
+        self.events: list[tuple[float, str]] = []  # (time.time(), supervisor line)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="livegraph", daemon=True)
+
+    def __enter__(self) -> LiveGraph:
+        self.sup.start()
+        try:
+            self.svc = Service("launcher", self.settings).open()
+            self.monitor = Monitor(self.svc, {int(r): r.name for r in dbc.Reason})
+        except BaseException:
+            self.sup.stop()
+            raise
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+        self.sup.stop()
+        if self.svc is not None:
+            self.svc.close()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.poll_s):
+            self.events.extend((time.time(), line) for line in self.sup.poll())
+            self.monitor.poll()  # type: ignore[union-attr]
+
+    def wait_for(self, predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
+        """True as soon as predicate() is true; False after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(poll_s)
+        return bool(predicate())

@@ -17,6 +17,8 @@ from services.common.messages import Health, SafetyCommand, SafetyState
 from services.common.runtime import Service
 
 OWN_SESSIONS = ("launcher", "cli")
+# Health counters that name a drop (inference "skip_spec_mismatch:front", safety "bad_segmentation:front")
+DROP_WORDS = ("drop", "malformed", "skip", "rejected", "invalid", "bad_", "error")
 STATE_NAMES = {v: SafetyState.Name(v).removeprefix("SAFETY_STATE_") for v in SafetyState.values()}
 
 
@@ -53,7 +55,8 @@ class Observed:
     def _latency(self, cmd: SafetyCommand) -> None:
         """Per-stage and capture-to-command latency, once per perception result."""
         h = cmd.header
-        if not h.stages or h.stamp_ns <= 0 or h.stamp_ns in self.seen_stamps:
+        # a command without a perception parent carries only its own "safety" stage: no latency sample
+        if len(h.stages) < 2 or h.stamp_ns <= 0 or h.stamp_ns in self.seen_stamps:
             return
         self.seen_stamps.add(h.stamp_ns)
         for s in h.stages:
@@ -97,7 +100,7 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
             name = hit[0].name if hit else i.key
             drops[name] += i.dropped + i.errors
         for k, v in h.counters.items():
-            if any(w in k for w in ("drop", "malformed", "skipped", "rejected", "invalid")):
+            if any(w in k for w in DROP_WORDS):
                 drops[f"{h.service}:{k}"] += v
     return {
         "frames_in": frames_in,
@@ -129,6 +132,7 @@ class Monitor:
         self.svc = svc
         self.obs = Observed()
         self.reason_names = reason_names
+        self.listeners: list = []  # called with each SafetyCommand / sim pose (tests/system, bench/)
         self._health = svc.subscriber("health", depth=64)
         self._commands = svc.subscriber("safety_command", depth=256)
         self._pose = svc.subscriber("sim_pose", depth=4)
@@ -139,5 +143,9 @@ class Monitor:
             self.obs.health_at[h.service] = time.monotonic()
         while (c := self._commands.poll()) is not None:
             self.obs.command(c, self.reason_names)
+            for fn in self.listeners:
+                fn(c)
         while (p := self._pose.poll()) is not None:
             self.obs.speed_mps, self.obs.pose = p.speed_mps, (p.x_m, p.y_m, p.yaw_rad)
+            for fn in self.listeners:
+                fn(p)

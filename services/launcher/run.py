@@ -10,7 +10,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from services.common.bus import REPO_ROOT, ZenohSettings
 from services.common.config import ConfigError, ServiceSettings
@@ -24,6 +24,9 @@ from services.launcher.graph import (
     service_argv,
 )
 from services.launcher.supervisor import ProcessSpec, Supervisor
+
+DEFAULT_DEMO_GRAPH = "deploy/graphs/demo.yaml"
+DEFAULT_SCENARIO = "deploy/scenarios/default.yaml"
 
 
 def free_port() -> int:
@@ -110,6 +113,41 @@ def demo_overrides(out: Path, scenario: str, port: int) -> dict[str, dict[str, A
     }
 
 
+class DemoSetup(NamedTuple):
+    """A demo graph ready to start: what `forksense demo` runs, also used by tests/system and bench/."""
+
+    graph: Graph
+    sup: Supervisor
+    settings: ServiceSettings  # for a launcher-side Service (monitor, fault injection) on the graph's router
+    out: Path
+    model: Path
+
+
+def prepare_demo(
+    out: Path,
+    model: Path,
+    scenario: str = DEFAULT_SCENARIO,
+    graph_path: str = DEFAULT_DEMO_GRAPH,
+    extra: dict[str, dict[str, Any]] | None = None,
+    without: frozenset[str] = frozenset(),
+) -> DemoSetup:
+    """Load and check the demo graph with a free router port and outputs under `out`; starts nothing.
+    `extra` adds per-service config overrides, `without` leaves services out (tests, benchmarks)."""
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    graph = load_graph(graph_path)
+    graph.units[0].router.listen = [f"tcp/127.0.0.1:{port}"]
+    apply_overrides(graph, model_overrides(graph, Path(model).resolve()))
+    apply_overrides(graph, demo_overrides(out, scenario, port))
+    apply_overrides(graph, extra or {})
+    graph.services = [s for s in graph.services if s.name not in without]
+    check_service_configs(graph, graph_path)
+    sup = Supervisor(process_specs(graph, None), log_dir=out / "logs", echo=None)
+    zenoh = ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"])
+    return DemoSetup(graph, sup, ServiceSettings(vehicle=graph.vehicle, zenoh=zenoh), out, Path(model))
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from services.launcher.demo import Demo
 
@@ -120,21 +158,12 @@ def run_demo(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    out = args.out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    port = free_port()
     try:
-        graph = load_graph(args.graph)
-        graph.units[0].router.listen = [f"tcp/127.0.0.1:{port}"]
-        apply_overrides(graph, model_overrides(graph, Path(model).resolve()))
-        apply_overrides(graph, demo_overrides(out, args.scenario, port))
-        check_service_configs(graph, args.graph)
+        d = prepare_demo(args.out, Path(model), args.scenario, args.graph)
     except ConfigError as exc:
         print(f"forksense demo: {exc}", file=sys.stderr)
         return 2
-    sup = Supervisor(process_specs(graph, None), log_dir=out / "logs", echo=None)
-    zenoh = ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"])
-    demo = Demo(graph, sup, ServiceSettings(vehicle=graph.vehicle, zenoh=zenoh), out, Path(model).name)
+    demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
     code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
-    print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {out / 'summary.json'}")
+    print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {d.out / 'summary.json'}")
     return code

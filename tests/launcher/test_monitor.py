@@ -31,6 +31,13 @@ def test_state_changes_become_events_and_latency_is_counted_once_per_perception_
     assert obs.stage_ms["ingest"] == [10.0] and obs.commands == 5
 
 
+def test_a_command_without_a_perception_parent_is_no_latency_sample():
+    obs = Observed(t0_ns=0)
+    own_only = [("safety", 1_000_000_000, 1_000_020_000)]  # stamped at decide time: no perception yet
+    obs.command(_cmd(3, 1, 1_000_000_000, 1_000_030_000, own_only), NAMES)
+    assert obs.end_to_end_ms == [] and not obs.stage_ms
+
+
 def test_reasons_and_percentiles():
     assert reasons(0, NAMES) == "none"
     assert percentiles([]) == {"p50": None, "p99": None, "n": 0}
@@ -56,7 +63,7 @@ def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_o
             StreamStats(key="fk/fk1/perception/rear_down/segmentation", received=6),
         ],
         [StreamStats(key="fk/fk1/lidar/front/frame", dropped=3, errors=1)],
-        {"skipped_invalid": 2, "batches": 9},
+        {"skipped_invalid": 2, "batches": 9, "skip_spec_mismatch:front": 1},
     )
     obs.health["launcher"] = _health(
         "launcher", inputs=[StreamStats(key="fk/fk1/sim/vehicle/pose", dropped=99)]
@@ -64,7 +71,7 @@ def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_o
     s = summarise(obs, ["front", "rear_down"], can_frames_sent=10, model="m.onnx")
     assert s["frames_in"] == {"front": 42, "rear_down": 0}
     assert s["frames_segmented"] == 13
-    assert s["drops"] == {"frame": 4, "inference:skipped_invalid": 2}
+    assert s["drops"] == {"frame": 4, "inference:skip_spec_mismatch:front": 1, "inference:skipped_invalid": 2}
     assert s["can_frames_sent"] == 10 and s["model"] == "m.onnx"
 
 

@@ -1,0 +1,169 @@
+"""Soak run (not in CI): the demo graph for N minutes at its configured rates, sampled every few seconds.
+
+Samples the RSS of every process (psutil, children included) and, from Health, each service's drops and
+errors and the stream latency p99; the safety state and capture-to-command latency from the commands.
+Writes DIR/soak.csv, DIR/soak.png and DIR/soak.md; prints per-process RSS growth (first sample after
+warm-up to the last, target <= 5 %) and the drops that are not expected (latest-wins skips are).
+Run: .venv/bin/python bench/soak.py --minutes 30 --model M.onnx --out out/soak
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO_ROOT))
+
+RSS_TARGET_PCT = 5.0
+EXPECTED = ("dropped",)  # latest-wins skips on the ring channels: by design on a loaded box
+
+
+def rss_mb(popen) -> float:
+    import psutil
+
+    try:
+        p = psutil.Process(popen.pid)
+        return sum(q.memory_info().rss for q in [p, *p.children(recursive=True)]) / 2**20
+    except (psutil.NoSuchProcess, psutil.AccessDenied):
+        return float("nan")
+
+
+def sample(live, t0: float) -> list[dict]:
+    """One row per process: RSS, restarts; with Health drops/errors/latency where the service has one."""
+    obs = live.monitor.obs
+    rows = []
+    for st in live.sup.states:
+        h = obs.health.get(st.spec.name)
+        rows.append(
+            {
+                "t_s": round(time.monotonic() - t0, 1),
+                "process": st.spec.name,
+                "rss_mb": round(rss_mb(st.popen), 1) if st.alive else float("nan"),
+                "restarts": st.restarts,
+                "dropped": sum(i.dropped for i in h.inputs) if h else 0,
+                "errors": sum(i.errors for i in h.inputs) if h else 0,
+                "counters": sum(v for k, v in h.counters.items() if "drop" in k or "error" in k) if h else 0,
+                "latency_p99_ms": round(max((i.latency_p99_ms for i in h.inputs), default=0.0), 1)
+                if h
+                else 0,
+                "safety_state": obs.events[-1]["state"] if obs.events else "",
+            }
+        )
+    return rows
+
+
+def growth(rows: list[dict], warmup_s: float) -> dict[str, tuple[float, float, float]]:
+    """process -> (first RSS after warm-up, last RSS, growth %)."""
+    out = {}
+    for name in dict.fromkeys(r["process"] for r in rows):
+        v = [(r["t_s"], r["rss_mb"]) for r in rows if r["process"] == name and not np.isnan(r["rss_mb"])]
+        v = [x for x in v if x[0] >= warmup_s] or v
+        if len(v) >= 2:
+            out[name] = (v[0][1], v[-1][1], 100.0 * (v[-1][1] - v[0][1]) / v[0][1])
+    return out
+
+
+def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: float) -> str:
+    lines = [
+        f"soak: {minutes:.1f} min, RSS growth from t = {warmup_s:.0f} s (target <= {RSS_TARGET_PCT:.0f} %)",
+        "",
+        "| process | RSS start MB | RSS end MB | growth % | restarts | dropped | errors | counted drops |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    last = {r["process"]: r for r in rows}
+    for name, (a, b, g) in growth(rows, warmup_s).items():
+        r = last[name]
+        flag = " **over**" if g > RSS_TARGET_PCT else ""
+        lines.append(
+            f"| {name} | {a:.0f} | {b:.0f} | {g:+.1f}{flag} | {r['restarts']} | {r['dropped']} | "
+            f"{r['errors']} | {r['counters']} |"
+        )
+    if e2e_ms:
+        p50, p99 = np.percentile(e2e_ms, [50, 99])
+        lines.append(f"\ncapture to command: p50 {p50:.0f} ms, p99 {p99:.0f} ms (n={len(e2e_ms)})")
+    bad = [r["process"] for r in last.values() if r["errors"] or r["restarts"]]
+    lines.append(f"unexpected (decode errors or restarts): {bad or 'none'}")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for name in dict.fromkeys(r["process"] for r in rows):
+        pts = [(r["t_s"], r["rss_mb"], r["latency_p99_ms"]) for r in rows if r["process"] == name]
+        t, rss, lat = zip(*pts, strict=True)
+        a1.plot(t, rss, label=name)
+        if any(lat):
+            a2.plot(t, lat, label=name)
+    a1.set_ylabel("RSS MB")
+    a1.legend(fontsize=7, ncol=3)
+    a2.set_ylabel("input latency p99 ms (Health)")
+    a2.set_xlabel("s")
+    a2.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def run(minutes: float, every_s: float, model: Path, out: Path, recorder: bool) -> int:
+    from services.launcher.demo import LiveGraph
+    from services.launcher.run import prepare_demo
+
+    setup = prepare_demo(out, model, without=frozenset() if recorder else frozenset({"recorder"}))
+    rows: list[dict] = []
+    t0 = time.monotonic()
+    try:
+        with LiveGraph(setup.sup, setup.settings) as live:
+            while time.monotonic() - t0 < minutes * 60:
+                time.sleep(every_s)
+                rows += sample(live, t0)
+                r = {x["process"]: x["rss_mb"] for x in rows[-len(live.sup.states) :]}
+                print(
+                    f"[{rows[-1]['t_s']:6.0f} s] " + " ".join(f"{k}={v:.0f}" for k, v in r.items()),
+                    flush=True,
+                )
+            e2e = list(live.monitor.obs.end_to_end_ms)
+    finally:
+        setup.sup.stop()
+    with (out / "soak.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    plot(rows, out / "soak.png")
+    text = report(rows, e2e, min(60.0, minutes * 60 / 5), minutes)
+    (out / "soak.md").write_text(text + "\n")
+    print(text)
+    print(f"\n{out / 'soak.csv'}, {out / 'soak.png'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--minutes", type=float, default=30.0)
+    p.add_argument("--every", type=float, default=5.0, metavar="S", help="sampling period (default 5 s)")
+    p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
+    p.add_argument("--out", type=Path, default=Path("out/soak"))
+    p.add_argument("--no-recorder", action="store_true", help="leave the rerun recorder out")
+    args = p.parse_args(argv)
+    from services.launcher.run import shipped_model
+
+    model = args.model or shipped_model()
+    if model is None or not model.is_file():
+        print("soak: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    return run(args.minutes, args.every, model, args.out.resolve(), not args.no_recorder)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
