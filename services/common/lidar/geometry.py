@@ -104,7 +104,6 @@ class SensorGeometry:
     metadata_sha256: str = ""
     _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    _identity: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _sdk_info: object = field(default=None, repr=False)  # ouster SensorInfo: its destagger is ~3x faster
 
     @property
@@ -133,7 +132,7 @@ class SensorGeometry:
         T = check_extrinsics(extrinsics)
         d = np.asarray(direction_hw3, dtype=np.float64)
         o = np.asarray(offset_hw3, dtype=np.float64)
-        shifts = np.asarray(pixel_shift_by_row, dtype=np.int64).ravel()
+        shifts = np.ascontiguousarray(pixel_shift_by_row, dtype=np.int64).ravel()
         if d.ndim != 3 or d.shape[2] != 3 or o.shape != d.shape or len(shifts) != d.shape[0]:
             raise PreprocessError(
                 f"rays {d.shape} / offsets {o.shape} / {len(shifts)} pixel shifts are inconsistent"
@@ -189,13 +188,11 @@ class SensorGeometry:
             return core.destagger(self._sdk_info, np.ascontiguousarray(img))
         return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
 
-    def gather_index(self, staggered: bool = True) -> np.ndarray:
-        """(H, W) flat source index of each destaggered pixel (the identity for destaggered input)."""
+    def row_shifts(self, staggered: bool = True) -> np.ndarray:
+        """(H,) int64 destagger shifts: out[i, j] = img[i, (j - shift[i]) mod W]; 0 if not staggered."""
         if not staggered:
-            if self._identity is None:
-                self._identity = np.arange(self.height * self.width, dtype=np.intp).reshape(self.shape)
-            return self._identity
-        return self._index
+            return np.zeros(self.height, np.int64)
+        return self.pixel_shift_by_row
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -49,40 +49,48 @@ def _edges_v(r, valid, i, rel, jump, fv):
 
 
 @njit(**_JIT)
-def _normals_row(p, rays, fu, fv, i, n, ok):
-    """Forward normals of row i (backward fallback per direction), unit length, facing the rays.
+def _normal_at(p, rays, i, j, ju, jn, iv, ivn, good, n, ok):
+    """n[:, i, j] = unit (P(i, jn) - P(i, ju)) x (P(ivn, j) - P(iv, j)), facing the ray; 0 if not good."""
+    a0 = p[0, i, jn] - p[0, i, ju]
+    a1 = p[1, i, jn] - p[1, i, ju]
+    a2 = p[2, i, jn] - p[2, i, ju]
+    b0 = p[0, ivn, j] - p[0, iv, j]
+    b1 = p[1, ivn, j] - p[1, iv, j]
+    b2 = p[2, ivn, j] - p[2, iv, j]
+    c0 = a1 * b2 - a2 * b1
+    c1 = a2 * b0 - a0 * b2
+    c2 = a0 * b1 - a1 * b0
+    mag = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    good = good & (mag > 1e-10)  # collinear neighbours (duplicated points) have no normal
+    facing = -(c0 * rays[0, i, j] + c1 * rays[1, i, j] + c2 * rays[2, i, j])
+    s = np.float32(1.0) / max(mag, np.float32(1e-30))
+    s = s if good else _F0
+    s = np.float32(math.copysign(s, facing))  # point against the ray: towards the sensor
+    ok[i, j] = good
+    n[0, i, j] = c0 * s
+    n[1, i, j] = c1 * s
+    n[2, i, j] = c2 * s
 
-    Every pixel takes the same instructions (selects, not branches); no-normal pixels get 0.
+
+@njit(**_JIT)
+def _normals_row(p, rays, fu, fv, i, n, ok):
+    """Forward normals of row i, unit length, facing the rays; no-normal pixels get 0.
+
+    First every pixel with its forward neighbours (no branches: the loop vectorises), then the few
+    pixels where a forward neighbour is unusable but the backward one in that direction is.
     """
     h, w = fu.shape
-    up = max(i - 1, 0)
+    up, down = max(i - 1, 0), min(i + 1, h - 1)
+    for j in range(w - 1):
+        _normal_at(p, rays, i, j, j, j + 1, i, down, fu[i, j] & fv[i, j], n, ok)
+    _normal_at(p, rays, i, w - 1, w - 1, 0, i, down, fu[i, w - 1] & fv[i, w - 1], n, ok)  # the wrap
     for j in range(w):
-        jb = j - 1 if j > 0 else w - 1
         u, v = fu[i, j], fv[i, j]
-        bu, bv = fu[i, jb], fv[up, j] & (i > 0)
-        good = (u | bu) & (v | bv)
-        ju = j if u else jb  # the pixels whose forward difference is the tangent
-        iv = i if v else up
-        jn = ju + 1 if ju + 1 < w else 0
-        ivn = min(iv + 1, h - 1)
-        a0 = p[0, i, jn] - p[0, i, ju]
-        a1 = p[1, i, jn] - p[1, i, ju]
-        a2 = p[2, i, jn] - p[2, i, ju]
-        b0 = p[0, ivn, j] - p[0, iv, j]
-        b1 = p[1, ivn, j] - p[1, iv, j]
-        b2 = p[2, ivn, j] - p[2, iv, j]
-        c0 = a1 * b2 - a2 * b1
-        c1 = a2 * b0 - a0 * b2
-        c2 = a0 * b1 - a1 * b0
-        mag = np.float32(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2))
-        good &= mag > 1e-10  # collinear neighbours (duplicated points) have no normal
-        facing = -(c0 * rays[0, i, j] + c1 * rays[1, i, j] + c2 * rays[2, i, j])
-        s = np.float32(1.0) / max(mag, np.float32(1e-30)) if good else _F0
-        s = np.float32(math.copysign(s, facing))  # point against the ray: towards the sensor
-        ok[i, j] = good
-        n[0, i, j] = c0 * s
-        n[1, i, j] = c1 * s
-        n[2, i, j] = c2 * s
+        jb = j - 1 if j > 0 else w - 1
+        if not (u & v) and (u | fu[i, jb]) & (v | (fv[up, j] & (i > 0))):
+            ju = j if u else jb  # the pixels whose forward difference stands in
+            iv = i if v else up
+            _normal_at(p, rays, i, j, ju, ju + 1 if ju + 1 < w else 0, iv, iv + 1, True, n, ok)
 
 
 @njit(**_JIT)
@@ -99,42 +107,52 @@ def forward_normals(p, valid, r, rays, rel, jump, n, ok):
 
 
 @njit(**_JIT)
-def _points_row(src_r, src_refl, index, d, o, t, i, xyz, rng, refl, valid):
-    """Row i: gather (destagger), mm -> m, mask non-finite/negative, points, sensor range, reflectivity."""
-    w = valid.shape[1]
+def _points_run(src_r, src_refl, k0, d, o, t, i, j0, j1, xyz, rng, refl, valid):
+    """Pixels j0..j1-1 of row i from the contiguous source run starting at flat index k0.
+
+    mm -> m, non-finite/negative masked, points, sensor range, reflectivity. Branch-free (selects
+    and 0/1 factors: the no-return pattern is noisy) and contiguous, so the loop vectorises.
+    """
     bad = 0
     mm = np.float32(0.001)
     t0, t1, t2 = t[0], t[1], t[2]
-    for j in range(w):
-        k = index[i, j]
+    for j in range(j0, j1):
+        k = k0 + j - j0
         v = np.float32(src_r[k])
-        if not (v >= 0 and math.isfinite(v)):  # NaN, inf, negative: counted and treated as no return
-            bad += 1
-            v = _F0
-        rm = v * mm
-        refl[i, j] = np.float32(src_refl[k]) * (np.float32(1.0) if rm > 0 else _F0)
-        if rm > 0:
-            valid[i, j] = True
-            q0 = d[0, i, j] * rm + (o[0, i, j] - t0)  # sensor origin to point, vehicle axes
-            q1 = d[1, i, j] * rm + (o[1, i, j] - t1)
-            q2 = d[2, i, j] * rm + (o[2, i, j] - t2)
-            xyz[0, i, j] = d[0, i, j] * rm + o[0, i, j]
-            xyz[1, i, j] = d[1, i, j] * rm + o[1, i, j]
-            xyz[2, i, j] = d[2, i, j] * rm + o[2, i, j]
-            rng[i, j] = np.float32(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2))
-        else:
-            valid[i, j] = False
-            xyz[0, i, j] = xyz[1, i, j] = xyz[2, i, j] = _F0
-            rng[i, j] = _F0
+        usable = (v >= 0) & (v - v == 0)  # NaN, inf, negative: counted and treated as no return
+        bad += np.int64(not usable)
+        rm = (v if usable else _F0) * mm
+        hit = rm > 0
+        m = np.float32(hit)
+        valid[i, j] = hit
+        refl[i, j] = np.float32(src_refl[k]) * m
+        xyz[0, i, j] = d[0, i, j] * rm + o[0, i, j] * m
+        xyz[1, i, j] = d[1, i, j] * rm + o[1, i, j] * m
+        xyz[2, i, j] = d[2, i, j] * rm + o[2, i, j] * m
+        q0 = d[0, i, j] * rm + (o[0, i, j] - t0)  # sensor origin to point, in vehicle axes
+        q1 = d[1, i, j] * rm + (o[1, i, j] - t1)
+        q2 = d[2, i, j] * rm + (o[2, i, j] - t2)
+        rng[i, j] = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) * m
     return bad
 
 
 @njit(**_JIT)
-def scan_kernel(src_r, src_refl, index, d, o, t, normals, rel, jump, xyz, rng, refl, valid, n, ok):
+def _points_row(src_r, src_refl, shifts, d, o, t, i, xyz, rng, refl, valid):
+    """Row i destaggered: out[i, j] = src[i, (j - shift) mod W], i.e. two contiguous runs."""
+    w = valid.shape[1]
+    s = shifts[i] % w
+    base = i * w
+    bad = _points_run(src_r, src_refl, base + w - s, d, o, t, i, 0, s, xyz, rng, refl, valid)
+    return bad + _points_run(src_r, src_refl, base, d, o, t, i, s, w, xyz, rng, refl, valid)
+
+
+@njit(**_JIT)
+def scan_kernel(src_r, src_refl, shifts, d, o, t, normals, rel, jump, xyz, rng, refl, valid, n, ok):
     """The whole range-image path in one sweep; returns the count of non-finite/negative ranges.
 
-    src_r / src_refl: flat images (H*W) in sensor order; index (H, W): the flat source of each
-    destaggered pixel; d, o (3, H, W): vehicle-frame rays and beam origins; t (3,): the sensor origin.
+    src_r / src_refl: flat images (H*W) in sensor order; shifts (H,): each row's destagger shift
+    (0 for images already destaggered); d, o (3, H, W): vehicle-frame rays and beam origins;
+    t (3,): the sensor origin.
     normals=False leaves n and ok untouched (the Scharr variant runs separately).
     """
     h = valid.shape[0]
@@ -144,7 +162,7 @@ def scan_kernel(src_r, src_refl, index, d, o, t, normals, rel, jump, xyz, rng, r
     bad = 0
     for i in range(h + 1):
         if i < h:
-            bad += _points_row(src_r, src_refl, index, d, o, t, i, xyz, rng, refl, valid)
+            bad += _points_row(src_r, src_refl, shifts, d, o, t, i, xyz, rng, refl, valid)
         if normals and i < h:
             _edges_u(rng, valid, i, rel32, jump32, fu)
         if normals and i > 0:  # rows i-2..i are done: row i-1's edges, then its normals
@@ -171,7 +189,7 @@ def warm_up() -> None:
     f3 = np.zeros((3, h, w), np.float32)
     f = np.zeros((h, w), np.float32)
     b = np.zeros((h, w), bool)
-    idx = np.arange(h * w, dtype=np.intp).reshape(h, w)
+    idx = np.zeros(h, np.int64)
     n3, ok = np.zeros_like(f3), np.zeros_like(b)
     for rdt in (np.uint32, np.float32):
         r = np.zeros(h * w, rdt)

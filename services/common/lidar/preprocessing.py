@@ -128,7 +128,7 @@ def preprocess_ranges(
     """An Ouster scan: STAGGERED range (uint32 mm, 0 = no return) and reflectivity (uint8) images.
 
     `staggered=False` takes images that are already destaggered (LidarScan.destaggered).
-    One compiled sweep (kernels.scan_kernel) destaggers by the geometry's gather index, converts to
+    One compiled sweep (kernels.scan_kernel) destaggers by the rows' pixel shifts, converts to
     metres, masks non-finite ranges, and computes points, sensor range and forward normals.
     """
     shape = (geometry.height, geometry.width)
@@ -137,14 +137,14 @@ def preprocess_ranges(
     if normals not in METHODS:
         raise PreprocessError(f"unknown normals method {normals!r}; known: {list(METHODS)}")
     h, w = shape
-    index = geometry.gather_index(staggered)
+    shifts = geometry.row_shifts(staggered)
     blk = np.empty((8, h, w), np.float32)  # x y z | nx ny nz | range reflectivity: one allocation
     xyz, n, rng, refl = blk[0:3], blk[3:6], blk[6], blk[7]
     valid = np.empty(shape, bool)
     nvalid = np.empty(shape, bool)
     forward = normals == "forward"
     bad = kernels.scan_kernel(
-        _source(range_mm), _source(reflectivity), index, geometry.direction, geometry.offset,
+        _source(range_mm), _source(reflectivity), shifts, geometry.direction, geometry.offset,
         geometry.sensor_origin.astype(np.float32), forward, rel_jump, max_jump_m,
         xyz, rng, refl, valid, n, nvalid,
     )  # fmt: skip
