@@ -174,8 +174,31 @@ class Publisher:
             self._pub.undeclare()
 
 
+class _Ring:
+    """Latest-wins buffer of raw samples filled by Zenoh's callback thread.
+
+    The callback only appends (bounded, O(1)) and wakes the consumer, so a slow consumer never queues
+    samples without bound, and `recv` wakes at once instead of polling.
+    """
+
+    def __init__(self, depth: int) -> None:
+        self._q: deque[zenoh.Sample] = deque(maxlen=depth)
+        self._cv = threading.Condition()
+
+    def push(self, sample: zenoh.Sample) -> None:
+        with self._cv:
+            self._q.append(sample)
+            self._cv.notify()
+
+    def pop(self, timeout_s: float) -> zenoh.Sample | None:
+        with self._cv:
+            if not self._q and timeout_s > 0:
+                self._cv.wait(timeout_s)
+            return self._q.popleft() if self._q else None
+
+
 class Subscriber:
-    """A ring channel of the table's depth; decodes with counted errors; `recv` honours stop."""
+    """A latest-wins ring of the table's depth; decodes with counted errors; `recv` honours stop."""
 
     def __init__(
         self,
@@ -188,28 +211,28 @@ class Subscriber:
     ) -> None:
         self._svc, self._message, self.key, self.name = svc, message, key, name
         self._on_error = on_error
-        self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        self._ring = _Ring(depth)
+        self._sub = svc.session.declare_subscriber(key, self._ring.push)
         self.meter = StreamMeter(key)
         self.last_key = ""
 
     def poll(self) -> Message | None:
         """The next decoded message if one is waiting, else None (never blocks)."""
-        while True:
-            sample = self._sub.try_recv()
-            if sample is None:
-                return None
-            msg = self._decode(sample)
-            if msg is not None:
-                return msg
+        return self.recv(timeout_s=0.0)
 
-    def recv(self, timeout_s: float = 0.5, poll_s: float = 0.001) -> Message | None:
+    def recv(self, timeout_s: float = 0.5) -> Message | None:
+        """The next decoded message, waiting up to timeout_s; None on timeout or when stopping."""
         deadline = time.monotonic() + timeout_s
-        while self._svc.running:
-            msg = self.poll()
-            if msg is not None or time.monotonic() >= deadline:
-                return msg
-            self._svc.wait(poll_s)
-        return None
+        while True:
+            left = deadline - time.monotonic()
+            sample = self._ring.pop(min(max(left, 0.0), 0.05))
+            if sample is not None:
+                msg = self._decode(sample)
+                if msg is not None:
+                    return msg
+                continue
+            if left <= 0 or not self._svc.running:
+                return None
 
     def _decode(self, sample: zenoh.Sample) -> Message | None:
         t = now_ns()
