@@ -1,7 +1,8 @@
 """Tensor <-> numpy, and message (de)serialisation with typed errors that callers count.
 
 A Tensor is a C-contiguous little-endian array. Encoding costs one copy (protobuf needs bytes);
-decoding returns a read-only view over one copy of the field's bytes (protobuf copies a bytes field when it is read).
+decoding returns a read-only view over one copy of the field's bytes (protobuf copies a bytes
+field when it is read).
 """
 
 from __future__ import annotations
