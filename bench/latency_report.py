@@ -1,8 +1,11 @@
 """Per-stage and capture-to-CAN latency (p50 / p99) from the stage stamps of the SafetyCommand.
 
-Reads DIR/latency.json, written by `forksense demo` (one sample per perception result: each stage's own
-time and capture-to-command), or collects the samples itself from a live run of the demo graph. Writes a
-markdown table (stdout and DIR/latency.md) and a histogram PNG (DIR/latency.png).
+"capture to CAN" ends when the safety stage has put the decision into the cyclic CAN frame (which goes
+out on the next 20 ms tick); "waiting" is what capture to CAN spends outside the stages (queues, pairing
+of the two sensors, transport). Reads DIR/latency.json, written by `forksense demo` (one sample per
+perception result: each stage's own time and capture-to-command), or collects the samples itself from a
+live run of the demo graph. Writes a markdown table (stdout and DIR/latency.md) and a histogram PNG
+(DIR/latency.png).
 Run: .venv/bin/python bench/latency_report.py out/demo
      .venv/bin/python bench/latency_report.py --live 60 --model M.onnx --out /tmp/lat
 """
@@ -27,7 +30,11 @@ def load(path: Path) -> dict[str, list[float]]:
     raw = json.loads(path.read_text())
     series = {k: raw["stage_ms"][k] for k in STAGE_ORDER if k in raw["stage_ms"]}
     series.update({k: v for k, v in raw["stage_ms"].items() if k not in series})
-    series["capture to CAN"] = raw["end_to_end_ms"]
+    e2e = raw["end_to_end_ms"]
+    if series and all(len(v) == len(e2e) for v in series.values()):  # aligned: one row per result
+        busy = np.sum([np.asarray(v) for v in series.values()], axis=0)
+        series["waiting (queues, transport)"] = list(np.asarray(e2e) - busy)
+    series["capture to CAN"] = e2e
     return series
 
 

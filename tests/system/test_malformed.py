@@ -24,6 +24,7 @@ from services.common.messages import (
     Tensor,
     VehicleState,
 )
+from services.common.modelcard import ModelCard, card_path
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -31,6 +32,15 @@ SENSOR = "front"
 H, W = 128, 2048
 REPEAT = 8  # messages of each kind and stream
 GAP_S = 0.05
+# Latest-wins ring channels keep only the newest message: inference polls frames only between batches
+# (seconds apart on the CPU), so frames are sent slower for some of them to reach it at all.
+SLOW_CONSUMER_GAP_S = {"frame": 0.25}
+CONSUMERS = {  # stream -> the service prefix whose own reject counters count what it could not use
+    "scan": "preprocess_front:",
+    "frame": "inference:",
+    "segmentation": "safety:",
+    "health": "safety:",
+}
 
 
 def _header(msg) -> None:
@@ -39,24 +49,31 @@ def _header(msg) -> None:
     msg.header.source = INTRUDER
 
 
-def _short(dtype: int, shape: tuple[int, ...]) -> Tensor:
-    return Tensor(dtype=dtype, shape=list(shape), data=b"\x01\x02\x03")
+def _short(dtype, shape: tuple[int, ...]) -> Tensor:
+    """A Tensor that claims shape x dtype but holds 3 bytes."""
+    t = to_tensor(np.zeros((1,) * len(shape), dtype))
+    t.shape[:] = list(shape)
+    t.data = b"\x01\x02\x03"
+    return t
 
 
 def _f32(a: np.ndarray) -> Tensor:
     return to_tensor(a.astype(np.float32))
 
 
-def wrong_size(stream: str):
+def wrong_size(stream: str, spec_sha: str):
     """A message of the stream's own type whose Tensors do not hold shape x itemsize bytes."""
-    from services.common.messages import DType
-
-    u8, u32, f32 = DType.Value("DTYPE_UINT8"), DType.Value("DTYPE_UINT32"), DType.Value("DTYPE_FLOAT32")
+    u8, u32, f32 = np.uint8, np.uint32, np.float32
     msgs = {
         "scan": lambda: LidarScan(
             sensor=SENSOR, range_mm=_short(u32, (H, W)), reflectivity=_short(u8, (H, W))
         ),
-        "frame": lambda: Frame(sensor=SENSOR, input=_short(f32, (8, H, W)), valid_mask=_short(u8, (H, W))),
+        "frame": lambda: Frame(
+            sensor=SENSOR,
+            input=_short(f32, (8, H, W)),
+            valid_mask=_short(u8, (H, W)),
+            input_spec_sha256=spec_sha,
+        ),
         "segmentation": lambda: Segmentation(
             sensor=SENSOR, points_xyz_m=_short(f32, (10, 3)), point_labels=_short(u8, (10,))
         ),
@@ -65,13 +82,18 @@ def wrong_size(stream: str):
     return msgs.get(stream, lambda: None)()
 
 
-def with_nan(stream: str):
-    """Well-formed Tensors full of NaN (ranges, coordinates, speeds)."""
+def with_nan(stream: str, spec_sha: str):
+    """Well-formed Tensors full of NaN (ranges, coordinates, speeds); a frame packed for the model's spec,
+    so that inference really runs on it."""
     nan = float("nan")
     msgs = {
         "scan": lambda: LidarScan(sensor=SENSOR, xyz_m=_f32(np.full((H, W, 3), nan)), destaggered=True),
         "frame": lambda: Frame(
-            sensor=SENSOR, input=_f32(np.full((8, H, W), nan)), xyz_m=_f32(np.full((3, H, W), nan))
+            sensor=SENSOR,
+            input=_f32(np.full((8, H, W), nan)),
+            xyz_m=_f32(np.full((3, H, W), nan)),
+            valid_mask=to_tensor(np.ones((H, W), np.uint8)),
+            input_spec_sha256=spec_sha,
         ),
         "segmentation": lambda: Segmentation(
             sensor=SENSOR,
@@ -91,10 +113,11 @@ def wrong_type(stream: str):
     return Segmentation(sensor=SENSOR) if stream == "health" else Health(service=INTRUDER)
 
 
-def payloads(stream: str) -> list[tuple[str, bytes]]:
+def payloads(stream: str, spec_sha: str) -> list[tuple[str, bytes]]:
+    """(kind, payload) pairs; spec_sha: the model's InputSpec, so that bad frames get past the spec check."""
     kinds = [("garbage", b"\xff\x00garbage\x13\x37" * 7), ("truncated", b"\x0a\x05\x08")]
     for kind, make in (("wrong_type", wrong_type), ("wrong_size", wrong_size), ("nan", with_nan)):
-        msg = make(stream)
+        msg = make(stream) if make is wrong_type else make(stream, spec_sha)
         if msg is not None:
             _header(msg)
             kinds.append((kind, msg.SerializeToString()))
@@ -117,7 +140,8 @@ def input_errors(health: dict[str, Health], stream: topics.Stream) -> int:
 
 
 def reject_counters(health: dict[str, Health]) -> dict[str, int]:
-    words = ("malformed", "skip", "bad", "invalid", "drop", "reject", "error", "unknown")
+    # rejects only: ring-channel drops and superseded/skipped scans are normal operation on a busy box
+    words = ("malformed", "bad", "invalid", "reject", "error", "unknown", "skip_spec")
     return {
         f"{name}:{k}": v
         for name, h in health.items()
@@ -147,15 +171,16 @@ def test_malformed_traffic_on_every_stream_is_counted_and_crashes_nothing(tmp_pa
         errors_before = {s.name: input_errors(obs.health, s) for s in topics.STREAMS}
         counters_before = reject_counters(obs.health)
         session = live.svc.session
+        spec_sha = ModelCard.load(card_path(demo_model)).input.sha256()
         t0 = time.time_ns()
         sent = 0
         for stream in topics.STREAMS:
             pub = session.declare_publisher(key_of(stream), congestion_control=zenoh.CongestionControl.DROP)
-            for _kind, payload in payloads(stream.name):
+            for _kind, payload in payloads(stream.name, spec_sha):
                 for _ in range(REPEAT):
                     pub.put(payload)
                     sent += 1
-                    time.sleep(GAP_S)
+                    time.sleep(SLOW_CONSUMER_GAP_S.get(stream.name, GAP_S))
             pub.undeclare()
         t1 = time.time_ns()
         time.sleep(3.0)  # two Health periods
@@ -172,8 +197,13 @@ def test_malformed_traffic_on_every_stream_is_counted_and_crashes_nothing(tmp_pa
     print(f"decode errors counted per stream: {new_errors}")
     print(f"reject counters that went up: {new_counters}")
     assert all(r == 0 and not codes for r, codes in processes.values()), processes
-    missing = [k for k, v in new_errors.items() if v <= 0]
-    assert not missing, f"no Health counted decode errors on {missing}"
+
+    def counted(stream: str) -> int:
+        prefix = CONSUMERS.get(stream, "recorder:")
+        return new_errors[stream] + sum(v for k, v in new_counters.items() if k.startswith(prefix))
+
+    missing = [s.name for s in topics.STREAMS if counted(s.name) <= 0]
+    assert not missing, f"no Health counted the malformed messages on {missing}"
     for consumer in ("preprocess_front:", "inference:", "safety:"):  # the tensor checks of each stage
         assert any(k.startswith(consumer) for k in new_counters), (consumer, new_counters)
     stamps = np.asarray([c[0] for c in cmds], dtype=np.int64)
