@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from services.common import codec
+from services.common.lidar import kernels
 from services.common.lidar.geometry import PreprocessError, SensorGeometry
 from services.common.lidar.preprocessing import Preprocessed, pack, preprocess_points, preprocess_ranges
 from services.common.messages import Frame, Header, LidarScan
@@ -42,6 +43,7 @@ class FrameBuilder:
         self.extrinsics = cfg.mount.transform()
         self.geometry: SensorGeometry | None = None
         self.last_error = ""
+        kernels.warm_up(len(self.spec.channels))  # compile/load the kernels now, not on the first scan
 
     def geometry_for(self, sha: str, fetch_metadata: Callable[[], str | None]) -> SensorGeometry | None:
         """The cached geometry if the scan's metadata hash is unchanged, else one built from a fetch."""

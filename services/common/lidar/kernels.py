@@ -183,8 +183,9 @@ def pack_kernel(planes, valid, scale, offset, out):
                 out[c, i, j] = src[i, j] * a + (b if valid[i, j] else _F0)
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) the kernels for the dtypes the services use."""
+def warm_up(channels: int = 8) -> None:
+    """Compile (or load from the cache) the kernels for the dtypes the services use and a model
+    input of `channels` planes, so that the first scan is not late (~5 s cold, ~0.2 s cached)."""
     h, w = 3, 4
     f3 = np.zeros((3, h, w), np.float32)
     f = np.zeros((h, w), np.float32)
@@ -196,4 +197,6 @@ def warm_up() -> None:
         scan_kernel(r, np.zeros(h * w, np.uint8), idx, f3, f3, np.zeros(3, np.float32), True, 0.1, 0.5,
                     f3.copy(), f.copy(), f.copy(), b.copy(), n3, ok)  # fmt: skip
     forward_normals(f3, b, f, f3, 0.1, 0.5, n3, ok)
-    pack_kernel((f, f), b, np.ones(2, np.float32), np.zeros(2, np.float32), np.zeros((2, h, w), np.float32))
+    c = max(int(channels), 1)
+    planes = tuple(f for _ in range(c))
+    pack_kernel(planes, b, np.ones(c, np.float32), np.zeros(c, np.float32), np.zeros((c, h, w), np.float32))
