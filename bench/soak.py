@@ -99,12 +99,13 @@ def plot(rows: list[dict], png: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    for name in dict.fromkeys(r["process"] for r in rows):
+    for i, name in enumerate(dict.fromkeys(r["process"] for r in rows)):
         pts = [(r["t_s"], r["rss_mb"], r["latency_p99_ms"]) for r in rows if r["process"] == name]
         t, rss, lat = zip(*pts, strict=True)
-        a1.plot(t, rss, label=name)
+        color = plt.cm.tab10(i % 10)  # one colour per process in both panels
+        a1.plot(t, rss, label=name, color=color)
         if any(lat):
-            a2.plot(t, lat, label=name)
+            a2.plot(t, lat, label=name, color=color)
     a1.set_ylabel("RSS MB")
     a1.legend(fontsize=7, ncol=3)
     a2.set_ylabel("input latency p99 ms (Health)")
