@@ -3,7 +3,9 @@
     .venv/bin/python bench/bench_preprocess.py [--frames 10000] [--normals forward|scharr] [--meta JSON]
 
 Times, per scan: the whole path (destagger, xyz, vehicle frame, range, normals, packing) and its parts,
-median and p99, next to the baseline measured in the same run on the same scan; prints the ratio.
+median and p99, next to the baseline measured in the same run on the same scan; prints the ratio,
+by the wall clock and by the thread's CPU time (which leaves out preemption by other jobs on a shared
+machine: the fair cost comparison there).
 Then runs --frames scans through the whole path and prints the RSS at the start and the end.
 Targets (issue #4): median <= 3 ms, ratio <= 2, RSS steady.
 """
@@ -55,15 +57,19 @@ def _scan(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return r, rng.integers(0, 255, (h, w)).astype(np.uint8)
 
 
-def _time(fns, n: int) -> list[np.ndarray]:
-    """ms per call of each function, calls interleaved so that load changes hit all of them alike."""
-    out = np.empty((len(fns), n))
+def _time(fns, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """ms per call of each function, wall clock and this thread's CPU time, calls interleaved so that
+    load changes hit all of them alike. CPU time leaves out the time other jobs hold the core: on a
+    shared machine it is the cost; the wall clock is what a scan waits."""
+    wall = np.empty((len(fns), n))
+    cpu = np.empty((len(fns), n))
     for i in range(n):
         for k, fn in enumerate(fns):
-            t = time.perf_counter()
+            c, t = time.thread_time(), time.perf_counter()
             fn()
-            out[k, i] = time.perf_counter() - t
-    return list(out * 1000)
+            wall[k, i] = time.perf_counter() - t
+            cpu[k, i] = time.thread_time() - c
+    return list(wall * 1000), list(cpu * 1000)
 
 
 def _row(name: str, ms: np.ndarray, base: float) -> None:
@@ -110,18 +116,20 @@ def main() -> int:
         import preprocess_reference as ref
 
         fns.append(lambda: ref.pack(p, spec) + ref.preprocess_ranges(r, refl, geo, normals=args.normals)["x"])
-    base, ours, pre, packed, *old = _time(fns, args.repeats)
-    b = float(np.median(base))
-    _row("ouster-sdk XYZLut + destagger", base, b)
-    _row("forksense whole (incl. normals, pack)", ours, b)
-    _row("  preprocess_ranges (no pack)", pre, b)
-    _row("  pack", packed, b)
-    if old:
-        _row("reference (numpy + OpenCV) whole", old[0], b)
-    print(
-        f"ratio whole / ouster-sdk: {np.median(ours) / b:.2f} (target <= 2); median {np.median(ours):.2f} ms "
-        "(target <= 3 ms)"
-    )
+    for clock, times in zip(("wall clock", "thread CPU time"), _time(fns, args.repeats), strict=True):
+        base, ours, pre, packed, *old = times
+        b = float(np.median(base))
+        print(f"{clock}:")
+        _row("ouster-sdk XYZLut + destagger", base, b)
+        _row("forksense whole (incl. normals, pack)", ours, b)
+        _row("  preprocess_ranges (no pack)", pre, b)
+        _row("  pack", packed, b)
+        if old:
+            _row("reference (numpy + OpenCV) whole", old[0], b)
+        print(
+            f"  ratio whole / ouster-sdk: {np.median(ours) / b:.2f} (target <= 2); "
+            f"median {np.median(ours):.2f} ms (target <= 3 ms)"
+        )
     proc = psutil.Process()
     rss0 = proc.memory_info().rss
     t0 = time.perf_counter()

@@ -106,3 +106,20 @@ def test_genuine_recording_matches_reference(shared_data):
             if seen == 2:
                 break
     assert seen >= 1
+
+
+def test_warm_up_compiles_what_a_scan_uses():
+    """After kernels.warm_up (FrameBuilder calls it) a uint32/uint8 scan and its packing compile nothing."""
+    from services.common.lidar import kernels
+
+    kernels.warm_up(8)
+    names = ("scan_kernel", "pack_kernel", "forward_normals")
+    before = {k: len(getattr(kernels, k).signatures) for k in names}
+    geo = geometry(mount(z=2.0), h=16, w=128)
+    mm, refl = _scene_mm(geo)
+    spec = InputSpec(height=16, width=128)
+    pack(
+        preprocess_ranges(mm, refl, geo, rel_jump=spec.normals_rel_jump, max_jump_m=spec.normals_max_jump_m),
+        spec,
+    )
+    assert {k: len(getattr(kernels, k).signatures) for k in names} == before

@@ -10,7 +10,8 @@ Both are oriented towards the viewpoint (the sensor), so the ground seen from a 
 normals in the vehicle frame whatever the image's handedness. The azimuth wraps: column W-1's right
 neighbour is column 0. Pixels with no normal are (0, 0, 0) and False in the mask; no NaN comes out.
 
-Pure numpy + OpenCV on planar (3, H, W) float32 images; this runs on every scan.
+numpy + OpenCV on planar (3, H, W) float32 images, the forward method as one compiled pass (kernels.py);
+this runs on every scan.
 """
 
 from __future__ import annotations

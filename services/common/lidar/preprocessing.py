@@ -13,7 +13,7 @@ Conventions (all arrays H x W, destaggered, float32 unless said):
   (`normal_valid` False) even if the pixel itself is valid.
 - No NaN or inf ever leaves: non-finite inputs are masked and counted in `invalid_returns`.
 
-Pure numpy + OpenCV; no Zenoh, no protobuf.
+numpy + the compiled kernels of kernels.py (numba); no Zenoh, no protobuf.
 """
 
 from __future__ import annotations
