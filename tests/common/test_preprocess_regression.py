@@ -123,3 +123,20 @@ def test_warm_up_compiles_what_a_scan_uses():
         spec,
     )
     assert {k: len(getattr(kernels, k).signatures) for k in names} == before
+
+
+@pytest.mark.parametrize("h,w", [(1, 1), (1, 5), (2, 3), (7, 2), (9, 33)])
+def test_normals_on_small_noisy_images_match_reference(h, w):
+    """Tiny and ragged images, random holes, depth jumps and duplicated points: every edge case at once."""
+    rng = np.random.default_rng(h * 100 + w)
+    for _ in range(5):
+        p = rng.normal(0, 3, (3, h, w)).astype(np.float32)
+        p[:, :, 1::3] = p[:, :, 0::3][:, :, : p[:, :, 1::3].shape[2]]  # duplicated points: no normal
+        valid = rng.random((h, w)) < 0.8
+        p *= valid
+        r = np.sqrt((p * p).sum(axis=0)).astype(np.float32)
+        rays = rng.normal(0, 1, (3, h, w)).astype(np.float32)
+        n, ok = normals_planar(p, valid, r, rays=rays, max_jump_m=1.0, rel_jump=0.5)
+        n0, ok0 = ref.normals_planar(p, valid, r, rays=rays, max_jump_m=1.0, rel_jump=0.5)
+        assert np.array_equal(ok, ok0)
+        np.testing.assert_allclose(n, n0, atol=1e-5)
