@@ -202,6 +202,7 @@ def _well_formed(sensor: SensorInput) -> bool:
         and pts.shape[1] == 3
         and sensor.labels.shape == (n,)
         and (sensor.confidence.shape == (n,))
+        and bool(np.isfinite(pts).all())  # a NaN point is no evidence of a clear field: fail to STOP
     )
 
 

@@ -102,6 +102,8 @@ def test_upstream_unhealthy_gives_stop():
         lambda p, lab, c: (p, lab[:0], c),  # labels shorter
         lambda p, lab, c: (p, lab, c[:0]),  # confidence shorter
         lambda p, lab, c: (p.reshape(-1), lab, c),  # flat
+        lambda p, lab, c: (np.full_like(p, np.nan), lab, c),  # non-finite points
+        lambda p, lab, c: (np.full_like(p, np.inf), lab, c),
     ],
 )
 def test_malformed_arrays_are_invalid_input_not_fault(bad):
