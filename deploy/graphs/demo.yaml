@@ -14,12 +14,12 @@ services:
   - name: ingest_front
     module: services.ingest.service
     config: deploy/config/ingest_front.yaml
-    set: {source.period_ms: 200}   # 5 Hz per sensor: a 2-core box cannot ray-cast and segment 2 x 10 Hz
+    set: {source.period_ms: 400}   # 2.5 Hz per sensor: a 2-core box cannot ray-cast and segment 2 x 10 Hz
     restart: {policy: always}
   - name: ingest_rear_down
     module: services.ingest.service
     config: deploy/config/ingest_rear_down.yaml
-    set: {source.period_ms: 200}
+    set: {source.period_ms: 400}
     restart: {policy: always}
   - name: preprocess_front
     module: services.preprocess.service
