@@ -16,7 +16,7 @@ upstream_services: [inference]
 publish_vehicle_state: true  # the single producer of vehicle/state (from CAN); the simulator's pose is sim_pose
 policy:
   truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
-  reaction:                 # T = 1.53 s
+  reaction:                 # T = 5.28 s (scan age + inference = the 5 s accepted age)
     scan_age_ms: 3000
     inference_ms: 2000
     output_cycle_ms: 20
