@@ -30,6 +30,8 @@ COPY deploy/config ./deploy/config
 COPY deploy/scenarios ./deploy/scenarios
 COPY deploy/zenoh ./deploy/zenoh
 COPY deploy/graphs ./deploy/graphs
+# Compile the numba preprocessing kernels into the image (the first start would otherwise take ~5 s).
+RUN .venv/bin/python -c "from services.common.lidar import kernels; kernels.warm_up()"
 
 USER forksense
 ENTRYPOINT ["/opt/forksense/.venv/bin/python"]
