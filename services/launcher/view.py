@@ -13,7 +13,7 @@ from rich.table import Table
 from rich.text import Text
 
 from services.common import topics
-from services.launcher.monitor import STATE_NAMES, Observed
+from services.launcher.monitor import OWN_SESSIONS, STATE_NAMES, Observed
 from services.launcher.supervisor import Supervisor
 
 STATE_STYLE = {"DRIVE": "bold green", "SLOW": "bold yellow", "STOP": "bold red", "FAULT": "bold magenta"}
@@ -35,7 +35,7 @@ def services_table(obs: Observed, sup: Supervisor | None) -> Table:
     ):
         t.add_column(col, overflow="fold")
     procs = {st.spec.name: st for st in sup.states} if sup else {}
-    names = sorted(set(obs.health) | set(procs))
+    names = sorted((set(obs.health) | set(procs)) - set(OWN_SESSIONS))
     now = time.monotonic()
     for name in names:
         h, st = obs.health.get(name), procs.get(name)

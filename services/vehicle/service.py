@@ -155,7 +155,7 @@ CONFIG_MODEL = VehicleSimSettings  # the launcher validates a graph's configs ag
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("vehicle", CONFIG_MODEL, body, argv)
+    return run_service("vehicle_sim", CONFIG_MODEL, body, argv)
 
 
 if __name__ == "__main__":
