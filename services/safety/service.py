@@ -82,31 +82,48 @@ class VehicleStateReceiver(can.Listener):
 class CyclicCommand:
     """The modifier of python-can's cyclic task: latest decision -> counter -> CRC -> log."""
 
-    def __init__(self, codec_: dbc.CanCodec, frame_log: FrameLog, stale_ms: float, send_allow) -> None:
+    def __init__(
+        self, codec_: dbc.CanCodec, frame_log: FrameLog, stale_ms: float, send_allow, count=None
+    ) -> None:
         self.codec, self.log, self.stale_ns, self.allow = codec_, frame_log, stale_ms * 1e6, send_allow
+        self.count = count or (lambda name: None)  # Service.count: health reports the tx errors
         self._decision = policy.Decision(policy.INITIAL_STATE.state, 0.0, policy.INITIAL_STATE.reason)
-        self._decided_ns = time.time_ns()
+        self._decided_ns = time.monotonic_ns()  # monotonic: a wall-clock step must not hide a stall
         self._lock = threading.Lock()
         self.counter = 0
         self.sent = 0
         self.stale_sends = 0
+        self.encode_errors = 0  # decisions no frame could carry: sent as FAULT instead
+        self.send_errors = 0  # bus.send failures; the cyclic task keeps going (see on_error)
 
     def update(self, decision: policy.Decision) -> None:
         with self._lock:
-            self._decision, self._decided_ns = decision, time.time_ns()
+            self._decision, self._decided_ns = decision, time.monotonic_ns()
 
     def frame(self) -> can.Message:
         return can.Message(arbitration_id=self.codec.safety.frame_id, is_extended_id=False, data=bytes(8))
 
     def __call__(self, msg: can.Message) -> None:
         with self._lock:
-            d, age_ns = self._decision, time.time_ns() - self._decided_ns
+            d, age_ns = self._decision, time.monotonic_ns() - self._decided_ns
         if age_ns > self.stale_ns:  # the decision loop stalled: never repeat an old DRIVE
             d = policy.Decision(dbc.SafetyState.FAULT, 0.0, dbc.Reason.INTERNAL_ERROR)
             self.stale_sends += 1
         self.counter = e2e.next_counter(self.counter)
+        try:
+            msg.data[:] = self.codec.encode_safety(self._frame(d))
+        except Exception:  # noqa: BLE001 -- e.g. a class id the 4-bit signal cannot hold: send FAULT, not nothing
+            self.encode_errors += 1
+            self.count("can_tx_encode_error")
+            fault = policy.Decision(dbc.SafetyState.FAULT, 0.0, dbc.Reason.INTERNAL_ERROR)
+            msg.data[:] = self.codec.encode_safety(self._frame(fault))
+        allowlist.check_send(self.allow, msg)
+        self.sent += 1
+        self.log.sent(msg, time.time())
+
+    def _frame(self, d: policy.Decision) -> dbc.SafetyFrame:
         age = d.perception_age_ms if d.perception_age_ms != float("inf") else dbc.AGE_MAX_MS
-        sf = dbc.SafetyFrame(
+        return dbc.SafetyFrame(
             d.state,
             d.speed_cap_mps,
             d.nearest_obstacle_m,
@@ -116,10 +133,24 @@ class CyclicCommand:
             age,
             self.counter,
         )
-        msg.data[:] = self.codec.encode_safety(sf)
-        allowlist.check_send(self.allow, msg)
-        self.sent += 1
-        self.log.sent(msg, time.time())
+
+    def on_error(self, exc: Exception) -> bool:
+        """python-can's cyclic task stops for good on an exception unless this says go on: a transient
+        bus error (socketcan ENOBUFS) must not end the frames while the process lives."""
+        self.send_errors += 1
+        self.count("can_tx_send_error")
+        if self.send_errors & (self.send_errors - 1) == 0:  # 1st, 2nd, 4th, ...: no 50 Hz log flood
+            log.warning("safety command frame not sent (%d so far): %s", self.send_errors, exc)
+        return True
+
+
+def start_cyclic(bus: can.BusABC, sender: CyclicCommand) -> Any:
+    """The 20 ms SafetyCommand task, with `on_error` set before its thread starts (send_periodic does not
+    pass it through, and without it the first exception ends the frames for good)."""
+    task = bus.send_periodic(sender.frame(), 0.02, autostart=False, modifier_callback=sender)
+    task.on_error = sender.on_error
+    task.start()
+    return task
 
 
 def load_limits(cfg: SafetySettings) -> SafetyLimits | None:
@@ -168,10 +199,9 @@ def body(svc: Service, cfg: SafetySettings) -> None:
     frame_log = FrameLog(cfg.can.log_path)
     limits = load_limits(cfg)
     bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session)
-    sender = CyclicCommand(
-        codec_, frame_log, cfg.decision_stale_ms, allowlist.send_allowlist(db, dbc.SAFETY_NODE)
-    )
-    task = bus.send_periodic(sender.frame(), 0.02, modifier_callback=sender)
+    allow = allowlist.send_allowlist(db, dbc.SAFETY_NODE)
+    sender = CyclicCommand(codec_, frame_log, cfg.decision_stale_ms, allow, svc.count)
+    task = start_cyclic(bus, sender)
     receiver = VehicleStateReceiver(codec_, svc, frame_log)
     notifier = can.Notifier(bus, [receiver])
     svc.on_close(bus.shutdown)

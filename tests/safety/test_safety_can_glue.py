@@ -6,12 +6,19 @@ import time
 
 import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from services.common.can import allowlist, dbc, e2e
 from services.common.can.log import FrameLog
 from services.common.runtime import Service, now_ns
 from services.safety import policy
-from services.safety.service import CyclicCommand, SafetySettings, VehicleStateReceiver, load_limits
+from services.safety.service import (
+    CyclicCommand,
+    SafetySettings,
+    VehicleStateReceiver,
+    load_limits,
+    start_cyclic,
+)
 from services.vehicle.service import CommandReceiver, VehicleSimSettings
 
 DB = dbc.load_database()
@@ -90,7 +97,7 @@ def test_cyclic_sender_counts_up_and_goes_fault_when_decisions_stop():
     sender(msg)
     out = CODEC.decode_safety(bytes(msg.data))
     assert (out.state, out.counter, out.perception_age_ms) == (dbc.SafetyState.DRIVE, 2, 120.0)
-    sender._decided_ns = time.time_ns() - 61_000_000  # the decision loop stalled 61 ms ago
+    sender._decided_ns = time.monotonic_ns() - 61_000_000  # the decision loop stalled 61 ms ago
     sender(msg)
     out = CODEC.decode_safety(bytes(msg.data))
     assert out.state is dbc.SafetyState.FAULT and out.speed_cap_mps == 0.0 and sender.stale_sends == 1
@@ -103,3 +110,61 @@ def test_bad_policy_section_gives_config_fault_not_a_crash():
     assert load_limits(SafetySettings(policy={"speed": {"max_speed_mps": 9.0}})) is None
     assert load_limits(SafetySettings(policy={"unknown_key": 1})) is None
     assert load_limits(SafetySettings()) is not None
+
+
+def _drain(bus: can.BusABC, timeout_s: float = 2.0, frames: int = 5) -> list[can.Message]:
+    out, deadline = [], time.monotonic() + timeout_s
+    while len(out) < frames and time.monotonic() < deadline:
+        if (m := bus.recv(0.05)) is not None:
+            out.append(m)
+    return out
+
+
+def test_unencodable_decision_is_sent_as_fault_and_the_cyclic_frames_go_on():
+    # an unknown class id (counted as an uncertain obstacle) does not fit the 4-bit NearestObstacleClass:
+    # before, the modifier raised, python-can's task stopped and no frame was ever sent again
+    allow = allowlist.send_allowlist(DB, dbc.SAFETY_NODE)
+    counted: list[str] = []
+    sender = CyclicCommand(CODEC, FrameLog(None), 60_000.0, allow, counted.append)
+    sender.update(policy.Decision(dbc.SafetyState.STOP, 0.0, dbc.Reason.OBSTACLE_STOP, 1.0, 200))
+    tx = can.Bus(interface="virtual", channel="fk_glue_encode")
+    rx = can.Bus(interface="virtual", channel="fk_glue_encode")
+    try:
+        task = start_cyclic(tx, sender)
+        frames = _drain(rx)
+        task.stop()
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert len(frames) == 5
+    decoded = [CODEC.decode_safety(bytes(m.data)) for m in frames]
+    assert all(f.state is dbc.SafetyState.FAULT and f.reason & dbc.Reason.INTERNAL_ERROR for f in decoded)
+    assert sender.encode_errors >= 5 and counted[0] == "can_tx_encode_error"
+
+
+class _FlakyBus(VirtualBus):
+    """A real virtual bus whose first two sends fail, like socketcan's ENOBUFS on a full queue."""
+
+    failures = 2
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.failures > 0:
+            self.failures -= 1
+            raise can.CanOperationError("No buffer space available")
+        super().send(msg, timeout)
+
+
+def test_a_failed_send_does_not_end_the_cyclic_frames():
+    allow = allowlist.send_allowlist(DB, dbc.SAFETY_NODE)
+    counted: list[str] = []
+    sender = CyclicCommand(CODEC, FrameLog(None), 60_000.0, allow, counted.append)
+    tx = _FlakyBus(channel="fk_glue_flaky")
+    rx = can.Bus(interface="virtual", channel="fk_glue_flaky")
+    try:
+        task = start_cyclic(tx, sender)
+        frames = _drain(rx)
+        task.stop()
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert len(frames) == 5 and sender.send_errors == 2 and counted.count("can_tx_send_error") == 2
