@@ -1,9 +1,12 @@
-"""Shared pytest fixtures."""
+"""Shared pytest fixtures: the genuine Ouster data, synthetic Ouster scans, a free loopback port and a real
+Zenoh router process (plain helpers for tests with real processes are in tests/helpers.py)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
+import helpers
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -56,6 +59,41 @@ class SyntheticOuster:
             instances=rng.integers(0, 1 << 16, shape, dtype=np.uint16) if labels else None,
             column_status=np.ones(info.w, np.uint32),
         )
+
+    def send(self, metadata_json: str, frame_ids, udp_port: int, gap_s: float) -> None:
+        """The scans `frame_ids` (no labels) as lidar packets to 127.0.0.1:udp_port, `gap_s` apart."""
+        import socket
+        import time
+
+        from services.common.lidar import ouster_io
+
+        core = self.core
+        info = core.SensorInfo(metadata_json)
+        fmt = core.PacketFormat(info)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            for fid in frame_ids:
+                frame = ouster_io.scan_to_frame(self.scan(metadata_json, fid, labels=False), info)
+                for packet in core.frame_to_packets(frame, fmt, info.init_id, info.sn):
+                    sock.sendto(bytes(packet.buf), ("127.0.0.1", udp_port))
+                time.sleep(gap_s)  # the SDK's receive buffer is finite
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    return helpers.free_port()
+
+
+@pytest.fixture
+def router(tmp_path: Path) -> Iterator[str]:
+    """A `python -m services.launcher.router` process listening on a free loopback port: yields its
+    endpoint (tcp/127.0.0.1:PORT) once it listens, and is ended after the test (log: tmp_path/router.log)."""
+    port = helpers.free_port()
+    proc = helpers.start_router(port, tmp_path / "router.log")
+    try:
+        yield helpers.endpoint(port)
+    finally:
+        helpers.stop_all([proc])
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,5 @@
 """ZenohBus (CAN over Zenoh on 127.0.0.1) with unmodified python-can tools, and the bus helpers."""
 
-import socket
 import time
 
 import can
@@ -15,15 +14,9 @@ DB = dbc.load_database()
 CODEC = dbc.CanCodec(DB)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
-def pair():
-    port = free_port()
+def pair(free_port):
+    port = free_port
     a = can.Bus(interface="zenoh", channel="vcan0", listen=[f"tcp/127.0.0.1:{port}"], connect=[])
     b = can.Bus(interface="zenoh", channel="vcan0", connect=[f"tcp/127.0.0.1:{port}"], listen=[])
     deadline = time.monotonic() + 5
@@ -133,8 +126,8 @@ def test_open_virtual_bus_guarded_sender_and_log(tmp_path):
     rx.shutdown()
 
 
-def test_zenoh_settings_passed_through():
-    port = free_port()
+def test_zenoh_settings_passed_through(free_port):
+    port = free_port
     s = CanBusSettings(
         interface="zenoh", channel="fk/fk9/can/can1", zenoh_listen=[f"tcp/127.0.0.1:{port}"], zenoh_connect=[]
     )

@@ -6,10 +6,10 @@ from __future__ import annotations
 import os
 import socket
 import threading
-import time
 
 import numpy as np
 import pytest
+from helpers import free_ports
 from ouster.sdk import core, open_source
 
 from services.common.lidar import ouster_io
@@ -208,23 +208,6 @@ def test_writer_rejects_point_sources(tmp_path, synthetic_ouster):
 # ---- live sensor on loopback --------------------------------------------------------------------------
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _send(so, meta, frame_ids, port):
-    info = core.SensorInfo(meta)
-    fmt = core.PacketFormat(info)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for fid in frame_ids:
-            frame = ouster_io.scan_to_frame(so.scan(meta, fid, labels=False), info)
-            for packet in core.frame_to_packets(frame, fmt, info.init_id, info.sn):
-                sock.sendto(bytes(packet.buf), ("127.0.0.1", port))
-            time.sleep(0.02)  # the SDK's receive buffer is finite
-
-
 def _read_until(live, count, tries=40):
     got = []
     for _ in range(tries):
@@ -239,17 +222,17 @@ def _read_until(live, count, tries=40):
 @pytest.mark.integration
 def test_live_sensor_times_out_and_recovers(synthetic_ouster):
     so = synthetic_ouster
-    port = _free_udp_port()
+    port, imu_port = free_ports(2, socket.SOCK_DGRAM)
     meta = so.metadata(port=port)
-    live = ouster_io.open_live("127.0.0.1", port, _free_udp_port(), meta, timeout_s=0.2, sensor="front")
+    live = ouster_io.open_live("127.0.0.1", port, imu_port, meta, timeout_s=0.2, sensor="front")
     try:
         assert live.read() is None and live.timeouts == 1  # nothing sent yet: returns, never hangs
-        sender = threading.Thread(target=_send, args=(so, meta, [1, 2, 3], port))
+        sender = threading.Thread(target=so.send, args=(meta, [1, 2, 3], port, 0.02))
         sender.start()
         assert _read_until(live, 3) == [1, 2, 3]
         sender.join()
         assert live.read() is None  # the sensor went quiet
-        sender = threading.Thread(target=_send, args=(so, meta, [7, 8], port))
+        sender = threading.Thread(target=so.send, args=(meta, [7, 8], port, 0.02))
         sender.start()
         assert _read_until(live, 2) == [7, 8]  # and came back
         sender.join()

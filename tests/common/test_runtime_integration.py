@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -20,36 +19,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from helpers import endpoint, free_port, open_test_session, start_router, stop_all, wait_for
 
 from services.common import codec, topics
-from services.common.bus import ZenohSettings, open_session
 from services.common.messages import Health, Segmentation
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
 PEER = Path(__file__).with_name("runtime_peer.py")
 VEHICLE = "fk1"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout_s: float, poll_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(poll_s)
-    return None
-
-
-def port_open(port: int) -> bool:
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 class Procs:
@@ -67,15 +45,14 @@ class Procs:
         return self.procs[name]
 
     def router(self, port: int) -> None:
-        self.start("router", ["-m", "services.launcher.router", "--listen", f"tcp/127.0.0.1:{port}"])
-        assert wait_for(lambda: port_open(port), 20), self.log("router")
+        self.procs["router"] = start_router(port, self.tmp / "router.log")
 
     def peer(self, role: str, port: int, *sets: str) -> subprocess.Popen:
         argv = [
             str(PEER),
             role,
             "--zenoh-connect",
-            f"tcp/127.0.0.1:{port}",
+            endpoint(port),
             "--set",
             "zenoh.shm_enabled=false",
         ]
@@ -87,19 +64,14 @@ class Procs:
         return (self.tmp / f"{name}.log").read_text()
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
+        stop_all(self.procs.values(), signal.SIGKILL)
 
 
 class Observer:
     """The test's own Zenoh session: keeps what arrives on the segmentation, Health and liveliness keys."""
 
     def __init__(self, port: int) -> None:
-        self.session = open_session(
-            ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False)
-        )
+        self.session = open_test_session(connect=[port])
         self.lock = threading.Lock()
         self.segs: list[Segmentation] = []
         self.health: dict[str, list[tuple[float, Health]]] = {}
@@ -218,11 +190,10 @@ def test_malformed_payload_is_counted_and_the_loop_goes_on(graph):
     assert wait_for(lambda: obs.segs[-1].header.seq > before + 3, 10), "the relay stopped after bad input"
 
 
-def test_sigkill_loses_the_token_and_sigterm_shuts_down_cleanly(tmp_path):
-    port = free_port()
+def test_sigkill_loses_the_token_and_sigterm_shuts_down_cleanly(tmp_path, router):
+    port = int(router.rsplit(":", 1)[1])
     procs, obs = Procs(tmp_path), None
     try:
-        procs.router(port)
         obs = Observer(port)
         relay = procs.peer("relay", port)
         source = procs.peer("source", port)

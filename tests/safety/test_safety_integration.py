@@ -7,7 +7,6 @@ Timings are printed; only states and their order are asserted.
 """
 
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -18,9 +17,9 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from helpers import endpoint, free_ports, open_test_session, port_open, stop_all, wait_for
 
 from services.common import codec, topics
-from services.common.bus import ZenohSettings, open_session
 from services.common.can import dbc
 from services.common.messages import Header, Segmentation, VehicleState
 
@@ -28,32 +27,16 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start(args: list[str], log: Path) -> subprocess.Popen:
     out = log.open("w")
     return subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=REPO, stdout=out, stderr=out)
-
-
-def wait_for(pred, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 class Observer:
     """The test's own Zenoh peer: publishes segmentations, records CAN frames, poses, vehicle states."""
 
     def __init__(self, ports: list[int]) -> None:
-        connect = [f"tcp/127.0.0.1:{p}" for p in ports]
-        self.session = open_session(ZenohSettings(connect=connect, listen=[], shm_enabled=False))
+        self.session = open_test_session(connect=ports)
         self.codec = dbc.CanCodec(dbc.load_database())
         self.commands: list[tuple[float, dbc.SafetyState]] = []
         self.states: list[tuple[int, bool, float]] = []  # the simulator's pose stream
@@ -107,15 +90,14 @@ class Observer:
 
 
 def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
-    port = free_port()
     # explicit peer mesh on loopback: safety listens; the vehicle listens and connects; the test joins both
-    s_port, v_port = port, free_port()
+    s_port, v_port = free_ports(2)
     safety_args = [
         "safety",
         "--config",
         "deploy/config/safety_gpu.yaml",
         "--zenoh-listen",
-        f"tcp/127.0.0.1:{s_port}",
+        endpoint(s_port),
         "--set",
         "zenoh.connect=[]",
         "--set",
@@ -126,15 +108,13 @@ def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
         "--config",
         "deploy/config/vehicle_sim.yaml",
         "--zenoh-listen",
-        f"tcp/127.0.0.1:{v_port}",
+        endpoint(v_port),
         "--zenoh-connect",
-        f"tcp/127.0.0.1:{s_port}",
+        endpoint(s_port),
     ]
     safety = start(safety_args, tmp_path / "safety.log")
     vehicle = start(vehicle_args, tmp_path / "vehicle.log")
-    assert wait_for(
-        lambda: all(socket.socket().connect_ex(("127.0.0.1", p)) == 0 for p in (s_port, v_port)), 30
-    )
+    assert wait_for(lambda: all(port_open(p) for p in (s_port, v_port)), 30)
     obs = None
     try:
         obs = Observer([s_port, v_port])
@@ -170,10 +150,4 @@ def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
     finally:
         if obs is not None:
             obs.close()
-        for p in (safety, vehicle):
-            p.send_signal(signal.SIGINT)
-        for p in (safety, vehicle):
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all((safety, vehicle), signal.SIGINT)
