@@ -14,7 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # no inf/nan: YAML's .nan/.inf pass gt/ge bounds or none (ground_z_m = .nan made every height test
+    # false, so no point ever counted and the truck drove blind); an infinite timeout is never stale
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class TruckGeometry(_Strict):

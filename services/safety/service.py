@@ -36,7 +36,8 @@ class SafetySettings(ServiceSettings):
     policy: dict[str, Any] = Field(default_factory=dict)  # SafetyLimits, validated in the body
     can: CanBusSettings = CanBusSettings()
     rate_hz: float = Field(50.0, gt=0, le=200)
-    decision_stale_ms: float = Field(60.0, gt=0)  # the sender goes FAULT if no decision for this long
+    # the sender goes FAULT if no decision for this long (finite: an infinite bound repeats an old DRIVE)
+    decision_stale_ms: float = Field(60.0, gt=0, allow_inf_nan=False)
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
     publish_vehicle_state: bool = True  # the single producer of vehicle/state (DESIGN.md section 2)
 
