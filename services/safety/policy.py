@@ -202,8 +202,19 @@ def _well_formed(sensor: SensorInput) -> bool:
         and pts.shape[1] == 3
         and sensor.labels.shape == (n,)
         and (sensor.confidence.shape == (n,))
+        and _labels_are_class_ids(sensor.labels)
         and bool(np.isfinite(pts).all())  # a NaN point is no evidence of a clear field: fail to STOP
     )
+
+
+def _labels_are_class_ids(labels: np.ndarray) -> bool:
+    """Integers the class LUT can index (0..255): anything else would raise in the LUT lookup and latch
+    FAULT (INTERNAL_ERROR) on one malformed message, where INVALID_INPUT recovers with the next good one."""
+    if labels.dtype == np.uint8:
+        return True  # every value is a LUT index: no pass over the labels on the usual path
+    if labels.dtype.kind not in "iu":
+        return False
+    return labels.size == 0 or (int(labels.min()) >= 0 and int(labels.max()) < ROLE_LUT.size)
 
 
 def _sectors(vehicle: VehicleInput | None) -> set[str]:
