@@ -76,8 +76,9 @@ class VehicleStateReceiver(can.Listener):
         except dbc.FrameError:
             self.svc.count("can_rx_out_of_range")
             return
-        self.last_frame = f
+        # latest first: the decision loop reads last_frame, then latest.stamp_ns, from another thread
         self.latest = policy.VehicleInput(f.speed_mps, f.steering_angle_rad, f.direction, t, True)
+        self.last_frame = f
 
 
 class CyclicCommand:

@@ -78,6 +78,9 @@ class CommandReceiver(can.Listener):
             try:
                 self.latest = self.codec.decode_safety(bytes(msg.data))
             except dbc.FrameError:
+                # CRC and counter were right, so the link timer restarted: keeping the last good frame
+                # would let a sender of garbage keep the truck at an old DRIVE cap. No usable frame: stop.
+                self.latest = None
                 self.svc.count("can_rx_out_of_range")
 
     def link(self, t_ns: int) -> tuple[bool, dbc.SafetyFrame | None, float]:

@@ -19,6 +19,7 @@ from services.safety.service import (
     load_limits,
     start_cyclic,
 )
+from services.vehicle import dynamics as D
 from services.vehicle.service import CommandReceiver, VehicleSimSettings
 
 DB = dbc.load_database()
@@ -168,3 +169,23 @@ def test_a_failed_send_does_not_end_the_cyclic_frames():
         tx.shutdown()
         rx.shutdown()
     assert len(frames) == 5 and sender.send_errors == 2 and counted.count("can_tx_send_error") == 2
+
+
+def test_vehicle_does_not_keep_an_old_drive_when_valid_crc_frames_carry_garbage():
+    # a frame with the right CRC and counter restarts the link timer even when its content is out of
+    # range; the vehicle must then stop, not keep acting on the last good DRIVE frame
+    svc = Service("vehicle", VehicleSimSettings(route={"waypoints_m": [[0, 0], [1, 0]]}))
+    rx = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
+    drive = dbc.SafetyFrame(dbc.SafetyState.DRIVE, 2.0, None, 0, None, dbc.Reason(0), 100.0, 0)
+    rx.on_message_received(raw(0x100, CODEC.encode_safety(drive)))
+    ok, frame, _ = rx.link(now_ns())
+    assert ok and D.target_speed(frame, ok, 1.5) == pytest.approx(1.5)
+    for counter in (1, 2, 3):  # state 0 (invalid), CRC and counter right
+        bad = bytearray(CODEC.encode_safety(drive))
+        bad[1] &= 0x8F
+        rx.on_message_received(
+            raw(0x100, e2e.protect(CODEC.data_id(CODEC.safety), e2e.with_counter(bytes(bad), counter)))
+        )
+    ok, frame, _ = rx.link(now_ns())
+    assert svc.counters["can_rx_out_of_range"] == 3
+    assert D.target_speed(frame, ok, 1.5) == 0.0
