@@ -2,31 +2,18 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-import yaml
+from helpers import latest_health, open_test_session, start_with_config, stop, zenoh_section
 
-from services.common.bus import ZenohSettings, open_session
 from services.common.codec import decode, from_tensor, to_tensor
-from services.common.messages import Frame, Header, Health, Segmentation
+from services.common.messages import Frame, Header, Segmentation
 from services.common.modelcard import file_sha256
 from services.common.runtime import now_ns
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SENSORS = ("front", "rear_down")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_frame(sensor, stamp_ns, spec, valid=True, spec_sha=None, seed=0):
@@ -43,7 +30,7 @@ def make_frame(sensor, stamp_ns, spec, valid=True, spec_sha=None, seed=0):
 
 def start_service(tmp_path, model, spec, port, via_cli=True):
     cfg = {
-        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "zenoh": zenoh_section(listen=[port]),
         "health_period_ms": 200,
         "pairing": {"sensors": list(SENSORS), "deadline_ms": 40},
         "runtime": {
@@ -54,30 +41,17 @@ def start_service(tmp_path, model, spec, port, via_cli=True):
         },
         "input": spec.model_dump(mode="json"),
     }
-    path = tmp_path / "inference.yaml"
-    path.write_text(yaml.safe_dump(cfg))
     entry = ["services.cli", "inference"] if via_cli else ["services.inference.service"]
-    cmd = [sys.executable, "-m", *entry, "--config", str(path)]
-    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
-
-
-def stop(proc) -> tuple[int, str]:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        _, err = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _, err = proc.communicate()
-    return proc.returncode, err
+    return start_with_config(entry, cfg, tmp_path / "inference.yaml")
 
 
 @pytest.mark.integration
-def test_two_frame_streams_in_two_segmentations_out(tmp_path, tiny_model, tiny_spec):
+def test_two_frame_streams_in_two_segmentations_out(tmp_path, tiny_model, tiny_spec, free_port):
     import zenoh
 
-    port = free_port()
+    port = free_port
     proc = start_service(tmp_path, tiny_model, tiny_spec, port)
-    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    session = open_test_session(connect=[port])
     try:
         pubs = {s: session.declare_publisher(f"fk/fk1/lidar/{s}/frame") for s in SENSORS}
         subs = {
@@ -120,7 +94,7 @@ def test_two_frame_streams_in_two_segmentations_out(tmp_path, tiny_model, tiny_s
         assert "skip_invalid:rear_down" not in counters
     finally:
         session.close()
-        rc, err = stop(proc)
+        rc, _, err = stop(proc)
     assert rc == 0, err
     assert "runs on CPUExecutionProvider" in err
 
@@ -135,20 +109,10 @@ def check_segmentation(msg, sensor, spec, sha):
     assert msg.inference_ms > 0 and msg.queue_age_ms >= 0
 
 
-def latest_health(sub, timeout_s=5.0) -> Health:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        sample = sub.try_recv()
-        if sample is not None:
-            return decode(Health, sample.payload.to_bytes())
-        time.sleep(0.05)
-    raise AssertionError("no Health received")
-
-
 @pytest.mark.integration
-def test_card_mismatch_stops_the_service_with_one_line(tmp_path, tiny_model, tiny_spec):
+def test_card_mismatch_stops_the_service_with_one_line(tmp_path, tiny_model, tiny_spec, free_port):
     other = tiny_spec.model_copy(update={"width": tiny_spec.width * 2})
-    proc = start_service(tmp_path, tiny_model, other, free_port(), via_cli=False)
+    proc = start_service(tmp_path, tiny_model, other, free_port, via_cli=False)
     try:
         _, err = proc.communicate(timeout=30)
     finally:
