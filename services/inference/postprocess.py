@@ -70,7 +70,9 @@ def finish(
             f"labels {labels.shape}, confidence {confidence.shape}, valid_mask {valid_mask.shape} and "
             f"xyz_m {xyz_m.shape} do not agree"
         )
-    valid = valid_mask.astype(np.uint8, copy=False)
+    # 0/1 whatever the producer sent: a mask value of 2 would double the labels (person 3 -> other_ground
+    # 6, a narrower field in safety) and scramble the float16 confidence bits
+    valid = np.not_equal(valid_mask, 0).view(np.uint8)
     labels = labels * valid  # integer products: much faster than boolean-mask assignment
     confidence = (confidence.view(np.uint16) * valid.astype(np.uint16)).view(np.float16)
     index = np.flatnonzero(valid)

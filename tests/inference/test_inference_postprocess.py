@@ -139,3 +139,15 @@ def test_finish_copies_and_masks(sample):
     conf[:] = 0
     np.testing.assert_array_equal(r.labels, np.where(valid == 1, keep[0], 0))
     np.testing.assert_array_equal(r.confidence, np.where(valid == 1, keep[1], np.float16(0)))
+
+
+def test_non_binary_valid_mask_is_a_mask_not_a_factor():
+    # a mask value of 2 used to multiply the labels (person 3 -> other_ground 6) and the confidence bits
+    labels = np.full((2, 3), 3, np.uint8)
+    confidence = np.full((2, 3), 0.75, np.float16)
+    mask = np.array([[2, 0, 1], [255, 1, 0]], np.uint8)
+    xyz = np.arange(18, dtype=np.float32).reshape(3, 2, 3)
+    r = finish(labels, confidence, mask, xyz)
+    assert r.point_labels.tolist() == [3, 3, 3, 3]
+    assert r.point_confidence.tolist() == [0.75] * 4
+    assert r.labels.tolist() == [[3, 0, 3], [3, 3, 0]]
