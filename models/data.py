@@ -57,19 +57,28 @@ def open_kitti(root: str | Path, split: str | None) -> KittiDataset:
     return ds
 
 
-def _cache_key(ds: KittiDataset, normals: str) -> dict:
+def normals_settings(spec: InputSpec) -> dict:
+    """The normals keywords of preprocess_points: the model's input spec decides them all."""
+    return {"normals": spec.normals, "max_jump_m": spec.normals_max_jump_m, "rel_jump": spec.normals_rel_jump}
+
+
+def _cache_key(ds: KittiDataset, spec: InputSpec) -> dict:
     files = [[str(f.bin_path), f.bin_path.stat().st_mtime_ns, f.points] for f in ds.frames]
-    return {"version": CACHE_VERSION, "root": str(ds.root.resolve()), "normals": normals, "files": files}
+    root = str(ds.root.resolve())
+    return {"version": CACHE_VERSION, "root": root, "normals": normals_settings(spec), "files": files}
 
 
 def build_cache(
-    root: str | Path, split: str | None, cache_dir: str | Path, normals: str
+    root: str | Path, split: str | None, cache_dir: str | Path, spec: InputSpec
 ) -> list[CachedFrame]:
-    """Preprocess every frame of a split once; reuse the cache when the dataset has not changed."""
+    """Preprocess every frame of a split once; reuse the cache when the dataset has not changed.
+
+    Only the spec's normals settings matter here (mean/std are applied later, by `pack`).
+    """
     ds = open_kitti(root, split)
-    out = Path(cache_dir) / f"{split or 'all'}_{normals}"
+    out = Path(cache_dir) / f"{split or 'all'}_{spec.normals}"
     manifest = out / "manifest.json"
-    key = _cache_key(ds, normals)
+    key = _cache_key(ds, spec)
     if manifest.exists():
         try:
             doc = json.loads(manifest.read_text())
@@ -78,16 +87,16 @@ def build_cache(
         except (OSError, ValueError, KeyError, TypeError):
             pass  # an unreadable manifest is rebuilt, not trusted
     out.mkdir(parents=True, exist_ok=True)
-    entries = [_cache_frame(ds, i, out, normals) for i in range(len(ds))]
+    entries = [_cache_frame(ds, i, out, spec) for i in range(len(ds))]
     doc = {"key": key, "frames": [_entry_to_json(e) for e in entries]}
     manifest.write_text(json.dumps(doc))
     return entries
 
 
-def _cache_frame(ds: KittiDataset, i: int, out: Path, normals: str) -> CachedFrame:
+def _cache_frame(ds: KittiDataset, i: int, out: Path, spec: InputSpec) -> CachedFrame:
     frame = ds.read(i)
     try:
-        p = preprocess_points(frame.xyz_m, frame.reflectivity, frame.extrinsics, normals=normals)
+        p = preprocess_points(frame.xyz_m, frame.reflectivity, frame.extrinsics, **normals_settings(spec))
     except PreprocessError as exc:
         raise DataError(f"{ds.frames[i].bin_path}: {exc}") from None
     stem = f"{frame.sequence:02d}_{frame.index:06d}"

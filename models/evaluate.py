@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.data import open_kitti
+from models.data import normals_settings, open_kitti
 from models.metrics import confusion, report
 from services.common.classes import IGNORE_ID, NUM_CLASSES
 from services.common.lidar.preprocessing import pack, preprocess_points
@@ -123,7 +123,7 @@ class Evaluation:
 
 
 def _input(frame, spec: InputSpec) -> np.ndarray:
-    p = preprocess_points(frame.xyz_m, frame.reflectivity, frame.extrinsics, normals=spec.normals)
+    p = preprocess_points(frame.xyz_m, frame.reflectivity, frame.extrinsics, **normals_settings(spec))
     return pack(p, spec)
 
 

@@ -180,11 +180,11 @@ class Trainer:
     def _build_data(self, resume_ckpt: dict | None) -> None:
         cfg = self.cfg
         cache = cfg.data.cache_dir or Path(cfg.data.root) / ".forksense_cache"
-        train = build_cache(cfg.data.root, cfg.data.train_split, cache, cfg.data.normals)
-        valid = build_cache(cfg.data.root, cfg.data.valid_split, cache, cfg.data.normals)
+        base = InputSpec(height=cfg.height, width=cfg.width, normals=cfg.data.normals)
+        train = build_cache(cfg.data.root, cfg.data.train_split, cache, base)
+        valid = build_cache(cfg.data.root, cfg.data.valid_split, cache, base)
         if cfg.data.valid_max_frames:
             valid = valid[:: max(1, math.ceil(len(valid) / cfg.data.valid_max_frames))]
-        base = InputSpec(height=cfg.height, width=cfg.width, normals=cfg.data.normals)
         if resume_ckpt is not None:
             self.spec = InputSpec.model_validate(resume_ckpt["input_spec"])
         else:

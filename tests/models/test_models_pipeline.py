@@ -17,6 +17,8 @@ from models.export import export
 from models.train import CheckpointError, Trainer, load_checkpoint
 from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
 
+SPEC = InputSpec(height=16, width=64)
+
 
 def _cfg(root, out, **kw) -> TrainConfig:
     doc = {
@@ -32,11 +34,11 @@ def _cfg(root, out, **kw) -> TrainConfig:
 
 
 def test_cache_and_dataset_items(tiny_kitti, tmp_path):
-    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
     assert len(entries) == 4 and all(e.direction == -1.0 for e in entries)
-    again = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    again = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
     assert again == entries  # reused, not rebuilt
-    spec = stats_for(entries, InputSpec(height=16, width=64), 4)
+    spec = stats_for(entries, SPEC, 4)
     assert spec.std != (1.0,) * 8
     x, y = SegmentationDataset(entries, spec)[0]
     assert x.shape == (8, 16, 64) and y.shape == (16, 64) and x.dtype == torch.float32
@@ -54,7 +56,7 @@ def test_truncated_scan_named(tiny_kitti, tmp_path):
     victim = tiny_kitti / "sequences" / "00" / "velodyne" / "000001.bin"
     victim.write_bytes(victim.read_bytes()[:-16])
     with pytest.raises(DataError, match="000001.bin"):
-        build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+        build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
 
 
 def test_config_unknown_key_rejected_naming_file(tmp_path):
@@ -128,7 +130,7 @@ def test_train_resume_export_evaluate(tiny_kitti, tmp_path):
 def test_focus_crops_contain_the_rare_class(tiny_kitti, tmp_path):
     from models.augment import AugmentConfig, augment
 
-    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
     from models.data import load_cached
 
     p, labels = load_cached(entries[0])
@@ -142,7 +144,7 @@ def test_focus_crops_contain_the_rare_class(tiny_kitti, tmp_path):
 def test_auto_class_weights_favour_rare_classes(tiny_kitti, tmp_path):
     from models.train import auto_class_weights
 
-    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", "forward")
+    entries = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
     w = auto_class_weights(entries, 10)
     assert w[0] == 0 and w[3] > w[5]  # person rarer than driveable ground
 
