@@ -3,47 +3,31 @@
 from __future__ import annotations
 
 import hashlib
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-import yaml
+from helpers import latest_health, open_test_session, start_with_config, stop, zenoh_section
 from ouster.sdk import core
 
-from services.common.bus import ZenohSettings, open_session
 from services.common.codec import decode, from_tensor, to_tensor
-from services.common.messages import Frame, Header, Health, LidarScan
+from services.common.messages import Frame, Header, LidarScan
 from services.common.modelcard import InputSpec
 from services.common.runtime import now_ns
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 INFO = core.SensorInfo.from_default(core.LidarMode._512x10)
 META = INFO.to_json_string()
 SPEC = InputSpec(height=INFO.h, width=INFO.w)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_service(tmp_path, port):
     cfg = {
-        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "zenoh": zenoh_section(listen=[port]),
         "health_period_ms": 200,
         "sensor": "front",
         "input": SPEC.model_dump(mode="json"),
     }
-    path = tmp_path / "preprocess.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    cmd = [sys.executable, "-m", "services.preprocess.service", "--config", str(path)]
-    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+    return start_with_config(["services.preprocess.service"], cfg, tmp_path / "preprocess.yaml")
 
 
 def scan(seq: int, sha: str) -> bytes:
@@ -56,23 +40,13 @@ def scan(seq: int, sha: str) -> bytes:
     return msg.SerializeToString()
 
 
-def latest_health(sub, timeout_s=5.0) -> Health:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        sample = sub.try_recv()
-        if sample is not None:
-            return decode(Health, sample.payload.to_bytes())
-        time.sleep(0.05)
-    raise AssertionError("no Health received")
-
-
 @pytest.mark.integration
-def test_scans_in_frames_out_with_metadata_from_the_queryable(tmp_path):
+def test_scans_in_frames_out_with_metadata_from_the_queryable(tmp_path, free_port):
     import zenoh
 
-    port = free_port()
+    port = free_port
     proc = start_service(tmp_path, port)
-    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    session = open_test_session(connect=[port])
     queries = []
 
     def on_query(q):
@@ -107,10 +81,5 @@ def test_scans_in_frames_out_with_metadata_from_the_queryable(tmp_path):
         info.undeclare()
     finally:
         session.close()
-        proc.send_signal(signal.SIGTERM)
-        try:
-            _, err = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
+        _, _, err = stop(proc)
     assert proc.returncode == 0, err

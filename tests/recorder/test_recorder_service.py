@@ -6,34 +6,24 @@ This test process publishes (through a real Zenoh session); the recorder runs as
 
 from __future__ import annotations
 
-import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-import yaml
+from helpers import open_test_session, start_with_config, stop, zenoh_section
 
-from services.common.bus import ZenohSettings, open_session
 from services.common.codec import decode
 from services.common.messages import Health, Segmentation
 from services.recorder import sample, snapshot
 
-REPO = Path(__file__).resolve().parents[2]
 RERUN = Path(sys.executable).with_name("rerun")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_recorder(tmp_path: Path, port: int, cli: bool = False, **extra) -> subprocess.Popen:
     cfg = {
-        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "shm_enabled": False},
+        "zenoh": zenoh_section(listen=[port]),
         "health_period_ms": 200,
         "file": {"path": str(tmp_path / "out" / "recording.rrd"), "min_free_mb": 0},
         "decimation": {"every_nth": {"segmentation": 1, "safety_command": 1}, "points_every_nth": 2},
@@ -42,21 +32,8 @@ def start_recorder(tmp_path: Path, port: int, cli: bool = False, **extra) -> sub
         "ring_depth": 64,
         **extra,
     }
-    path = tmp_path / "recorder.yaml"
-    path.write_text(yaml.safe_dump(cfg))
     entry = ["services.cli", "recorder", "run"] if cli else ["services.recorder.service"]
-    cmd = [sys.executable, "-m", *entry, "--config", str(path)]
-    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
-
-
-def stop(proc: subprocess.Popen) -> tuple[int, str]:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        _, err = proc.communicate(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _, err = proc.communicate()
-    return proc.returncode, err
+    return start_with_config(entry, cfg, tmp_path / "recorder.yaml")
 
 
 def wait_until_up(session, proc, timeout_s: float = 20.0) -> None:
@@ -76,12 +53,12 @@ def wait_until_up(session, proc, timeout_s: float = 20.0) -> None:
 
 @pytest.mark.integration
 @pytest.mark.slow
-def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
+def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_port):
     import zenoh
 
-    port = free_port()
+    port = free_port
     proc = start_recorder(tmp_path, port)
-    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], shm_enabled=False))
+    session = open_test_session(connect=[port])
     sent = [
         (k, p)
         for k, p in sample.sequence(frames=6, rows=16, cols=128)
@@ -100,7 +77,7 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
         counters = last.counters
     finally:
         session.close()
-        rc, err = stop(proc)
+        rc, _, err = stop(proc, 20)
     assert rc == 0, err
     files = sorted((tmp_path / "out").glob("*.rrd"))
     assert [f.name for f in files] == ["recording.rrd"]
@@ -124,11 +101,11 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path):
 
 
 @pytest.mark.integration
-def test_unwritable_recording_path_stops_at_start_with_one_line(tmp_path):
+def test_unwritable_recording_path_stops_at_start_with_one_line(tmp_path, free_port):
     """Through `forksense recorder run`, the way the launcher and a user start it."""
     blocker = tmp_path / "blocker"
     blocker.write_text("not a folder")
-    proc = start_recorder(tmp_path, free_port(), cli=True, file={"path": str(blocker / "recording.rrd")})
+    proc = start_recorder(tmp_path, free_port, cli=True, file={"path": str(blocker / "recording.rrd")})
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 2
     lines = [line for line in err.splitlines() if "cannot write recordings" in line]

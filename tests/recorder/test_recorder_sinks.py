@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import time
 
 import numpy as np
 import pytest
 import rerun as rr
+from helpers import stop_all
 from pydantic import ValidationError
 
 from services.recorder import blueprint, rr_log, sample, snapshot
@@ -139,22 +139,16 @@ def test_live_viewer_must_be_on_loopback():
     assert GrpcSinkConfig(url="rerun+http://localhost:9999/proxy").port == 9999
 
 
-def test_connect_mode_without_a_listener_is_an_error_at_start(tmp_path):
-    grpc = GrpcSinkConfig(mode="connect", url=f"rerun+http://127.0.0.1:{free_port()}/proxy")
+def test_connect_mode_without_a_listener_is_an_error_at_start(tmp_path, free_port):
+    grpc = GrpcSinkConfig(mode="connect", url=f"rerun+http://127.0.0.1:{free_port}/proxy")
     rec = rr.RecordingStream("t")
     with pytest.raises(SinkError, match="no viewer or proxy listening"):
         Sinks(rec, None, grpc).open()
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.integration
-def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_path):
-    port = free_port()
+def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_path, free_port):
+    port = free_port
     grpc = GrpcSinkConfig(mode="serve", url=f"rerun+http://127.0.0.1:{port}/proxy", memory_limit="64MiB")
     rec, sinks = make_sinks(FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0), grpc)
     try:
@@ -169,9 +163,9 @@ def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_p
 
 
 @pytest.mark.integration
-def test_connect_mode_streams_to_a_listening_viewer(tmp_path):
+def test_connect_mode_streams_to_a_listening_viewer(tmp_path, free_port):
     """`rerun --save` stands in for the viewer: it listens on 127.0.0.1 and writes what it receives."""
-    port = free_port()
+    port = free_port
     live = tmp_path / "live.rrd"
     cmd = [rerun_executable(), "--save", str(live), "--bind", "127.0.0.1", "--port", str(port)]
     viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -188,7 +182,6 @@ def test_connect_mode_streams_to_a_listening_viewer(tmp_path):
         while len(snapshot.read(live).get("/vehicle/points/front", [])) < 5 and time.monotonic() < deadline:
             time.sleep(0.2)
     finally:
-        viewer.terminate()
-        viewer.wait(timeout=10)
+        stop_all([viewer])
     assert len(snapshot.read(live)["/vehicle/points/front"]) == 5
     assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
