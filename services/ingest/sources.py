@@ -224,7 +224,7 @@ class _Kitti:
         self.metadata_json = json.dumps(meta["ouster_metadata"]) if meta.get("ouster_metadata") else ""
         self._pacer = Pacer(clock, cfg.rate)
         self._next = 0
-        self.skipped = 0  # a dataset drops nothing
+        self.skipped = 0  # frames that could not be read (see next_scan)
 
     def next_scan(self) -> RawScan | None:
         if self._next == len(self._indices):
@@ -232,8 +232,15 @@ class _Kitti:
                 raise EndOfSource(self.cfg.root)
             self._next = 0
             self._pacer.reset()
-        frame = self.dataset.read(self._indices[self._next])
-        self._next += 1
+        index = self._indices[self._next]
+        self._next += 1  # before the read: a bad frame is skipped, not read again forever
+        try:
+            frame = self.dataset.read(index)
+        except (self._kitti.KittiFormatError, OSError, ValueError):
+            # changed, truncated or deleted since the dataset was opened: counted (source_skipped) and
+            # dropped, so the service goes on instead of a restart that meets the same frame again
+            self.skipped += 1
+            return None
         self._pacer.wait(frame.stamp_ns)
         scan = dataclasses.replace(self._kitti.to_raw_scan(frame), sensor=self.sensor)
         return restamp(scan, self.clock.now_ns())  # dataset stamps are relative: always restamp

@@ -118,3 +118,18 @@ def test_sim_source_renders_at_the_given_pose_and_period():
     assert src.skipped == 2 and c.stamp_ns - b.stamp_ns == 300_000_000  # skipped, not burst
     with pytest.raises(ValueError, match="no sensor 'left'"):
         sources.open_scan_source(cfg, "left", clock)
+
+
+def test_kitti_source_skips_a_frame_that_broke_after_opening(tmp_path):
+    # a truncated .bin raised out of next_scan (ingest exited; its restart met the same frame again)
+    xyz = np.ones((4, 8, 3), np.float32)
+    meta = json.dumps({"lidar_data_format": {"pixels_per_column": 4, "columns_per_frame": 8}})
+    kitti.write_sequence_meta(tmp_path, 2, "front", meta, np.eye(4), run=0, split="train")
+    for i in range(3):
+        kitti.write_scan(tmp_path, 2, i, xyz * (i + 1), np.full((4, 8), 7, np.uint8), np.full((4, 8), 5))
+    src = sources.open_scan_source(sources.KittiSource(root=str(tmp_path), loop=True), "front", FakeClock())
+    bad = src.dataset.frames[1].bin_path
+    bad.write_bytes(bad.read_bytes()[:-6])  # not a whole number of points any more
+    scans = [src.next_scan() for _ in range(4)]
+    assert scans[1] is None and src.skipped == 1
+    assert [float(s.xyz_m[0, 0, 0]) for s in (scans[0], scans[2], scans[3])] == [1.0, 3.0, 1.0]
