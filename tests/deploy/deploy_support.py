@@ -1,5 +1,6 @@
-"""Helpers of the deployment tests: certificates from the shipped script, free loopback ports, the unit
-routers of deploy/graphs/vehicle_3unit.yaml as real processes from the shipped configs, client configs."""
+"""Helpers of the deployment tests: certificates from the shipped script, the unit routers of
+deploy/graphs/vehicle_3unit.yaml as real processes from the shipped configs, client configs (free ports,
+waiting and stopping come from tests/helpers.py)."""
 
 from __future__ import annotations
 
@@ -7,15 +8,14 @@ import contextlib
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from helpers import free_ports, port_open, stop_all, wait_for
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 MAKE_CERTS = REPO_ROOT / "deploy" / "certs" / "make_certs.sh"
@@ -24,18 +24,6 @@ UNITS = ("sensor", "gpu", "safety")
 # Who connects to whom, as in the graph: gpu -> sensor, safety -> sensor and gpu (a full mesh).
 CONNECTS = {"sensor": [], "gpu": ["sensor"], "safety": ["sensor", "gpu"]}
 SHIPPED_CERT_DIR = "deploy/certs/generated/"
-
-
-def free_ports(n: int) -> list[int]:
-    """Ports the kernel hands out now (all sockets held until every port is chosen, so they differ)."""
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def make_certs(out: Path, *units: str) -> Path:
@@ -70,27 +58,10 @@ def router_config_with_certs(unit: str, certs: Path, out_dir: Path) -> Path:
 
 
 def wait_listening(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"router exited with {proc.returncode}: {proc.stderr.read()}")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise RuntimeError(f"router did not listen on {port} within {timeout_s} s")
-
-
-def stop(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
+    if not wait_for(lambda: proc.poll() is not None or port_open(port), timeout_s, poll_s=0.1):
+        raise RuntimeError(f"router did not listen on {port} within {timeout_s} s")
+    if proc.poll() is not None:
+        raise RuntimeError(f"router exited with {proc.returncode}: {proc.stderr.read()}")
 
 
 @contextlib.contextmanager
@@ -111,7 +82,7 @@ def unit_routers(certs: Path, cfg_dir: Path) -> Iterator[dict[str, Unit]]:
             wait_listening(unit.tls_port, procs[-1])
         yield units
     finally:
-        stop(procs)
+        stop_all(procs)
 
 
 def client_config(connect: str, certs: Path | None = None, cert_name: str | None = None, ca: bool = True):

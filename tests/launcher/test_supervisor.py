@@ -6,6 +6,7 @@ import sys
 import time
 
 import pytest
+from helpers import wait_for
 
 from services.launcher.graph import RestartPolicy
 from services.launcher.supervisor import ProcessSpec, Supervisor, next_backoff, should_restart
@@ -40,13 +41,8 @@ def test_backoff_doubles_up_to_the_ceiling_and_resets_after_a_long_run():
     assert next_backoff(p, 3.0, 60.0) == 0.5
 
 
-def _wait(cond, timeout_s: float = 10.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
+def _wait(cond, timeout_s: float = 10.0):
+    return wait_for(cond, timeout_s, poll_s=0.05)
 
 
 def test_a_crashing_process_is_restarted_and_stop_leaves_nothing_behind(tmp_path):
