@@ -45,17 +45,10 @@ def register(subparsers) -> None:
 
 
 def _service(args: argparse.Namespace) -> int:
+    from services.common.service_cli import service_argv
     from services.inference.service import main
 
-    argv = ["--config", args.config] if args.config else []
-    for flag, values in (
-        ("--set", args.set),
-        ("--zenoh-connect", args.zenoh_connect),
-        ("--zenoh-listen", args.zenoh_listen),
-    ):
-        for value in values or []:
-            argv += [flag, value]
-    return main(argv)
+    return main(service_argv(args))
 
 
 def _quantize(args: argparse.Namespace) -> int:

@@ -11,15 +11,10 @@ from pathlib import Path
 
 
 def _run(args: argparse.Namespace) -> int:
+    from services.common.service_cli import service_argv
     from services.recorder.service import main
 
-    argv = ["--config", args.config] if args.config else []
-    for item in args.set:
-        argv += ["--set", item]
-    for flag, endpoints in (("--zenoh-connect", args.zenoh_connect), ("--zenoh-listen", args.zenoh_listen)):
-        for e in endpoints or []:
-            argv += [flag, e]
-    return main(argv)
+    return main(service_argv(args))
 
 
 def _snapshot(args: argparse.Namespace) -> int:

@@ -8,29 +8,19 @@ from __future__ import annotations
 
 import argparse
 
-
-def _service_argv(args: argparse.Namespace) -> list[str]:
-    argv = ["--config", args.config] if args.config else []
-    for flag, values in (
-        ("--set", args.set),
-        ("--zenoh-connect", args.zenoh_connect),
-        ("--zenoh-listen", args.zenoh_listen),
-    ):
-        for value in values or []:
-            argv += [flag, value]
-    return argv
+from services.common.service_cli import service_argv
 
 
 def _safety(args: argparse.Namespace) -> int:
     from services.safety.service import main
 
-    return main(_service_argv(args))
+    return main(service_argv(args))
 
 
 def _vehicle_sim(args: argparse.Namespace) -> int:
     from services.vehicle.service import main
 
-    return main(_service_argv(args))
+    return main(service_argv(args))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -1,0 +1,41 @@
+"""services.common.service_cli: the runtime options a `forksense <service>` subcommand hands on."""
+
+import argparse
+
+import pytest
+
+from services.common.service_cli import service_argv
+
+
+def ns(config=None, set=None, connect=None, listen=None) -> argparse.Namespace:
+    return argparse.Namespace(config=config, set=set, zenoh_connect=connect, zenoh_listen=listen)
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (ns(), []),
+        (ns(set=[]), []),  # the recorder's --set defaults to []
+        (ns(config="a.yaml"), ["--config", "a.yaml"]),
+        (
+            ns("c.yaml", ["x=1", "y.z=2"], ["tcp/127.0.0.1:1"], ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]),
+            ["--config", "c.yaml", "--set", "x=1", "--set", "y.z=2", "--zenoh-connect", "tcp/127.0.0.1:1"]
+            + ["--zenoh-listen", "tcp/127.0.0.1:2", "--zenoh-listen", "tcp/127.0.0.1:3"],
+        ),
+    ],
+)
+def test_service_argv(args, expected):
+    assert service_argv(args) == expected
+
+
+def test_the_runtime_parses_the_argv_back_to_the_same_options():
+    from services.common.runtime import _parse_args
+
+    args = ns("c.yaml", ["a=1", "b=[2]"], ["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7448"])
+    back = _parse_args("x", service_argv(args))
+    assert (back.config, back.set, back.zenoh_connect, back.zenoh_listen) == (
+        "c.yaml",
+        ["a=1", "b=[2]"],
+        ["tcp/127.0.0.1:7447"],
+        ["tcp/127.0.0.1:7448"],
+    )
