@@ -189,3 +189,20 @@ def test_vehicle_does_not_keep_an_old_drive_when_valid_crc_frames_carry_garbage(
     ok, frame, _ = rx.link(now_ns())
     assert svc.counters["can_rx_out_of_range"] == 3
     assert D.target_speed(frame, ok, 1.5) == 0.0
+
+
+def test_a_can_log_that_cannot_be_written_does_not_stop_the_cyclic_frames(tmp_path):
+    # the modifier logs each frame before python-can sends it: a raising log skipped every send
+    flog = FrameLog(tmp_path / "can.log")
+    flog._writer.file.close()  # every later write fails, as on a disk that went away
+    sender = CyclicCommand(CODEC, flog, 60_000.0, allowlist.send_allowlist(DB, dbc.SAFETY_NODE))
+    tx = can.Bus(interface="virtual", channel="fk_glue_full")
+    rx = can.Bus(interface="virtual", channel="fk_glue_full")
+    try:
+        task = start_cyclic(tx, sender)
+        frames = _drain(rx)
+        task.stop()
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert len(frames) == 5 and flog.errors >= 5 and sender.send_errors == 0
