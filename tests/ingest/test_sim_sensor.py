@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
-from services.ingest.sim.sensor import mount_transform, nominal_metadata, pose2d_transform, sensor_rays
+from services.common.lidar.geometry import mount_transform
+from services.ingest.sim.sensor import nominal_metadata, pose2d_transform, sensor_rays
 
 
 def test_nominal_metadata_is_an_os0_128_by_the_datasheet():

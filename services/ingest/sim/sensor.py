@@ -1,4 +1,7 @@
-"""A nominal Ouster OS0-128 built from datasheet figures, its metadata JSON, rays and mounting poses.
+"""A nominal Ouster OS0-128 built from datasheet figures, its metadata JSON, rays and the truck pose.
+
+Mounting poses (sensor -> vehicle) are services.common.lidar.geometry.mount_transform, shared with
+preprocessing, so the simulator and the pipeline use one convention.
 
 The beam table follows REFERENCE.md section 3: about +45.75 to -46.26 deg elevation with uneven spacing,
 beam azimuth offsets of about +-11 deg in groups of four (hence pixel_shift_by_row), 27.1 mm from lidar
@@ -127,21 +130,6 @@ def sensor_rays(metadata_json: str) -> SensorRays:
     origin = at1 - direction
     shift = tuple(int(s) for s in info.format.pixel_shift_by_row)
     return SensorRays(metadata_json, h, w, origin, direction, shift)
-
-
-def mount_transform(xyz_m: tuple[float, float, float], rpy_deg: tuple[float, float, float]) -> np.ndarray:
-    """4x4 sensor -> vehicle transform from a position and roll/pitch/yaw (R = Rz(yaw) Ry(pitch) Rx(roll)).
-
-    A positive pitch tilts the sensor's x axis down (ISO 8855: y left, so +pitch is nose down).
-    """
-    r, p, y = (math.radians(v) for v in rpy_deg)
-    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    out = np.eye(4)
-    out[:3, :3] = rz @ ry @ rx
-    out[:3, 3] = xyz_m
-    return out
 
 
 def pose2d_transform(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
