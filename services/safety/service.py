@@ -80,6 +80,13 @@ class VehicleStateReceiver(can.Listener):
         self.latest = policy.VehicleInput(f.speed_mps, f.steering_angle_rad, f.direction, t, True)
         self.last_frame = f
 
+    def on_error(self, exc: Exception) -> None:
+        """python-can's Notifier ends its thread on an exception no listener handles: a transient bus
+        error (or a bug here) would end CAN reception for good while the process lives. Count, go on."""
+        self.svc.count("can_rx_error")
+        self.svc.ratelog.warning("can_rx_error", f"CAN receive error: {exc}")
+        time.sleep(0.01)  # a bus that keeps failing must not spin this thread
+
 
 class CyclicCommand:
     """The modifier of python-can's cyclic task: latest decision -> counter -> CRC -> log."""

@@ -83,6 +83,13 @@ class CommandReceiver(can.Listener):
                 self.latest = None
                 self.svc.count("can_rx_out_of_range")
 
+    def on_error(self, exc: Exception) -> None:
+        """python-can's Notifier ends its thread on an exception no listener handles: a transient bus
+        error (or a bug here) would end CAN reception for good while the process lives. Count, go on."""
+        self.svc.count("can_rx_error")
+        self.svc.ratelog.warning("can_rx_error", f"CAN receive error: {exc}")
+        time.sleep(0.01)  # a bus that keeps failing must not spin this thread
+
     def link(self, t_ns: int) -> tuple[bool, dbc.SafetyFrame | None, float]:
         """(link ok, latest frame, ms since the last accepted frame)."""
         with self._lock:

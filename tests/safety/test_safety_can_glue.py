@@ -206,3 +206,43 @@ def test_a_can_log_that_cannot_be_written_does_not_stop_the_cyclic_frames(tmp_pa
         tx.shutdown()
         rx.shutdown()
     assert len(frames) == 5 and flog.errors >= 5 and sender.send_errors == 0
+
+
+class _RecvFailsOnce(VirtualBus):
+    """A real virtual bus whose first receive fails, like a transient socketcan error."""
+
+    failed = False
+
+    def _recv_internal(self, timeout):
+        if not self.failed:
+            self.failed = True
+            raise can.CanOperationError("Network is down")
+        return super()._recv_internal(timeout)
+
+
+@pytest.mark.parametrize("side", ["safety", "vehicle"])
+def test_a_receive_error_does_not_end_can_reception(side):
+    if side == "safety":
+        svc = Service("safety", SafetySettings())
+        listener = VehicleStateReceiver(CODEC, svc, FrameLog(None))
+        frame = vehicle_frame(0)
+    else:
+        svc = Service("vehicle", VehicleSimSettings(route={"waypoints_m": [[0, 0], [1, 0]]}))
+        listener = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
+        good = dbc.SafetyFrame(dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, 0)
+        frame = raw(0x100, CODEC.encode_safety(good))
+    rx = _RecvFailsOnce(channel=f"fk_glue_rx_{side}")
+    tx = can.Bus(interface="virtual", channel=f"fk_glue_rx_{side}")
+    notifier = can.Notifier(rx, [listener], timeout=0.05)
+    try:
+        deadline = time.monotonic() + 2.0
+        while not rx.failed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        tx.send(frame)
+        while listener.latest is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        notifier.stop()
+        rx.shutdown()
+        tx.shutdown()
+    assert listener.latest is not None and svc.counters["can_rx_error"] == 1
