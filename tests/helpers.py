@@ -71,11 +71,18 @@ def zenoh_section(listen: Iterable[int] = (), connect: Iterable[int] = ()) -> di
     }
 
 
+def zenoh_settings(connect: Iterable[int] = (), listen: Iterable[int] = ()):
+    """ZenohSettings for a test's session: loopback endpoints only (none: it delivers to itself), no shm."""
+    from services.common.bus import ZenohSettings
+
+    return ZenohSettings(**zenoh_section(listen=listen, connect=connect))
+
+
 def open_test_session(connect: Iterable[int] = (), listen: Iterable[int] = ()):
     """The test's own Zenoh session on loopback (shared memory off); the caller closes it."""
-    from services.common.bus import ZenohSettings, open_session
+    from services.common.bus import open_session
 
-    return open_session(ZenohSettings(**zenoh_section(listen=listen, connect=connect)))
+    return open_session(zenoh_settings(connect=connect, listen=listen))
 
 
 def start_with_config(entry: list[str], cfg: dict, path: Path, **popen) -> subprocess.Popen:

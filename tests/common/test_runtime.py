@@ -4,9 +4,9 @@ import time
 
 import numpy as np
 import pytest
+from helpers import zenoh_settings
 
 from services.common import codec, runtime
-from services.common.bus import ZenohSettings
 from services.common.config import ServiceSettings
 from services.common.messages import Frame, Header, Health, SafetyCommand, StageStamp
 from services.common.runtime import Service, StreamMeter, derive_header, stamp
@@ -105,7 +105,7 @@ def test_health_without_a_session_reports_counters_and_stage_times():
 @pytest.fixture
 def local_service():
     """One service on a session that neither listens nor connects: it delivers to itself only."""
-    svc = Service("local", ServiceSettings(zenoh=ZenohSettings(listen=[], connect=[], shm_enabled=False)))
+    svc = Service("local", ServiceSettings(zenoh=zenoh_settings()))
     svc.open()
     try:
         yield svc
