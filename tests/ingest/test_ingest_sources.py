@@ -83,12 +83,17 @@ def test_recording_source_bad_sensor_index(tmp_path, synthetic_ouster):
         sources.open_scan_source(cfg, "front", FakeClock())
 
 
-def test_kitti_source(tmp_path):
+def _kitti_sequence(root, frames: int) -> None:
+    """KITTI sequence 2 of `frames` 4 x 8 scans: every point of frame i at (i+1, i+1, i+1) m, label 5."""
     xyz = np.ones((4, 8, 3), np.float32)
     meta = json.dumps({"lidar_data_format": {"pixels_per_column": 4, "columns_per_frame": 8}})
-    kitti.write_sequence_meta(tmp_path, 2, "front", meta, np.eye(4), run=0, split="train")
-    for i in range(2):
-        kitti.write_scan(tmp_path, 2, i, xyz * (i + 1), np.full((4, 8), 7, np.uint8), np.full((4, 8), 5))
+    kitti.write_sequence_meta(root, 2, "front", meta, np.eye(4), run=0, split="train")
+    for i in range(frames):
+        kitti.write_scan(root, 2, i, xyz * (i + 1), np.full((4, 8), 7, np.uint8), np.full((4, 8), 5))
+
+
+def test_kitti_source(tmp_path):
+    _kitti_sequence(tmp_path, 2)
     clock = FakeClock()
     src = sources.open_scan_source(sources.KittiSource(root=str(tmp_path), loop=True), "rear_down", clock)
     scans = [src.next_scan() for _ in range(3)]
@@ -122,11 +127,7 @@ def test_sim_source_renders_at_the_given_pose_and_period():
 
 def test_kitti_source_skips_a_frame_that_broke_after_opening(tmp_path):
     # a truncated .bin raised out of next_scan (ingest exited; its restart met the same frame again)
-    xyz = np.ones((4, 8, 3), np.float32)
-    meta = json.dumps({"lidar_data_format": {"pixels_per_column": 4, "columns_per_frame": 8}})
-    kitti.write_sequence_meta(tmp_path, 2, "front", meta, np.eye(4), run=0, split="train")
-    for i in range(3):
-        kitti.write_scan(tmp_path, 2, i, xyz * (i + 1), np.full((4, 8), 7, np.uint8), np.full((4, 8), 5))
+    _kitti_sequence(tmp_path, 3)
     src = sources.open_scan_source(sources.KittiSource(root=str(tmp_path), loop=True), "front", FakeClock())
     bad = src.dataset.frames[1].bin_path
     bad.write_bytes(bad.read_bytes()[:-6])  # not a whole number of points any more
