@@ -74,12 +74,13 @@ class Demo:
     def run(self, duration_s: float, live: bool, stop: threading.Event) -> int:
         from services.launcher.view import LiveView
 
-        self.sup.start()
-        svc = Service("launcher", self.settings).open()
-        monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
         view = LiveView(live, title=f"forksense demo ({duration_s:.0f} s) -> {self.out}")
-        t_end = time.monotonic() + duration_s
+        svc: Service | None = None
         try:
+            self.sup.start()
+            svc = Service("launcher", self.settings).open()
+            monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
+            t_end = time.monotonic() + duration_s
             with view:
                 while not stop.is_set() and time.monotonic() < t_end:
                     for line in self.sup.poll():
@@ -90,7 +91,8 @@ class Demo:
                 monitor.poll()
         finally:
             self.sup.stop()
-            svc.close()
+            if svc is not None:
+                svc.close()
         return self._finish(monitor)
 
     def _finish(self, monitor: Monitor) -> int:

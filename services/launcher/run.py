@@ -82,9 +82,9 @@ def run_up(args: argparse.Namespace) -> int:
     stop = StopSignal()
     sup = Supervisor(process_specs(graph, args.unit), log_dir=args.logs)
     print(f"forksense up: {graph.name}: starting {len(sup.states)} processes", file=sys.stderr)
-    sup.start()
     deadline = time.monotonic() + args.duration if args.duration else None
     try:
+        sup.start()
         while not stop.event.wait(0.2):
             for line in sup.poll():
                 print(f"forksense up: {line}", file=sys.stderr)

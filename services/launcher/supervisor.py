@@ -96,25 +96,35 @@ class Supervisor:
             start_new_session=True,
             cwd=REPO_ROOT,  # relative paths in configs (certificates, models) are repository-relative
             text=True,
+            errors="replace",  # a stray non-UTF-8 byte must never kill the pump (the child would block)
             bufsize=1,
         )
         st.started_at, st.next_start = time.monotonic(), None
         threading.Thread(target=self._pump, args=(st.spec.name, st.popen), daemon=True).start()
 
     def _pump(self, name: str, popen: subprocess.Popen) -> None:
-        log = open(self.log_dir / f"{name}.log", "a") if self.log_dir else None  # noqa: SIM115
+        """Drain the child's output whatever happens to the log file or the terminal."""
+        log = None
+        if self.log_dir:
+            with contextlib.suppress(OSError):
+                log = open(self.log_dir / f"{name}.log", "a")  # noqa: SIM115
         try:
             for line in popen.stdout:  # type: ignore[union-attr]
-                if log:
-                    log.write(line)
-                    log.flush()
-                if self.echo:
-                    with self._lock:
-                        self.echo.write(f"[{name}] {line}")
-                        self.echo.flush()
+                self._write(log, name, line)
         finally:
             if log:
-                log.close()
+                with contextlib.suppress(OSError):
+                    log.close()
+
+    def _write(self, log: TextIO | None, name: str, line: str) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            if log:
+                log.write(line)
+                log.flush()
+            if self.echo:
+                with self._lock:
+                    self.echo.write(f"[{name}] {line}")
+                    self.echo.flush()
 
     def poll(self) -> list[str]:
         """Reap exited processes and restart by policy; returns lines describing what happened."""
@@ -142,7 +152,7 @@ class Supervisor:
         return events
 
     def stop(self) -> None:
-        """SIGTERM in reverse start order, wait out each grace period, SIGKILL what is left."""
+        """SIGTERM to every live process, wait out the grace period, SIGKILL what is left."""
         self.stopping = True
         live = [st for st in reversed(self.states) if st.alive]
         for st in live:

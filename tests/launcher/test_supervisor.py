@@ -96,3 +96,15 @@ def test_output_lines_are_prefixed_with_the_process_name(tmp_path):
     time.sleep(0.2)
     assert "[talker] hello\n[talker] world\n" in out.getvalue()
     assert sys.executable  # processes run on this interpreter
+
+
+def test_non_utf8_output_does_not_stop_the_pump(tmp_path):
+    code = "import sys; sys.stdout.buffer.write(b'bad \\xff byte\\n'); sys.stdout.flush(); print('after')"
+    sup = Supervisor(
+        [ProcessSpec("binary", ["-c", code], RestartPolicy(policy="never"))], log_dir=tmp_path, echo=None
+    )
+    sup.start()
+    assert _wait(lambda: (sup.poll() or True) and sup.state("binary").gave_up)
+    log = tmp_path / "binary.log"
+    assert _wait(lambda: log.is_file() and "after" in log.read_text())
+    assert sup.state("binary").exit_codes == [0]
