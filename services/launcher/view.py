@@ -83,7 +83,8 @@ class LiveView:
     """A rich Live table when `live`, else a progress line every few seconds."""
 
     def __init__(self, live: bool, title: str) -> None:
-        self.live, self.title = live, title
+        self.live = live and sys.stderr.isatty()  # a log file gets progress lines, not redrawn tables
+        self.title = title
         self.notes: deque[str] = deque(maxlen=6)
         self._live: Live | None = None
         self._last_line = 0.0
