@@ -95,7 +95,15 @@ def test_up_runs_supervises_and_restarts_and_echo_and_top_see_it(tmp_path, free_
         top = _forksense("top", "--once", "--wait", "3", *bus)
         assert top.returncode == 0 and "relay" in top.stdout
         # kill the relay: the launcher restarts it (a second "effective config" in its log)
-        subprocess.run(["pkill", "-9", "-f", "tests.common.runtime_peer_relay"], check=False)
+        import psutil
+
+        relay = [
+            c
+            for c in psutil.Process(up.pid).children(recursive=True)
+            if "tests.common.runtime_peer_relay" in " ".join(c.cmdline())
+        ]
+        assert len(relay) == 1
+        relay[0].kill()  # this launcher's relay only, not anyone else's
         wait_for(lambda: (logs / "relay.log").read_text().count("effective config") >= 2, 30, poll_s=0.2)
         assert (logs / "relay.log").read_text().count("effective config") >= 2, "relay was not restarted"
     finally:
