@@ -1,0 +1,197 @@
+"""Recorder impact on the pipeline: capture-to-command latency with and without the rerun recorder.
+
+Alternates runs of the demo graph in one session (with, without, with, without, ...; --pairs pairs of
+--duration seconds each), so that the load of the shared machine falls on both arms alike. Each run
+listens to the SafetyCommand stream and keeps one sample per perception result (as the demo's
+summary.json does: capture-to-command and each stage's own time), dropping the first --warmup seconds
+after the first sample (model load, numba and cache warm-up). The recorder's own CPU share (process CPU
+time over the run) is read with psutil before the graph stops. Prints per-run medians and, per arm,
+p50 / p99 of the pooled samples and the ratio of medians with / without (target <= 1.05); writes the
+table to OUT/recorder_impact.md.
+
+    .venv/bin/python bench/bench_recorder_impact.py [--pairs 2] [--duration 60] [--warmup 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO_ROOT))
+
+TARGET_RATIO = 1.05
+STAGES = ("ingest", "preprocess", "inference", "safety")
+
+
+class LatencyTap:
+    """Monitor listener: (publish time, capture-to-command, stage times) once per perception result."""
+
+    def __init__(self) -> None:
+        from services.common.messages import SafetyCommand
+
+        self.kind = SafetyCommand
+        self.seen: set[int] = set()
+        self.samples: list[tuple[int, float, dict[str, float]]] = []
+
+    def __call__(self, msg) -> None:
+        if not isinstance(msg, self.kind):
+            return
+        h = msg.header
+        if len(h.stages) < 2 or h.stamp_ns <= 0 or h.stamp_ns in self.seen:
+            return  # no perception parent, or a result already counted
+        self.seen.add(h.stamp_ns)
+        stages = {s.stage: (s.end_ns - s.start_ns) / 1e6 for s in h.stages}
+        self.samples.append((h.publish_ns, (h.stages[-1].end_ns - h.stamp_ns) / 1e6, stages))
+
+    def after_warmup(self, warmup_s: float) -> list[tuple[float, dict[str, float]]]:
+        if not self.samples:
+            return []
+        t0 = self.samples[0][0]
+        return [(e2e, st) for t, e2e, st in self.samples if (t - t0) / 1e9 >= warmup_s]
+
+
+def cpu_s(popen) -> float:
+    import psutil
+
+    try:
+        p = psutil.Process(popen.pid)
+        return sum(sum(q.cpu_times()[:2]) for q in [p, *p.children(recursive=True)])
+    except (psutil.NoSuchProcess, psutil.AccessDenied):
+        return float("nan")
+
+
+def one_run(index: int, recorder: bool, args, model: Path) -> dict:
+    from services.launcher.demo import LiveGraph
+    from services.launcher.run import prepare_demo
+
+    out = (args.out / f"run{index}_{'with' if recorder else 'without'}").resolve()
+    setup = prepare_demo(
+        out, model, args.scenario, without=frozenset() if recorder else frozenset({"recorder"})
+    )
+    tap = LatencyTap()
+    load0 = os.getloadavg()[0]
+    with LiveGraph(setup.sup, setup.settings) as live:
+        live.monitor.listeners.append(tap)
+        t0 = time.monotonic()
+        time.sleep(args.duration)
+        wall_s = time.monotonic() - t0
+        cpu = {st.spec.name: cpu_s(st.popen) for st in live.sup.states if st.alive}
+    samples = tap.after_warmup(args.warmup)
+    run = {
+        "recorder": recorder,
+        "e2e_ms": [e for e, _ in samples],
+        "stage_ms": {k: [st[k] for _, st in samples if k in st] for k in STAGES},
+        "cpu_share": {k: v / wall_s for k, v in cpu.items()},  # of one core, incl. start-up
+        "load1": (load0, os.getloadavg()[0]),
+    }
+    (out / "impact.json").write_text(json.dumps(run) + "\n")
+    return run
+
+
+def p(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def arm(runs: list[dict], recorder: bool) -> dict[str, list[float]]:
+    pooled: dict[str, list[float]] = defaultdict(list)
+    for r in runs:
+        if r["recorder"] == recorder:
+            pooled["capture to command"] += r["e2e_ms"]
+            for k, v in r["stage_ms"].items():
+                pooled[k] += v
+    return pooled
+
+
+def report(runs: list[dict], args) -> str:
+    lines = [
+        f"recorder impact: {len(runs)} alternating runs x {args.duration:.0f} s (first {args.warmup:.0f} s "
+        f"of samples dropped), scenario {args.scenario}, CPU-only profile, {os.cpu_count()} cores, shared",
+        "",
+        "| run | recorder | n | e2e p50 ms | e2e p99 ms | inference p50 ms | recorder CPU % | load avg |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for i, r in enumerate(runs):
+        rec = r["cpu_share"].get("recorder")
+        lines.append(
+            f"| {i} | {'with' if r['recorder'] else 'without'} | {len(r['e2e_ms'])} | "
+            f"{p(r['e2e_ms'], 50):.0f} | {p(r['e2e_ms'], 99):.0f} | "
+            f"{p(r['stage_ms']['inference'], 50):.0f} | {'-' if rec is None else f'{100 * rec:.0f}'} | "
+            f"{r['load1'][0]:.1f} -> {r['load1'][1]:.1f} |"
+        )
+    with_, without = arm(runs, True), arm(runs, False)
+    lines += [
+        "",
+        "| quantity | n with / without | p50 with | p50 without | ratio p50 | p99 with | p99 without |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for k in ("capture to command", *STAGES):
+        a, b = with_.get(k, []), without.get(k, [])
+        ratio = p(a, 50) / p(b, 50) if b else float("nan")
+        flag = " **over**" if k == "capture to command" and ratio > TARGET_RATIO else ""
+        lines.append(
+            f"| {k} | {len(a)} / {len(b)} | {p(a, 50):.1f} | {p(b, 50):.1f} | {ratio:.3f}{flag} | "
+            f"{p(a, 99):.1f} | {p(b, 99):.1f} |"
+        )
+    pairs = [
+        p(a["e2e_ms"], 50) / p(b["e2e_ms"], 50) if a["recorder"] else p(b["e2e_ms"], 50) / p(a["e2e_ms"], 50)
+        for a, b in zip(runs[::2], runs[1::2], strict=False)
+    ]
+    lines.append("\nratio of e2e medians per pair (with / without): " + ", ".join(f"{x:.2f}" for x in pairs))
+    per_run = [p(r["e2e_ms"], 50) for r in runs if r["e2e_ms"]]
+    if len(per_run) >= 2:
+        lines.append(
+            f"\nrun-to-run spread of the e2e median: {min(per_run):.0f} .. {max(per_run):.0f} ms "
+            f"(target ratio <= {TARGET_RATIO}); a ratio inside that spread is noise, not recorder cost"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=2, help="with/without pairs (default 2)")
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds per run (default 60)")
+    ap.add_argument("--warmup", type=float, default=10.0, help="seconds of samples dropped per run")
+    ap.add_argument("--start-without", action="store_true", help="each pair starts without the recorder")
+    ap.add_argument("--scenario", default="deploy/scenarios/default.yaml")
+    ap.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/fk_bench_recorder_impact"))
+    ap.add_argument("--analyse", nargs="+", type=Path, metavar="DIR", help="no run: pool earlier OUT folders")
+    args = ap.parse_args(argv)
+    if args.analyse:
+        runs = [json.loads(f.read_text()) for d in args.analyse for f in sorted(d.glob("run*/impact.json"))]
+        print(report(runs, args))
+        return 0
+    from services.launcher.run import shipped_model
+
+    model = args.model or shipped_model()
+    if model is None or not Path(model).is_file():
+        print(
+            "bench_recorder_impact: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr
+        )
+        return 2
+    runs = []
+    for i in range(2 * args.pairs):
+        r = one_run(i, (i % 2 == 0) != args.start_without, args, Path(model))
+        print(
+            f"run {i} ({'with' if r['recorder'] else 'without'}): n={len(r['e2e_ms'])} "
+            f"e2e p50 {p(r['e2e_ms'], 50):.0f} ms",
+            flush=True,
+        )
+        runs.append(r)
+    text = report(runs, args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "recorder_impact.md").write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
