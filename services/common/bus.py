@@ -56,8 +56,20 @@ def check_loopback_only(config: zenoh.Config) -> None:
     listen = json.loads(config.get_json("listen/endpoints"))
     endpoints = listen if isinstance(listen, list) else [e for v in listen.values() for e in v]
     for e in endpoints:
-        if "0.0.0.0" in e or "[::]" in e:
+        if _unspecified_host(e):
             raise ValueError(f"zenoh endpoint {e} listens on all interfaces; name an address")
+
+
+def _unspecified_host(endpoint: str) -> bool:
+    """True for tcp/<any-address>:PORT style endpoints (IPv4 or IPv6 unspecified address)."""
+    import ipaddress
+
+    locator = endpoint.split("#", 1)[0].split("/", 1)[-1]
+    host = locator.rsplit(":", 1)[0].strip("[]")
+    try:
+        return ipaddress.ip_address(host).is_unspecified
+    except ValueError:
+        return False  # a host name such as localhost
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:

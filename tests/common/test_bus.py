@@ -1,0 +1,32 @@
+"""The session factory refuses configs that would multicast or listen on every interface."""
+
+import pytest
+
+from services.common.bus import ZenohSettings, _unspecified_host, build_config
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "unspecified"),
+    [
+        ("tcp/0.0.0.0:7447", True),
+        ("tcp/[::]:7447", True),
+        ("tcp/127.0.0.1:0", False),
+        ("tls/localhost:7448", False),
+        ("tcp/[::1]:7447", False),
+    ],
+)
+def test_unspecified_hosts(endpoint, unspecified):
+    assert _unspecified_host(endpoint) is unspecified
+
+
+def test_listening_on_all_interfaces_is_refused():
+    with pytest.raises(ValueError, match="all interfaces"):
+        build_config(ZenohSettings(listen=["tcp/[::]:7447"]))
+
+
+def test_endpoints_from_settings_override_the_file_and_multicast_stays_off():
+    import json
+
+    c = build_config(ZenohSettings(connect=["tcp/127.0.0.1:17447"], listen=["tcp/127.0.0.1:0"]))
+    assert json.loads(c.get_json("connect/endpoints")) == ["tcp/127.0.0.1:17447"]
+    assert json.loads(c.get_json("scouting/multicast/enabled")) is False
