@@ -172,10 +172,14 @@ def test_deploy_configs_validate(name):
     from pathlib import Path
 
     from services.common.config import load
+    from services.common.modelcard import ModelCard
     from services.inference.config import InferenceConfig
 
-    cfg = load(InferenceConfig, Path(__file__).parents[2] / "deploy" / "config" / name)
-    assert cfg.runtime.providers[-1] == "CPUExecutionProvider" and cfg.input == InputSpec()
+    root = Path(__file__).parents[2]
+    cfg = load(InferenceConfig, root / "deploy" / "config" / name)
+    # the deploy configs carry the shipped model card's input section (normalisation included)
+    card = ModelCard.load(root / "models" / "shipped" / "forksense_xs.card.json")
+    assert cfg.runtime.providers[-1] == "CPUExecutionProvider" and cfg.input == card.input
 
 
 def test_unknown_config_key_refused():
