@@ -9,6 +9,7 @@ recorder/log) and resumes in a fresh file when space is back. The pipeline never
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import subprocess
 import sys
@@ -65,7 +66,10 @@ def start_proxy(cfg: GrpcSinkConfig, wait_s: float = 10.0) -> subprocess.Popen:
     """`rerun --serve-grpc` bound to 127.0.0.1 (the SDK's serve_grpc binds 0.0.0.0 on 0.31.4)."""
     cmd = [rerun_executable(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(cfg.port)]
     cmd += ["--server-memory-limit", cfg.memory_limit]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # own process group: rerun leaves a child behind when only its first process is signalled
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -207,9 +211,22 @@ class Sinks:
             self.notes.append(f"flush at close: {str(exc).splitlines()[0]}")
         self.rec.disconnect()
         if self._proxy is not None:
-            self._proxy.terminate()
-            try:
-                self._proxy.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self._proxy.kill()
+            _stop_group(self._proxy)
             self._proxy = None
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGTERM the process group, SIGKILL it after 5 s."""
+    import os
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:
+        pass
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # whatever the group left behind
