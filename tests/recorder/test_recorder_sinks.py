@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import time
 
@@ -168,7 +171,9 @@ def test_connect_mode_streams_to_a_listening_viewer(tmp_path, free_port):
     port = free_port
     live = tmp_path / "live.rrd"
     cmd = [rerun_executable(), "--save", str(live), "--bind", "127.0.0.1", "--port", str(port)]
-    viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    viewer = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     try:
         deadline = time.monotonic() + 15
         while not port_open(port):
@@ -183,5 +188,7 @@ def test_connect_mode_streams_to_a_listening_viewer(tmp_path, free_port):
             time.sleep(0.2)
     finally:
         stop_all([viewer])
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, signal.SIGKILL)  # rerun leaves a child behind otherwise
     assert len(snapshot.read(live)["/vehicle/points/front"]) == 5
     assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
