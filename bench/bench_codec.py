@@ -5,10 +5,11 @@ peer), with Zenoh shared memory on and off. Three variants are interleaved messa
 sessions, so that the shared machine's load hits them alike:
 
   raw      publisher.put(bytes) -> handler.recv(), payload.to_bytes(), np.frombuffer (the baseline)
-  codec    to_tensor + Frame + encode -> put ... recv -> decode + from_tensor (codec.py only)
-  runtime  runtime.Publisher.put(Frame) -> runtime.Subscriber.recv() + from_tensor (codec + runtime.py)
-  split    a PROTOTYPE of a proposed wire format, not in codec.py: the Frame with an empty Tensor.data,
-           then the array bytes after it in the same payload (one copy to send, a view to receive)
+  codec    codec.split(Frame, array) + encode -> put ... recv -> decode + from_tensor (codec.py only;
+           the split payload the services use: one copy to send, a view to receive)
+  runtime  runtime.Publisher.put(split) -> runtime.Subscriber.recv() + from_tensor (codec + runtime.py)
+  inline   to_tensor + encode ... decode + from_tensor: the array inside protobuf (the plain form,
+           which small messages use; shown for comparison)
 
 Latency is from before encoding (sender clock) to the numpy array in the receiver (same host clock);
 throughput is what a back-to-back burst delivers. Then the steps of the codec path are timed in-process
@@ -38,11 +39,10 @@ from services.common.config import ServiceSettings
 from services.common.messages import Frame, Header
 from services.common.runtime import Service
 
-VARIANTS = ("raw", "codec", "runtime", "split")
-RAW_KEY, CODEC_KEY, SPLIT_KEY = "bench/raw", "bench/codec", "bench/split"
+VARIANTS = ("raw", "codec", "runtime", "inline")
+RAW_KEY, CODEC_KEY, INLINE_KEY = "bench/raw", "bench/codec", "bench/inline"
 CTL_KEY, ACK_KEY = "bench/ctl", "bench/ack"
 PREFIX = struct.Struct("<qq8s")  # raw payload: send time, id, phase
-SPLIT = struct.Struct("<I")  # split payload: length of the protobuf part
 
 
 def service(shm: bool, listen: list[str], connect: list[str]) -> Service:
@@ -58,7 +58,7 @@ class Receiver:
         s = self.svc.session
         self.raw = s.declare_subscriber(RAW_KEY, zenoh.handlers.RingChannel(2))
         self.codec = s.declare_subscriber(CODEC_KEY, zenoh.handlers.RingChannel(2))
-        self.split = s.declare_subscriber(SPLIT_KEY, zenoh.handlers.RingChannel(2))
+        self.inline = s.declare_subscriber(INLINE_KEY, zenoh.handlers.RingChannel(2))
         self.runtime = self.svc.subscriber("frame", sensor="bench")  # the frame stream's own QoS and depth
         self.ack = s.declare_publisher(ACK_KEY)
         self.done = threading.Event()
@@ -82,23 +82,18 @@ class Receiver:
             self.note("raw", phase.rstrip(b"\0").decode(), sent, arr)
 
     def codec_loop(self) -> None:
+        self.decode_loop(self.codec, "codec")
+
+    def inline_loop(self) -> None:
+        self.decode_loop(self.inline, "inline")
+
+    def decode_loop(self, sub, variant: str) -> None:
         while True:
-            msg = codec.decode(Frame, self.codec.recv().payload.to_bytes())
+            msg = codec.decode(Frame, sub.recv().payload.to_bytes())
             arr = codec.from_tensor(msg.input, dtype=np.float32, shape=self.shape)
             if msg.header.frame_id == "end":
                 return
-            self.note("codec", msg.header.frame_id, msg.header.stamp_ns, arr)
-
-    def split_loop(self) -> None:
-        while True:
-            b = self.split.recv().payload.to_bytes()
-            (n,) = SPLIT.unpack_from(b)
-            msg = codec.decode(Frame, b[SPLIT.size : SPLIT.size + n])
-            t = msg.input
-            arr = np.frombuffer(b, np.float32, offset=SPLIT.size + n).reshape(tuple(t.shape))
-            if msg.header.frame_id == "end":
-                return
-            self.note("split", msg.header.frame_id, msg.header.stamp_ns, arr)
+            self.note(variant, msg.header.frame_id, msg.header.stamp_ns, arr)
 
     def runtime_loop(self) -> None:
         while self.svc.running:
@@ -109,7 +104,8 @@ class Receiver:
 
     def run(self) -> None:
         threads = [
-            threading.Thread(target=f, daemon=True) for f in (self.raw_loop, self.codec_loop, self.split_loop)
+            threading.Thread(target=f, daemon=True)
+            for f in (self.raw_loop, self.codec_loop, self.inline_loop)
         ]
         threads.append(threading.Thread(target=self.runtime_loop))
         for t in threads:
@@ -131,7 +127,7 @@ class Sender:
         s = self.svc.session
         self.raw = s.declare_publisher(RAW_KEY)  # the same default QoS as a LATEST stream: DROP
         self.codec = s.declare_publisher(CODEC_KEY)
-        self.split = s.declare_publisher(SPLIT_KEY)
+        self.inline = s.declare_publisher(INLINE_KEY)
         self.runtime = self.svc.publisher("frame", sensor="bench")
         self.ctl = s.declare_publisher(CTL_KEY)
         self.buf = bytearray(PREFIX.size + array.nbytes)
@@ -151,17 +147,15 @@ class Sender:
             self.raw.put(self.buf)
             return
         frame = Frame(header=Header(stamp_ns=t0, frame_id=phase, seq=self.n, valid=True), sensor="bench")
-        if variant == "split":
-            frame.input.dtype = codec.pb.DTYPE_FLOAT32
-            frame.input.shape.extend(self.array.shape)
-            head = codec.encode(frame)
-            self.split.put(b"".join([SPLIT.pack(len(head)), head, self.array.data]))
+        if variant == "inline":
+            codec.to_tensor(self.array, out=frame.input)
+            self.inline.put(codec.encode(frame))
             return
-        codec.to_tensor(self.array, out=frame.input)
+        msg = codec.split(frame, {"input": self.array})
         if variant == "codec":
-            self.codec.put(codec.encode(frame))
+            self.codec.put(codec.encode(msg))
         else:
-            self.runtime.put(frame)
+            self.runtime.put(msg)
 
     def session(self, n: int, burst: int, gap_s: float) -> None:
         deadline = time.monotonic() + 30
@@ -189,7 +183,7 @@ class Sender:
             self.ctl.put(b"done")
             self.send("raw", "end")
             self.send("codec", "end")
-            self.send("split", "end")
+            self.send("inline", "end")
             time.sleep(0.1)
         self.svc.close()
 
@@ -267,29 +261,32 @@ def report(results: dict[bool, list[list[tuple]]], nbytes: int, sent_lat: int, s
 
 
 def profile(array: np.ndarray, reps: int = 40) -> None:
-    """Where the codec path spends its time: each step alone, in this process, median of `reps`."""
+    """Where each path spends its time: each step alone, in this process, median of `reps`."""
     frame = Frame(header=Header(valid=True))
     codec.to_tensor(array, out=frame.input)
-    wire = codec.encode(frame)
-    zb = zenoh.ZBytes(wire)
-    parsed = codec.decode(Frame, wire)
+    inline = codec.encode(frame)
+    split = codec.encode(codec.split(Frame(header=Header(valid=True)), {"input": array}))
+    zb = zenoh.ZBytes(split)
+    parsed = codec.decode(Frame, inline)
     steps = {  # a fresh Frame per call, as the sender does (a reused one grows its arena)
         "array.tobytes() (one 4 MB copy)": lambda: array.tobytes(),
-        "to_tensor(out=new Frame().input)": lambda: codec.to_tensor(array, out=Frame().input),
-        "encode (SerializeToString)": lambda: codec.encode(frame),
-        "ZBytes(bytes).to_bytes()": lambda: zb.to_bytes(),
-        "decode (ParseFromString)": lambda: codec.decode(Frame, wire),
-        "from_tensor (reads .data)": lambda: codec.from_tensor(parsed.input),
-        "np.frombuffer (raw path)": lambda: np.frombuffer(wire, np.uint8),
+        "split: split + encode": lambda: codec.encode(codec.split(Frame(header=Header()), {"input": array})),
+        "split: decode + from_tensor": lambda: codec.from_tensor(codec.decode(Frame, split).input),
+        "inline: to_tensor(new Frame().input)": lambda: codec.to_tensor(array, out=Frame().input),
+        "inline: encode (SerializeToString)": lambda: codec.encode(frame),
+        "inline: decode (ParseFromString)": lambda: codec.decode(Frame, inline),
+        "inline: from_tensor (reads .data)": lambda: codec.from_tensor(parsed.input),
+        "zenoh: ZBytes(bytes) (put copies)": lambda: zenoh.ZBytes(split),
+        "zenoh: ZBytes.to_bytes() (recv)": lambda: zb.to_bytes(),
     }
-    print("\nsteps of the codec path, in-process (median ms); raw does one put copy and to_bytes:")
+    print("\nsteps, in-process (median ms); raw does one ZBytes copy to send and to_bytes to receive:")
     for name, fn in steps.items():
         times = []
         for _ in range(reps):
             t0 = time.perf_counter()
             fn()
             times.append(time.perf_counter() - t0)
-        print(f"  {name:34s} {np.median(times) * 1000:7.3f}")
+        print(f"  {name:38s} {np.median(times) * 1000:7.3f}")
 
 
 def main() -> int:

@@ -48,7 +48,7 @@ from google.protobuf.message import Message
 
 from services.common import topics
 from services.common.bus import open_session
-from services.common.codec import PayloadError, decode
+from services.common.codec import PayloadError, Split, decode, encode, message_of
 from services.common.config import ConfigError, ServiceSettings, load
 from services.common.messages import Header, Health, StageStamp, StreamStats
 
@@ -160,13 +160,15 @@ class Publisher:
         self.meter = StreamMeter(key)
         self._seq = 0
 
-    def put(self, msg: Message) -> None:
-        if not isinstance(msg, self.stream.message):
-            raise TypeError(f"{self.key} carries {self.stream.message.__name__}, not {type(msg).__name__}")
+    def put(self, msg: Message | Split) -> None:
+        """Publish a message, or a `codec.Split` (its arrays travel in the payload's tail)."""
+        if not isinstance(message_of(msg), self.stream.message):
+            name = type(message_of(msg)).__name__
+            raise TypeError(f"{self.key} carries {self.stream.message.__name__}, not {name}")
         self._seq += 1
         h = msg.header
         h.seq, h.source, h.publish_ns = self._seq, self._svc.service_id, now_ns()
-        self._pub.put(msg.SerializeToString())
+        self._pub.put(encode(msg))
         self.meter.message(None, h.publish_ns)
 
     def close(self) -> None:
@@ -216,11 +218,11 @@ class Subscriber:
         self.meter = StreamMeter(key)
         self.last_key = ""
 
-    def poll(self) -> Message | None:
+    def poll(self) -> Message | Split | None:
         """The next decoded message if one is waiting, else None (never blocks)."""
         return self.recv(timeout_s=0.0)
 
-    def recv(self, timeout_s: float = 0.5) -> Message | None:
+    def recv(self, timeout_s: float = 0.5) -> Message | Split | None:
         """The next decoded message, waiting up to timeout_s; None on timeout or when stopping."""
         deadline = time.monotonic() + timeout_s
         while True:
@@ -234,7 +236,7 @@ class Subscriber:
             if left <= 0 or not self._svc.running:
                 return None
 
-    def _decode(self, sample: zenoh.Sample) -> Message | None:
+    def _decode(self, sample: zenoh.Sample) -> Message | Split | None:
         t = now_ns()
         key = str(sample.key_expr)
         message = self._message

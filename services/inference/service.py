@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.codec import PayloadError, from_tensor, to_tensor
+from services.common.codec import PayloadError, Split, from_tensor, split
 from services.common.config import ConfigError
 from services.common.messages import Frame, Header, Segmentation
 from services.common.runtime import Publisher, Service, derive_header, now_ns, run_service, stamp
@@ -58,7 +58,7 @@ def segmentation(
     start_ns: int,
     batch: Batch,
     model_sha256: str,
-) -> Segmentation:
+) -> Segmentation | Split:
     """One sensor's message; without a result it is an invalid message that still says why and when."""
     msg = Segmentation(
         header=derive_header(item.header, frame_id="vehicle", valid=result is not None),
@@ -69,13 +69,16 @@ def segmentation(
         partial_batch=batch.partial,
         model_sha256=model_sha256,
     )
-    if result is not None:
-        to_tensor(result.labels, msg.labels)
-        to_tensor(result.confidence, msg.confidence)
-        to_tensor(result.points_xyz_m, msg.points_xyz_m)
-        to_tensor(result.point_labels, msg.point_labels)
-        to_tensor(result.point_confidence, msg.point_confidence)
-    return msg
+    if result is None:
+        return msg
+    arrays = {
+        "labels": result.labels,
+        "confidence": result.confidence,
+        "points_xyz_m": result.points_xyz_m,
+        "point_labels": result.point_labels,
+        "point_confidence": result.point_confidence,
+    }
+    return split(msg, arrays)
 
 
 class Inference:

@@ -23,8 +23,8 @@ def sensor_frame_id(sensor: str) -> str:
     return f"os_sensor/{sensor}"
 
 
-def scan_to_message(scan: RawScan, metadata_sha: str, valid: bool = True) -> LidarScan:
-    """A LidarScan with the scan's images; header stamp = capture time of the first column."""
+def scan_to_message(scan: RawScan, metadata_sha: str, valid: bool = True) -> codec.Split:
+    """A LidarScan with the scan's images in the payload tail; stamp = capture of the first column."""
     msg = LidarScan(
         header=Header(stamp_ns=int(scan.stamp_ns), frame_id=sensor_frame_id(scan.sensor), valid=valid),
         sensor=scan.sensor,
@@ -32,17 +32,15 @@ def scan_to_message(scan: RawScan, metadata_sha: str, valid: bool = True) -> Lid
         frame_counter=int(scan.frame_counter),
         destaggered=bool(scan.destaggered),
     )
-    codec.to_tensor(np.asarray(scan.reflectivity, np.uint8), msg.reflectivity)
-    codec.to_tensor(np.asarray(scan.column_timestamp_ns, np.uint64), msg.column_timestamp_ns)
-    if scan.range_mm is not None:
-        codec.to_tensor(np.asarray(scan.range_mm, np.uint32), msg.range_mm)
-    if scan.xyz_m is not None:
-        codec.to_tensor(np.asarray(scan.xyz_m, np.float32), msg.xyz_m)
-    if scan.signal is not None:
-        codec.to_tensor(np.asarray(scan.signal, np.uint16), msg.signal)
-    if scan.column_status is not None:
-        codec.to_tensor(np.asarray(scan.column_status, np.uint32), msg.column_status)
-    return msg
+    arrays = {
+        "reflectivity": np.asarray(scan.reflectivity, np.uint8),
+        "column_timestamp_ns": np.asarray(scan.column_timestamp_ns, np.uint64),
+        "range_mm": None if scan.range_mm is None else np.asarray(scan.range_mm, np.uint32),
+        "xyz_m": None if scan.xyz_m is None else np.asarray(scan.xyz_m, np.float32),
+        "signal": None if scan.signal is None else np.asarray(scan.signal, np.uint16),
+        "column_status": None if scan.column_status is None else np.asarray(scan.column_status, np.uint32),
+    }
+    return codec.split(msg, {k: v for k, v in arrays.items() if v is not None})
 
 
 def _optional(t, dtype, shape) -> np.ndarray | None:
@@ -72,7 +70,7 @@ def message_to_scan(msg: LidarScan) -> RawScan:
     return scan
 
 
-def truth_message(scan: RawScan) -> GroundTruth:
+def truth_message(scan: RawScan) -> codec.Split:
     """Ground truth of a labelled (simulated) scan, same stamp and layout as its LidarScan."""
     if scan.labels is None:
         raise ValueError(f"scan of {scan.sensor} has no labels")
@@ -81,10 +79,10 @@ def truth_message(scan: RawScan) -> GroundTruth:
         sensor=scan.sensor,
         destaggered=bool(scan.destaggered),  # laid out like the LidarScan it belongs to
     )
-    codec.to_tensor(np.asarray(scan.labels, np.uint8), gt.labels)
+    arrays = {"labels": np.asarray(scan.labels, np.uint8)}
     if scan.instances is not None:
-        codec.to_tensor(np.asarray(scan.instances, np.uint16), gt.instances)
-    return gt
+        arrays["instances"] = np.asarray(scan.instances, np.uint16)
+    return codec.split(gt, arrays)
 
 
 def truth_arrays(gt: GroundTruth, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:

@@ -12,7 +12,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from services.common import topics
+from services.common import codec, topics
 from services.launcher.monitor import OWN_SESSIONS, STATE_NAMES, Observed
 from services.launcher.supervisor import Supervisor
 
@@ -158,15 +158,22 @@ def describe(msg, full: bool) -> str:
 
     from services.common.messages import pb
 
-    if full:
-        return text_format.MessageToString(msg)
-    clone = type(msg)()
-    clone.CopyFrom(msg)
+    message = codec.message_of(msg)
+    if full and not isinstance(msg, codec.Split):
+        return text_format.MessageToString(message)
+    clone = type(message)()
+    clone.CopyFrom(message)
     for fd, value in clone.ListFields():
         if fd.message_type is not None and fd.message_type.name == "Tensor":
-            value.data = (
-                f"<{len(value.data)} bytes: {pb.DType.Name(value.dtype)} {list(value.shape)}>".encode()
-            )
+            tensor = getattr(msg, fd.name)  # a TensorView when the bytes came in the payload's tail
+            if full:  # the array's bytes, as text format would show them in a plain message
+                value.data = bytes(codec.from_tensor(tensor).data)
+                value.in_tail, value.tail_offset = False, 0
+            else:
+                where = " in the tail" if tensor.in_tail else ""
+                value.data = (
+                    f"<{len(tensor.data)} bytes{where}: {pb.DType.Name(value.dtype)} {list(value.shape)}>"
+                ).encode()
     return text_format.MessageToString(clone)
 
 
@@ -180,7 +187,7 @@ def run_echo(args: argparse.Namespace) -> int:
             if msg is None:
                 continue
             n += 1
-            print(f"--- {sub.last_key} ({type(msg).__name__})")
+            print(f"--- {sub.last_key} ({type(codec.message_of(msg)).__name__})")
             print(describe(msg, args.full), flush=True)
     except KeyboardInterrupt:
         pass

@@ -72,7 +72,9 @@ class FrameBuilder:
             return None
         return preprocess_ranges(rng, refl, geo, staggered=not scan.destaggered, **kw)
 
-    def build(self, scan: LidarScan, fetch_metadata: Callable[[], str | None]) -> tuple[Frame | None, str]:
+    def build(
+        self, scan: LidarScan, fetch_metadata: Callable[[], str | None]
+    ) -> tuple[codec.Split | None, str]:
         """(Frame, "") or (None, counter name) with the reason in `last_error`."""
         try:
             p = self.preprocess(scan, fetch_metadata)
@@ -91,7 +93,7 @@ class FrameBuilder:
         too_many_bad = p.invalid_returns > self.cfg.max_invalid_fraction * p.valid.size
         return bool(parent.valid and p.valid_count > 0 and not too_many_bad)
 
-    def frame(self, parent: Header, p: Preprocessed) -> Frame:
+    def frame(self, parent: Header, p: Preprocessed) -> codec.Split:
         """The Frame for a preprocessed scan: header stamps carried over, `valid` propagated."""
         header = Header(stamp_ns=parent.stamp_ns, frame_id=VEHICLE_FRAME_ID, valid=self.valid(parent, p))
         header.stages.extend(parent.stages)
@@ -104,7 +106,5 @@ class FrameBuilder:
             input_spec_sha256=self.spec_sha256,
             invalid_returns=p.invalid_returns,
         )
-        codec.to_tensor(pack(p, self.spec), f.input)
-        codec.to_tensor(p.valid.view(np.uint8), f.valid_mask)
-        codec.to_tensor(p.xyz_chw(), f.xyz_m)
-        return f
+        arrays = {"input": pack(p, self.spec), "valid_mask": p.valid.view(np.uint8), "xyz_m": p.xyz_chw()}
+        return codec.split(f, arrays)

@@ -9,12 +9,15 @@ import pytest
 
 from services.common import codec
 from services.common.lidar.scan import RawScan
-from services.common.messages import LidarScan
+from services.common.messages import Header, LidarScan
 from services.ingest import convert
 
 
 def _through_bytes(msg):
-    return type(msg).FromString(msg.SerializeToString())
+    """What a subscriber gets: the message's payload decoded again (a split payload for these)."""
+    payload = codec.encode(msg)
+    assert payload.startswith(codec.TAIL_MAGIC)
+    return codec.decode(type(codec.message_of(msg)), payload)
 
 
 def test_ouster_scan_round_trip(synthetic_ouster):
@@ -61,16 +64,18 @@ def test_truth_round_trip(synthetic_ouster):
 
 def test_bad_messages_raise_payload_error(synthetic_ouster):
     scan = synthetic_ouster.scan(synthetic_ouster.metadata(columns=512), 0)
-    msg = convert.scan_to_message(scan, "")
-    wrong_shape = LidarScan()
-    wrong_shape.CopyFrom(msg)
-    codec.to_tensor(np.zeros((3, 3), np.uint32), wrong_shape.range_mm)
-    no_points = LidarScan()
-    no_points.CopyFrom(msg)
-    no_points.ClearField("range_mm")
-    wrong_dtype = LidarScan()
-    wrong_dtype.CopyFrom(msg)
-    codec.to_tensor(np.zeros(scan.shape, np.float32), wrong_dtype.reflectivity)
-    for bad in (wrong_shape, no_points, wrong_dtype):
+    tail = convert.scan_to_message(scan, "").tail
+    arrays = {name: codec.from_tensor(view) for name, view in tail.items()}
+
+    def message(**change):
+        fields = {k: v for k, v in {**arrays, **change}.items() if v is not None}
+        return _through_bytes(codec.split(LidarScan(header=Header(valid=True), sensor="front"), fields))
+
+    convert.message_to_scan(message())  # the unchanged arrays are fine
+    for bad in (
+        message(range_mm=np.zeros((3, 3), np.uint32)),  # wrong shape
+        message(range_mm=None),  # no points at all
+        message(reflectivity=np.zeros(scan.shape, np.float32)),  # wrong dtype
+    ):
         with pytest.raises(codec.PayloadError):
             convert.message_to_scan(bad)
