@@ -24,11 +24,19 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class HeapSettings(StrictModel):
+    """glibc heap settings (services/common/memory.py); 0 keeps glibc's default. 32 MiB is glibc's limit."""
+
+    mmap_threshold_mib: int = Field(32, ge=0, le=32)
+    trim_threshold_mib: int = Field(256, ge=0)
+
+
 class ServiceSettings(StrictModel):
     vehicle: str = Field("fk1", pattern=r"^[A-Za-z0-9_-]+$")
     zenoh: ZenohSettings = ZenohSettings()
     health_period_ms: int = Field(1000, gt=0)
     log_level: str = "INFO"
+    heap: HeapSettings = HeapSettings()
 
 
 def format_validation_error(source: str, exc: ValidationError) -> str:

@@ -50,6 +50,7 @@ from services.common import topics
 from services.common.bus import open_session
 from services.common.codec import PayloadError, Split, decode, encode, message_of
 from services.common.config import ConfigError, ServiceSettings, load
+from services.common.memory import tune_heap
 from services.common.messages import Header, Health, StageStamp, StreamStats
 
 S = TypeVar("S", bound=ServiceSettings)
@@ -292,6 +293,7 @@ class Service:
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def open(self) -> Service:
+        tune_heap(self.settings.heap)  # before the first multi-megabyte buffer (services/common/memory.py)
         self.session = open_session(self.settings.zenoh)
         key = topics.stream("health").format(vehicle=self.vehicle, service=self.service_id)
         self._token = self.session.liveliness().declare_token(key)
