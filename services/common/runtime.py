@@ -160,6 +160,7 @@ class Publisher:
         )
         self.meter = StreamMeter(key)
         self._seq = 0
+        self._shm = svc.shm if stream.shm else None
 
     def put(self, msg: Message | Split) -> None:
         """Publish a message, or a `codec.Split` (its arrays travel in the payload's tail)."""
@@ -169,12 +170,44 @@ class Publisher:
         self._seq += 1
         h = msg.header
         h.seq, h.source, h.publish_ns = self._seq, self._svc.service_id, now_ns()
-        self._pub.put(encode(msg))
+        payload = encode(msg)
+        shm = self._shm.buffer(payload) if self._shm is not None else None
+        if shm is None and self._shm is not None and len(payload) >= _ShmOut.MIN_BYTES:
+            self._svc.count(f"shm_fallback:{self.stream.name}")
+        self._pub.put(shm if shm is not None else payload)
         self.meter.message(None, h.publish_ns)
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
             self._pub.undeclare()
+
+
+class _ShmOut:
+    """Shared-memory hand-over of large payloads (the table's `shm` streams).
+
+    The encoded payload is copied once into a buffer of the service's own shared-memory pool and
+    Zenoh passes a reference to subscribers on this host (to others it sends the bytes). Without this,
+    Zenoh copies a bytes payload twice: into its own buffer, then into its transport's shared memory.
+    A full pool is not an error: that message goes as bytes, counted as `shm_fallback:<stream>`.
+    """
+
+    MIN_BYTES = 64 << 10  # smaller payloads are cheaper to copy than to allocate shared memory for
+
+    def __init__(self, pool_bytes: int) -> None:
+        from zenoh import shm
+
+        self._provider = shm.ShmProvider.default_backend(pool_bytes)
+        self._policy = shm.GarbageCollect()  # reclaim buffers subscribers have released, never block
+
+    def buffer(self, payload: bytes) -> zenoh.ZBytes | None:
+        if len(payload) < self.MIN_BYTES:
+            return None
+        try:
+            buf = self._provider.alloc(len(payload), self._policy)
+        except zenoh.ZError:
+            return None
+        buf[0 : len(payload)] = payload
+        return zenoh.ZBytes(buf)
 
 
 class _Ring:
@@ -290,6 +323,7 @@ class Service:
         self._closers: list[Callable[[], None]] = []
         self._t0 = time.monotonic()
         self.session: zenoh.Session | None = None
+        self._shm: _ShmOut | bool | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def open(self) -> Service:
@@ -301,6 +335,18 @@ class Service:
         self._health_thread = threading.Thread(target=self._health_loop, name="health", daemon=True)
         self._health_thread.start()
         return self
+
+    @property
+    def shm(self) -> _ShmOut | None:
+        """This service's shared-memory pool for large payloads (made on first use), or None when off."""
+        z = self.settings.zenoh
+        if self._shm is None and z.shm_enabled and z.shm_pool_mib > 0:
+            try:
+                self._shm = _ShmOut(z.shm_pool_mib << 20)
+            except zenoh.ZError as exc:
+                log.warning("no shared-memory pool (%s): large payloads go as bytes", exc)
+                self._shm = False
+        return self._shm or None
 
     @property
     def running(self) -> bool:
