@@ -7,9 +7,17 @@ each arrival and at each timeout it returns, whether a batch is ready. Rules:
   queue never grows; every frame that is dropped is counted by reason (`skip_*` counters);
 - frames of all sensors whose capture stamps lie within `tolerance_ms` of the oldest pending one form
   one full batch;
-- a sensor whose partner is late beyond `deadline_ms` (measured on the local monotonic clock from the
-  frame's arrival, so sensor clock jumps cannot stall it), or whose partner's frame for that instant is
-  already gone, runs alone: a partial batch that names the missing sensors (`partial_*` counters);
+- a sensor whose partner is late beyond `deadline_ms`, or whose partner's frame for that instant is
+  already gone, runs alone: a partial batch that names the missing sensors (`partial_*` counters). The
+  deadline is measured on the local monotonic clock (so sensor clock jumps cannot stall it) from the
+  moment the sensor began waiting: the arrival of its oldest frame that no batch has taken yet, not that
+  of the newest one that superseded it;
+- no sensor starves: a frame whose sensor has waited beyond `deadline_ms` joins the next partial batch
+  even though its stamp is of another instant (reason "unaligned", `overdue_<sensor>` counters). Without
+  this rule, sensors whose capture phases differ by more than `tolerance_ms` never pair, and while the
+  model is slower than the scan period the sensor whose latest frame is the newer one at the end of each
+  batch loses to the other every time: its waiting frame is superseded before it runs (issue #9: one
+  sensor's segmentation 7 s old in the CPU demo while the other's came every 0.5 s);
 - stamps: an equal stamp is a duplicate, an older one out of order (both skipped), unless it is older
   by more than `clock_jump_ms`: then the sensor's clock jumped back (PTP re-sync, sensor restart) and
   its history is reset instead of rejecting every later frame.
@@ -55,11 +63,12 @@ class Pending(Generic[T]):
 class Batch(Generic[T]):
     frames: tuple[Pending[T], ...]  # in the config's sensor order
     missing: tuple[str, ...]  # sensors absent from this batch (late or missing)
-    reason: str  # "paired", "deadline" or "unpaired"
+    reason: str  # "paired", "deadline", "unpaired" or "unaligned" (overdue frames of other instants joined)
 
     @property
     def partial(self) -> bool:
-        return bool(self.missing)
+        """Not one instant of every sensor: some are missing, or their frames are of another instant."""
+        return self.reason != "paired"
 
     @property
     def sensors(self) -> tuple[str, ...]:
@@ -75,6 +84,7 @@ class Pairer(Generic[T]):
         self._pending: dict[str, Pending[T]] = {}
         self._last_stamp: dict[str, int] = {}  # newest stamp accepted per sensor
         self._last_used: dict[str, int] = {}  # newest stamp that went into a batch per sensor
+        self._waiting_since: dict[str, int] = {}  # per pending sensor: arrival of its oldest unserved frame
         self._tol_ns = int(config.tolerance_ms * MS)
         self._deadline_ns = int(config.deadline_ms * MS)
         self._jump_ns = int(config.clock_jump_ms * MS)
@@ -97,6 +107,8 @@ class Pairer(Generic[T]):
             self._last_used.pop(sensor, None)
         if sensor in self._pending:
             self.counters["skip_superseded"] += 1
+        else:
+            self._waiting_since[sensor] = arrival_ns
         self._pending[sensor] = Pending(sensor, stamp_ns, arrival_ns, item)
         self._last_stamp[sensor] = stamp_ns
         return True
@@ -112,16 +124,29 @@ class Pairer(Generic[T]):
         if not missing:
             return self._emit(group, missing, "paired")
         if all(self._partner_gone(s, oldest.stamp_ns) for s in missing):
-            return self._emit(group, missing, "unpaired")
-        if now_ns - min(p.arrival_ns for p in group) >= self._deadline_ns:
-            return self._emit(group, missing, "deadline")
-        return None
+            reason = "unpaired"
+        elif now_ns - min(self._waiting_since[p.sensor] for p in group) >= self._deadline_ns:
+            reason = "deadline"
+        else:
+            return None
+        overdue = [
+            p
+            for s in missing
+            if (p := self._pending.get(s)) is not None and now_ns - self._waiting_since[s] >= self._deadline_ns
+        ]
+        if overdue:
+            for p in overdue:
+                self.counters[f"overdue_{p.sensor}"] += 1
+            group += overdue
+            missing = tuple(s for s in missing if s not in {p.sensor for p in overdue})
+            reason = "unaligned"
+        return self._emit(group, missing, reason)
 
     def wait_ns(self, now_ns: int) -> int | None:
         """How long the caller may block before `poll` must run again (None: until the next frame)."""
         if not self._pending:
             return None
-        first = min(p.arrival_ns for p in self._pending.values())
+        first = min(self._waiting_since.values())
         return max(0, first + self._deadline_ns - now_ns)
 
     def _partner_gone(self, sensor: str, stamp_ns: int) -> bool:
@@ -138,9 +163,10 @@ class Pairer(Generic[T]):
         frames = tuple(sorted(group, key=lambda p: order[p.sensor]))
         for p in frames:
             del self._pending[p.sensor]
+            del self._waiting_since[p.sensor]
             self._last_used[p.sensor] = p.stamp_ns
         self.counters["batches"] += 1
-        self.counters[f"partial_{reason}" if missing else "paired"] += 1
+        self.counters["paired" if reason == "paired" else f"partial_{reason}"] += 1
         for s in missing:
             self.counters[f"missing_{s}"] += 1
         return Batch(frames, missing, reason)
