@@ -75,6 +75,13 @@ class SimSource(StrictModel):
     backend: Literal["embree", "numpy"] = "embree"
     period_ms: float = Field(100.0, gt=0.0)
     mounts_file: Path = DEFAULT_MOUNTS_FILE  # the one file of extrinsics (relative: from the repo root)
+    # Capture on the clock's period grid, as Ouster sensors phase-locked to PTP time do: simulated
+    # sensors of one period then capture together and pair in one batch, whenever each process started.
+    phase_lock: bool = True
+    # Origin of the scenario's clock (capture stamps, ns). The demo sets one for all simulated sensors of
+    # a run, so that they see the yard at the same instant and a restarted ingest goes on where the
+    # scenario is. None: this source's first capture.
+    epoch_ns: int | None = Field(None, ge=0)
 
 
 SourceSettings = Annotated[
@@ -280,7 +287,7 @@ class _Sim:
         period_ns = int(self.cfg.period_ms * 1e6)
         now = self.clock.now_ns()
         if self._t0_ns is None:
-            self._t0_ns = now
+            self._t0_ns = -(-now // period_ns) * period_ns if self.cfg.phase_lock else now
         due = self._t0_ns + self._frames * period_ns
         if due > now:
             self.clock.sleep_s((due - now) / 1e9)
@@ -290,7 +297,8 @@ class _Sim:
             self._frames += int(skipped)
         capture_ns = self._t0_ns + self._frames * period_ns
         self._frames += 1
-        scan = self.sim.render(self.sensor, self.pose(), (capture_ns - self._t0_ns) / 1e9)
+        epoch = self._t0_ns if self.cfg.epoch_ns is None else self.cfg.epoch_ns
+        scan = self.sim.render(self.sensor, self.pose(), max(capture_ns - epoch, 0) / 1e9)
         return restamp(scan, capture_ns)
 
     def close(self) -> None:

@@ -104,9 +104,10 @@ def shipped_model() -> Path | None:
 
 def demo_overrides(out: Path, scenario: str, port: int) -> dict[str, dict[str, Any]]:
     scenario_path = str(resolve(Path(scenario)))
+    sim = {"source.scenario_path": scenario_path, "source.epoch_ns": time.time_ns()}  # one scenario clock
     return {
-        "ingest_front": {"source.scenario_path": scenario_path},
-        "ingest_rear_down": {"source.scenario_path": scenario_path},
+        "ingest_front": sim,
+        "ingest_rear_down": sim,
         "vehicle_sim": {"scenario": scenario_path},
         "safety": {"can.log_path": str(out / "can.log")},
         "recorder": {"file.path": str(out / "recording.rrd")},

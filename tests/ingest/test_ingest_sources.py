@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from services.common.lidar import kitti, ouster_io
 from services.ingest import sources
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 class FakeClock(sources.Clock):
@@ -123,6 +126,34 @@ def test_sim_source_renders_at_the_given_pose_and_period():
     assert src.skipped == 2 and c.stamp_ns - b.stamp_ns == 300_000_000  # skipped, not burst
     with pytest.raises(ValueError, match="no sensor 'left'"):
         sources.open_scan_source(cfg, "left", clock)
+
+
+@pytest.mark.parametrize("phase_lock", [True, False])
+def test_sim_sensors_started_apart_capture_together_when_phase_locked(phase_lock):
+    cfg = sources.SimSource(columns=512, rows=32, seed=1, period_ms=400, phase_lock=phase_lock)
+    clock = FakeClock()
+    clock.t_ns += 37_000_000  # one process starts 37 ms into a 400 ms period ...
+    front = sources.open_scan_source(cfg, "front", clock).next_scan()
+    clock.t_ns += 158_000_000  # ... the other 158 ms later (the offsets a demo run showed)
+    rear = sources.open_scan_source(cfg, "rear_down", clock).next_scan()
+    if phase_lock:  # both on the 400 ms grid of the clock: the same capture stamp
+        assert front.stamp_ns % 400_000_000 == 0 and rear.stamp_ns == front.stamp_ns + 400_000_000
+    else:
+        assert (rear.stamp_ns - front.stamp_ns) % 400_000_000 != 0
+
+
+def test_sim_sensors_share_the_scenario_clock_when_given_an_epoch():
+    clock = FakeClock()
+    epoch = clock.t_ns - 2_000_000_000  # the run began 2 s ago; this ingest (re)started only now
+    scenario = str(REPO / "deploy/scenarios/default.yaml")  # persons walk: the instant matters
+    cfg = sources.SimSource(columns=512, rows=32, seed=1, scenario_path=scenario, epoch_ns=epoch)
+    src = sources.open_scan_source(cfg, "front", clock)
+    scan = src.next_scan()
+    expected = src.sim.render("front", None, (scan.stamp_ns - epoch) / 1e9)
+    np.testing.assert_array_equal(scan.range_mm, expected.range_mm)
+    at_start = src.sim.render("front", None, 0.0)  # what the source rendered before it had an epoch
+    assert np.count_nonzero(at_start.range_mm != scan.range_mm) > 100
+    assert (scan.stamp_ns - epoch) / 1e9 == pytest.approx(2.0)
 
 
 def test_kitti_source_skips_a_frame_that_broke_after_opening(tmp_path):
