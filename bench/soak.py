@@ -24,14 +24,17 @@ RSS_TARGET_PCT = 5.0
 EXPECTED = ("dropped",)  # latest-wins skips on the ring channels: by design on a loaded box
 
 
-def rss_mb(popen) -> float:
+def memory_mb(popen) -> tuple[float, float]:
+    """(RSS, USS) of a process and its children. RSS counts the shared-memory pages a process has
+    mapped and read (the publishers' pools, bounded by their size); USS is its private memory only."""
     import psutil
 
     try:
-        p = psutil.Process(popen.pid)
-        return sum(q.memory_info().rss for q in [p, *p.children(recursive=True)]) / 2**20
+        procs = [p := psutil.Process(popen.pid), *p.children(recursive=True)]
+        full = [q.memory_full_info() for q in procs]
+        return sum(f.rss for f in full) / 2**20, sum(f.uss for f in full) / 2**20
     except (psutil.NoSuchProcess, psutil.AccessDenied):
-        return float("nan")
+        return float("nan"), float("nan")
 
 
 def sample(live, t0: float) -> list[dict]:
@@ -40,11 +43,13 @@ def sample(live, t0: float) -> list[dict]:
     rows = []
     for st in live.sup.states:
         h = obs.health.get(st.spec.name)
+        rss, uss = memory_mb(st.popen) if st.alive else (float("nan"), float("nan"))
         rows.append(
             {
                 "t_s": round(time.monotonic() - t0, 1),
                 "process": st.spec.name,
-                "rss_mb": round(rss_mb(st.popen), 1) if st.alive else float("nan"),
+                "rss_mb": round(rss, 1),
+                "uss_mb": round(uss, 1),
                 "restarts": st.restarts,
                 "dropped": sum(i.dropped for i in h.inputs) if h else 0,
                 "errors": sum(i.errors for i in h.inputs) if h else 0,
@@ -58,11 +63,11 @@ def sample(live, t0: float) -> list[dict]:
     return rows
 
 
-def growth(rows: list[dict], warmup_s: float) -> dict[str, tuple[float, float, float]]:
-    """process -> (first RSS after warm-up, last RSS, growth %)."""
+def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, tuple[float, float, float]]:
+    """process -> (first value after warm-up, last value, growth %) of `key` (rss_mb or uss_mb)."""
     out = {}
     for name in dict.fromkeys(r["process"] for r in rows):
-        v = [(r["t_s"], r["rss_mb"]) for r in rows if r["process"] == name and not np.isnan(r["rss_mb"])]
+        v = [(r["t_s"], r[key]) for r in rows if r["process"] == name and not np.isnan(r.get(key, np.nan))]
         v = [x for x in v if x[0] >= warmup_s] or v
         if len(v) >= 2:
             out[name] = (v[0][1], v[-1][1], 100.0 * (v[-1][1] - v[0][1]) / v[0][1])
@@ -73,16 +78,20 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
     lines = [
         f"soak: {minutes:.1f} min, RSS growth from t = {warmup_s:.0f} s (target <= {RSS_TARGET_PCT:.0f} %)",
         "",
-        "| process | RSS start MB | RSS end MB | growth % | restarts | dropped | errors | counted drops |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| process | RSS start MB | RSS end MB | RSS growth % | USS start MB | USS end MB | USS growth % "
+        "| restarts | dropped | errors | counted drops |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     last = {r["process"]: r for r in rows}
+    uss = growth(rows, warmup_s, "uss_mb")
     for name, (a, b, g) in growth(rows, warmup_s).items():
         r = last[name]
+        ua, ub, ug = uss.get(name, (np.nan, np.nan, np.nan))
         flag = " **over**" if g > RSS_TARGET_PCT else ""
+        uflag = " **over**" if ug > RSS_TARGET_PCT else ""
         lines.append(
-            f"| {name} | {a:.0f} | {b:.0f} | {g:+.1f}{flag} | {r['restarts']} | {r['dropped']} | "
-            f"{r['errors']} | {r['counters']} |"
+            f"| {name} | {a:.0f} | {b:.0f} | {g:+.1f}{flag} | {ua:.0f} | {ub:.0f} | {ug:+.1f}{uflag} | "
+            f"{r['restarts']} | {r['dropped']} | {r['errors']} | {r['counters']} |"
         )
     if e2e_ms:
         p50, p99 = np.percentile(e2e_ms, [50, 99])

@@ -29,6 +29,9 @@ class ZenohSettings(BaseModel):
     listen: list[str] | None = None
     shm_pool_mib: int = Field(128, ge=16)
     shm_enabled: bool = True
+    # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
+    # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
+    shm_publish_pool_mib: int = Field(48, ge=0)  # 0: publish as bytes
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:

@@ -28,7 +28,7 @@ class HeapSettings(StrictModel):
     """glibc heap settings (services/common/memory.py); 0 keeps glibc's default. 32 MiB is glibc's limit."""
 
     mmap_threshold_mib: int = Field(32, ge=0, le=32)
-    trim_threshold_mib: int = Field(256, ge=0)
+    trim_threshold_mib: int = Field(32, ge=0)  # keeps a few 4-8 MB buffers; more only grows RSS
 
 
 class ServiceSettings(StrictModel):

@@ -340,9 +340,9 @@ class Service:
     def shm(self) -> _ShmOut | None:
         """This service's shared-memory pool for large payloads (made on first use), or None when off."""
         z = self.settings.zenoh
-        if self._shm is None and z.shm_enabled and z.shm_pool_mib > 0:
+        if self._shm is None and z.shm_enabled and z.shm_publish_pool_mib > 0:
             try:
-                self._shm = _ShmOut(z.shm_pool_mib << 20)
+                self._shm = _ShmOut(z.shm_publish_pool_mib << 20)
             except zenoh.ZError as exc:
                 log.warning("no shared-memory pool (%s): large payloads go as bytes", exc)
                 self._shm = False

@@ -13,7 +13,7 @@ GLIBC = ctypes.util.find_library("c") is not None and sys.platform.startswith("l
 
 
 def test_settings_default_on_and_bounded_by_glibc():
-    assert ServiceSettings().heap == HeapSettings(mmap_threshold_mib=32, trim_threshold_mib=256)
+    assert ServiceSettings().heap == HeapSettings(mmap_threshold_mib=32, trim_threshold_mib=32)
     with pytest.raises(ConfigError, match="heap.mmap_threshold_mib"):
         validate(ServiceSettings, {"heap": {"mmap_threshold_mib": 64}}, "svc.yaml")
     with pytest.raises(ConfigError, match="unknown key"):

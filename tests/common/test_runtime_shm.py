@@ -14,7 +14,7 @@ from services.common.runtime import Service, _ShmOut
 def service(name: str, shm: bool, pool_mib: int = 64, listen=(), connect=()) -> Service:
     z = ZenohSettings(
         listen=[endpoint(p) for p in listen], connect=[endpoint(p) for p in connect], shm_enabled=shm,
-        shm_pool_mib=pool_mib,
+        shm_publish_pool_mib=pool_mib,
     )  # fmt: skip
     return Service(name, ServiceSettings(zenoh=z, log_level="WARNING")).open()
 
@@ -53,6 +53,7 @@ def test_split_frames_arrive_whole_through_shared_memory_or_not(rx_shm):
 def test_a_payload_larger_than_the_pool_goes_as_bytes_and_is_counted():
     array = np.zeros((5 << 20) // 4 * 4, np.float32)  # 20 MiB > the 16 MiB pool
     got, tx = received(True, array, tx_pool_mib=16)
+    assert tx.settings.zenoh.shm_publish_pool_mib == 16
     assert len(got) >= 3 and all(g.size == array.size for g in got)
     assert tx.counters["shm_fallback:frame"] >= 3
 
@@ -63,3 +64,5 @@ def test_small_payloads_and_shm_off_use_plain_bytes():
     assert out.buffer(b"x" * _ShmOut.MIN_BYTES) is not None
     off = Service("off", ServiceSettings(zenoh=ZenohSettings(shm_enabled=False), log_level="WARNING"))
     assert off.shm is None
+    no_pool = ZenohSettings(shm_enabled=True, shm_publish_pool_mib=0)
+    assert Service("none", ServiceSettings(zenoh=no_pool, log_level="WARNING")).shm is None
