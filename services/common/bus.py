@@ -27,7 +27,9 @@ class ZenohSettings(BaseModel):
     mode: Literal["peer", "client", "router"] = "peer"
     connect: list[str] | None = None
     listen: list[str] | None = None
-    shm_pool_mib: int = Field(128, ge=16)
+    # zenoh's transport pool: payloads over 3 KiB that are not shared memory already are copied into it
+    # (the large ones go through the publishing pool below). Readers map it too: RSS counts its pages.
+    shm_pool_mib: int = Field(32, ge=16)
     shm_enabled: bool = True
     # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
     # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
