@@ -17,6 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import services.recorder  # noqa: F401 - first: sets rerun's allocator option (services/recorder/__init__.py)
+
+# isort: split
 import rerun as rr
 
 from services.common import topics
@@ -48,7 +51,7 @@ def periods(n: int) -> list[list[tuple[str, bytes]]]:
 def run_config(name: str, cfg: RecorderConfig, data: list[list[tuple[str, bytes]]]) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "recording.rrd"
-        rec = rr.RecordingStream("forksense_bench", recording_id=name)
+        rec = rr.RecordingStream("forksense_bench", recording_id=name, batcher_config=cfg.batcher.rerun())
         rec.save(str(path))
         logger = MessageLogger(rec, cfg)
         logger.log_static()

@@ -1,15 +1,18 @@
 """Recorder impact on the pipeline: capture-to-command latency with and without the rerun recorder.
 
-Alternates runs of the demo graph in one session (with, without, with, without, ...; --pairs pairs of
---duration seconds each), so that the load of the shared machine falls on both arms alike. Each run
+Alternates runs of the demo graph in one session (--pairs pairs of --duration seconds each), so that the
+load of the shared machine falls on both arms alike: by default in ABBA order (with, without, without,
+with, ...), which also cancels a steady drift over the session (caches warming up, other jobs ending);
+--order alternate gives with, without, with, without. Each run
 listens to the SafetyCommand stream and keeps one sample per perception result (as the demo's
 summary.json does: capture-to-command and each stage's own time), dropping the first --warmup seconds
 after the first sample (model load, numba and cache warm-up). The recorder's own CPU share (process CPU
 time over the run) is read with psutil before the graph stops. Prints per-run medians and, per arm,
-p50 / p99 of the pooled samples and the ratio of medians with / without (target <= 1.05); writes the
-table to OUT/recorder_impact.md.
+p50 / p99 of the pooled samples and the ratio of medians with / without (target <= 1.05), and the CPU
+priority the recorder ran at (the nice value of its scheduling autogroup, services/recorder/priority.py);
+writes the table to OUT/recorder_impact.md.
 
-    .venv/bin/python bench/bench_recorder_impact.py [--pairs 2] [--duration 60] [--warmup 10]
+    .venv/bin/python bench/bench_recorder_impact.py [--pairs 2] [--duration 60] [--warmup 10] [--order abba]
 """
 
 from __future__ import annotations
@@ -84,6 +87,7 @@ def one_run(index: int, recorder: bool, args, model: Path) -> dict:
         time.sleep(args.duration)
         wall_s = time.monotonic() - t0
         cpu = {st.spec.name: cpu_s(st.popen) for st in live.sup.states if st.alive}
+        nice = {st.spec.name: autogroup_nice(st.popen.pid) for st in live.sup.states if st.alive}
     samples = tap.after_warmup(args.warmup)
     run = {
         "recorder": recorder,
@@ -91,9 +95,24 @@ def one_run(index: int, recorder: bool, args, model: Path) -> dict:
         "stage_ms": {k: [st[k] for _, st in samples if k in st] for k in STAGES},
         "cpu_share": {k: v / wall_s for k, v in cpu.items()},  # of one core, incl. start-up
         "load1": (load0, os.getloadavg()[0]),
+        "recorder_autogroup_nice": nice.get("recorder"),
     }
     (out / "impact.json").write_text(json.dumps(run) + "\n")
     return run
+
+
+def autogroup_nice(pid: int) -> int | None:
+    from services.recorder.priority import autogroup_nice as nice
+
+    return nice(pid)
+
+
+def order(n_pairs: int, how: str, start_without: bool) -> list[bool]:
+    """Recorder on (True) / off per run: ABBA (on, off, off, on, ...) or alternating (on, off, on, ...)."""
+    first = [not start_without, start_without]
+    if how == "alternate":
+        return first * n_pairs
+    return [x for i in range(n_pairs) for x in (first if i % 2 == 0 else first[::-1])]
 
 
 def p(values: list[float], q: float) -> float:
@@ -115,16 +134,18 @@ def report(runs: list[dict], args) -> str:
         f"recorder impact: {len(runs)} alternating runs x {args.duration:.0f} s (first {args.warmup:.0f} s "
         f"of samples dropped), scenario {args.scenario}, CPU-only profile, {os.cpu_count()} cores, shared",
         "",
-        "| run | recorder | n | e2e p50 ms | e2e p99 ms | inference p50 ms | recorder CPU % | load avg |",
-        "|---|---|---:|---:|---:|---:|---:|---|",
+        "| run | recorder | n | e2e p50 ms | e2e p99 ms | inference p50 ms | recorder CPU % | recorder nice "
+        "| load avg |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for i, r in enumerate(runs):
         rec = r["cpu_share"].get("recorder")
+        nice = r.get("recorder_autogroup_nice")
         lines.append(
             f"| {i} | {'with' if r['recorder'] else 'without'} | {len(r['e2e_ms'])} | "
             f"{p(r['e2e_ms'], 50):.0f} | {p(r['e2e_ms'], 99):.0f} | "
             f"{p(r['stage_ms']['inference'], 50):.0f} | {'-' if rec is None else f'{100 * rec:.0f}'} | "
-            f"{r['load1'][0]:.1f} -> {r['load1'][1]:.1f} |"
+            f"{'-' if nice is None else nice} | {r['load1'][0]:.1f} -> {r['load1'][1]:.1f} |"
         )
     with_, without = arm(runs, True), arm(runs, False)
     lines += [
@@ -159,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=2, help="with/without pairs (default 2)")
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per run (default 60)")
     ap.add_argument("--warmup", type=float, default=10.0, help="seconds of samples dropped per run")
-    ap.add_argument("--start-without", action="store_true", help="each pair starts without the recorder")
+    ap.add_argument("--start-without", action="store_true", help="the first run is without the recorder")
+    ap.add_argument("--order", choices=("abba", "alternate"), default="abba", help="run order (default abba)")
     ap.add_argument("--scenario", default="deploy/scenarios/default.yaml")
     ap.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/fk_bench_recorder_impact"))
@@ -178,8 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     runs = []
-    for i in range(2 * args.pairs):
-        r = one_run(i, (i % 2 == 0) != args.start_without, args, Path(model))
+    for i, with_recorder in enumerate(order(args.pairs, args.order, args.start_without)):
+        r = one_run(i, with_recorder, args, Path(model))
         print(
             f"run {i} ({'with' if r['recorder'] else 'without'}): n={len(r['e2e_ms'])} "
             f"e2e p50 {p(r['e2e_ms'], 50):.0f} ms",

@@ -7,6 +7,7 @@ how much to decimate, the display geometry of the truck, and the mounts file who
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 from urllib.parse import urlparse
 
 import numpy as np
@@ -78,6 +79,42 @@ class DecimationConfig(StrictModel):
         return v
 
 
+class PriorityConfig(StrictModel):
+    """CPU priority of the recorder's own work (priority.py): lowest by default, so that on a loaded
+    machine the recorder, not the pipeline, waits (its rings drop what it cannot take, counted)."""
+
+    policy: Literal["nice", "idle", "normal"] = "nice"
+    nice: int = Field(19, ge=0, le=19)
+
+
+class BatcherConfig(StrictModel):
+    """rerun's chunk batcher (rr.ChunkBatcherConfig) and periodic flushes of the recording stream.
+
+    What rerun-sdk 0.31.4 holds per open .rrd file (bench/repro_recorder_rss.py, issue 8):
+    - one footer index row per chunk written (~2.5-3.5 kB a chunk with this recorder's timelines and
+      components), until the file is closed. rerun cuts a chunk per entity per flush tick: at its
+      default 200 ms that was ~80 chunks/s, ~100 MB per 40,000 chunks; 2 s cuts ~10x fewer.
+    - the pages its threads freed: its allocator (mimalloc 3.1.5) kept them while rerun's batcher and
+      file writer stayed busy (+0.15-0.2 MB RSS per MB written, until the file was closed). A flush
+      every `flush_every_s` and the purge delay services/recorder/__init__.py sets (0) give them back:
+      RSS levels off after the warm-up (either one alone did not).
+    A live viewer sees data up to a tick later; a flush blocks the recorder's loop for a few ms.
+    """
+
+    flush_tick_s: float = Field(2.0, gt=0)
+    flush_num_bytes: int = Field(1 << 20, gt=0)  # rerun's default: a chunk per MiB of one entity
+    flush_every_s: float | None = Field(10.0, gt=0)  # None: only when a file is closed
+
+    def rerun(self):
+        from datetime import timedelta
+
+        import rerun as rr
+
+        return rr.ChunkBatcherConfig(
+            flush_tick=timedelta(seconds=self.flush_tick_s), flush_num_bytes=self.flush_num_bytes
+        )
+
+
 class TruckGeometry(StrictModel):
     """Where the displayed fields start (vehicle frame: origin rear axle centre, x forward)."""
 
@@ -93,6 +130,8 @@ class RecorderConfig(ServiceSettings):
     file: FileSinkConfig | None = FileSinkConfig()
     grpc: GrpcSinkConfig | None = None
     decimation: DecimationConfig = DecimationConfig()
+    priority: PriorityConfig = PriorityConfig()
+    batcher: BatcherConfig = BatcherConfig()
     truck: TruckGeometry = TruckGeometry()
     # the one file of sensor -> vehicle poses; those of `sensors` are logged once as static transforms
     mounts_file: Path | None = DEFAULT_MOUNTS_FILE  # relative: from the repo root; None: no transforms

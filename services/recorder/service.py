@@ -6,12 +6,17 @@ matches) so the recorder never back-pressures the pipeline; Health `inputs` carr
 age; what a ring channel or the network skipped is counted from the publishers' sequence numbers, and an
 undecodable payload is counted and noted as a TextLog in the recording (the tap's on_error).
 Out: rotated .rrd files and/or a live viewer on 127.0.0.1 (sinks.py), Health at 1 Hz with the counters.
+It runs at the lowest CPU priority (priority.py: its scheduling autogroup and its threads at nice 19), so
+on a loaded machine the recorder waits and drops, not the pipeline. rerun's batcher cuts chunks every
+2 s and the recording is flushed every 10 s (config `batcher`), which with the allocator option set in
+__init__.py keeps the RSS level while a file grows (issue 8).
 The decoding, decimation and logging are in dispatch.py / rr_log.py and are tested without Zenoh.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 import uuid
@@ -20,11 +25,12 @@ import numpy as np
 import rerun as rr
 import zenoh
 
+import services.recorder
 from services.common import topics
 from services.common.codec import PayloadError
 from services.common.config import ConfigError
 from services.common.runtime import Service, Subscriber, run_service
-from services.recorder import blueprint
+from services.recorder import blueprint, priority
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, shifts_from_metadata
 from services.recorder.sinks import SinkError, Sinks
@@ -52,7 +58,11 @@ def pixel_shifts(svc: Service, vehicle: str, sensor: str) -> np.ndarray | None:
 
 
 def open_recording(svc: Service, cfg: RecorderConfig) -> tuple[MessageLogger, Sinks]:
-    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or str(uuid.uuid4()))
+    rec = rr.RecordingStream(
+        cfg.application_id,
+        recording_id=cfg.recording_id or str(uuid.uuid4()),
+        batcher_config=cfg.batcher.rerun(),
+    )
     logger = MessageLogger(rec, cfg)
     sinks = Sinks(rec, cfg.file, cfg.grpc, blueprint.build(cfg.sensors), logger.log_static)
     logger.tick = sinks.tick
@@ -60,6 +70,9 @@ def open_recording(svc: Service, cfg: RecorderConfig) -> tuple[MessageLogger, Si
         sinks.open()
     except SinkError as exc:
         raise ConfigError(str(exc)) from None  # one line, exit code 2, before any data is taken
+    if sinks.proxy_pid is not None and cfg.priority.policy != "normal":  # its own session and group
+        line = priority.lower_autogroup(cfg.priority.nice, sinks.proxy_pid)
+        log.info("cpu priority of rerun --serve-grpc (pid %d): %s", sinks.proxy_pid, line)
     svc.on_close(sinks.close)
     return logger, sinks
 
@@ -99,7 +112,17 @@ def on_undecodable(logger: MessageLogger, sinks: Sinks):
     return note
 
 
+def allocator_line() -> str:
+    """rerun's mimalloc purge delay as it started (services/recorder/__init__.py)."""
+    if not services.recorder.PURGE_DELAY_SET:
+        return "MIMALLOC_PURGE_DELAY not applied (rerun was imported before services.recorder)"
+    return f"MIMALLOC_PURGE_DELAY={os.environ.get('MIMALLOC_PURGE_DELAY')} ms"
+
+
 def body(svc: Service, cfg: RecorderConfig) -> None:
+    # first: rerun's threads, started by open_recording, inherit the lowered priority
+    log.info("cpu priority: %s", priority.lower(cfg.priority))
+    log.info("rerun batcher: %s; rerun's allocator: %s", cfg.batcher.model_dump(), allocator_line())
     logger, sinks = open_recording(svc, cfg)
     logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
     subs = [svc.tap(k, d, on_error=on_undecodable(logger, sinks)) for k, d in tap_keys(cfg)]
@@ -110,6 +133,7 @@ def body(svc: Service, cfg: RecorderConfig) -> None:
         handled += got
         if got == 0 or handled % 64 < got:  # counters and notes to Health about every 64 messages
             sync_counters(svc, logger, sinks)
+        sinks.flush_due(time.monotonic(), cfg.batcher.flush_every_s)
         if got == 0:
             svc.wait(0.002)
     sync_counters(svc, logger, sinks)

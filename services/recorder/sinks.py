@@ -24,6 +24,7 @@ import rerun.blueprint as rrb
 from services.recorder.config import FileSinkConfig, GrpcSinkConfig
 
 MIB = 1 << 20
+FLUSH_TIMEOUT_S = 2.0  # a periodic flush that takes longer (a stalled live viewer) is counted, not waited on
 
 
 class SinkError(RuntimeError):
@@ -114,10 +115,16 @@ class Sinks:
         self._file_start_s: float | None = None
         self._last_check_s: float | None = None
         self._last_retry_s = float("-inf")
+        self._last_flush_s: float | None = None
 
     @property
     def current(self) -> Path | None:
         return self.paths[-1] if self.paths else None
+
+    @property
+    def proxy_pid(self) -> int | None:
+        """The `rerun --serve-grpc` child (grpc.mode: serve), while it runs."""
+        return self._proxy.pid if self._proxy is not None else None
 
     @property
     def active(self) -> bool:
@@ -195,6 +202,26 @@ class Sinks:
         self._last_retry_s = now_s
         if free_mb(f.path.parent) >= f.min_free_mb:
             self.rotate()
+
+    def flush_due(self, now_s: float, every_s: float | None) -> bool:
+        """Flush rerun's pipeline (batcher, file writer, viewer) every `every_s` seconds of `now_s`
+        (monotonic). Between flushes rerun's threads never idle, and its allocator keeps what they
+        freed; with the flushes the recorder's RSS stays flat (bench/repro_recorder_rss.py)."""
+        if every_s is None:
+            return False
+        if self._last_flush_s is None or now_s < self._last_flush_s:
+            self._last_flush_s = now_s
+        if now_s - self._last_flush_s < every_s:
+            return False
+        self._last_flush_s = now_s
+        try:
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # timed out (a slow live viewer) or a sink failed: noted once
+            self.counters["flush_errors"] += 1
+            if self.counters["flush_errors"] == 1:
+                self.notes.append(f"periodic flush: {str(exc).splitlines()[0]} (counted as flush_errors)")
+        self.counters["flushes"] += 1
+        return True
 
     def _pause(self, note: str) -> None:
         self.paused = True

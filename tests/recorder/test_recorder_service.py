@@ -16,7 +16,7 @@ from helpers import open_test_session, start_with_config, stop, zenoh_section
 
 from services.common.codec import decode
 from services.common.messages import Health, Segmentation
-from services.recorder import sample, snapshot
+from services.recorder import priority, sample, snapshot
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -33,7 +33,8 @@ def start_recorder(tmp_path: Path, port: int, cli: bool = False, **extra) -> sub
         **extra,
     }
     entry = ["services.cli", "recorder", "run"] if cli else ["services.recorder.service"]
-    return start_with_config(entry, cfg, tmp_path / "recorder.yaml")
+    # a session of its own, as the launcher starts every service (and so its own scheduling autogroup)
+    return start_with_config(entry, cfg, tmp_path / "recorder.yaml", start_new_session=True)
 
 
 def wait_until_up(session, proc, timeout_s: float = 20.0) -> None:
@@ -51,6 +52,19 @@ def wait_until_up(session, proc, timeout_s: float = 20.0) -> None:
     raise AssertionError("recorder never published Health")
 
 
+def thread_nice(pid: int) -> dict[int, tuple[str, int]]:
+    """Thread id -> (name, nice value) of a process's threads (Linux /proc; field 19 of each stat)."""
+    out: dict[int, tuple[str, int]] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name, fields = stat[stat.index("(") + 1 : stat.rindex(")")], stat[stat.rindex(")") + 2 :].split()
+        out[int(task.name)] = (name, int(fields[16]))
+    return out
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_port):
@@ -66,6 +80,8 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_por
     ]
     try:
         wait_until_up(session, proc)
+        nice = thread_nice(proc.pid) if sys.platform.startswith("linux") else {}
+        group_nice = priority.autogroup_nice(proc.pid)
         health = session.declare_subscriber("fk/fk1/health/recorder", zenoh.handlers.RingChannel(1))
         pubs = {k: session.declare_publisher(k) for k in {k for k, _ in sent}}
         for key, payload in sent:
@@ -79,6 +95,14 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_por
         session.close()
         rc, _, err = stop(proc, 20)
     assert rc == 0, err
+    # lowest CPU priority: its autogroup (what counts against the pipeline's processes) and its threads
+    assert "main loop SCHED_OTHER, nice 19" in err
+    if group_nice is not None:
+        assert group_nice == 19 and "cpu priority: autogroup nice 19;" in err
+    if nice:  # the main loop and rerun's threads at nice 19 (inherited); Zenoh's threads as they were
+        rerun_threads = [n for name, n in nice.values() if name in ("file_writer", "ChunkBatcher::c")]
+        assert nice[proc.pid][1] == 19 and rerun_threads and set(rerun_threads) == {19}, nice
+        assert any(n == 0 for name, n in nice.values() if name.startswith("tokio-rt")), nice
     files = sorted((tmp_path / "out").glob("*.rrd"))
     assert [f.name for f in files] == ["recording.rrd"]
     ent = snapshot.read(files)

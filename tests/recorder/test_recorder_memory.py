@@ -1,0 +1,114 @@
+"""The recorder's memory per open .rrd file stays bounded (issue 8; bench/repro_recorder_rss.py).
+
+What rerun-sdk 0.31.4 keeps per open file: a footer index row per chunk (so the batcher's flush tick
+matters) and the pages its busy threads freed (so the periodic flush and mimalloc's purge delay matter).
+Checked here: each of the three settings reaches rerun, and RSS after a few thousand logged messages
+stays within a generous bound of where it was after the warm-up, in a process of its own.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from datetime import timedelta
+
+import pytest
+from helpers import REPO
+
+from services.recorder import service
+from services.recorder.config import FileSinkConfig, RecorderConfig
+from services.recorder.sinks import Sinks
+
+
+class FakeService:
+    def __init__(self) -> None:
+        self.closers = []
+
+    def on_close(self, fn) -> None:
+        self.closers.append(fn)
+
+
+class FakeRec:
+    """Counts flushes; `fail` makes them raise as rerun does on a timeout."""
+
+    def __init__(self, fail: bool = False) -> None:
+        self.flushes, self.fail = [], fail
+
+    def flush(self, timeout_sec: float = 0.0) -> None:
+        self.flushes.append(timeout_sec)
+        if self.fail:
+            raise RuntimeError("flush timed out\nmore detail")
+
+
+def test_defaults_cut_few_chunks_and_flush_periodically():
+    b = RecorderConfig(mounts_file=None).batcher
+    assert b.flush_tick_s >= 1.0  # rerun's own 200 ms made ~10x more chunks, each one a footer row
+    assert b.flush_every_s is not None and b.flush_every_s <= 30
+    native = b.rerun()
+    assert native.flush_tick == timedelta(seconds=b.flush_tick_s)
+    assert native.flush_num_bytes == b.flush_num_bytes
+
+
+def test_the_service_hands_the_batcher_config_to_its_recording_stream(tmp_path, monkeypatch):
+    seen = {}
+    real = service.rr.RecordingStream
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(service.rr, "RecordingStream", spy)
+    cfg = RecorderConfig(
+        mounts_file=None,
+        file={"path": tmp_path / "recording.rrd", "min_free_mb": 0},
+        batcher={"flush_tick_s": 3.5},
+    )
+    svc = FakeService()
+    service.open_recording(svc, cfg)
+    for close in svc.closers:
+        close()
+    assert seen["batcher_config"].flush_tick == timedelta(seconds=3.5)
+
+
+def test_flush_due_flushes_once_per_period_and_counts_failures_with_one_note(tmp_path):
+    file = FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0)
+    sinks = Sinks(FakeRec(), file, None)
+    calls = [sinks.flush_due(t, 10.0) for t in (100.0, 105.0, 110.0, 115.0, 120.5)]
+    assert calls == [False, False, True, False, True] and sinks.counters["flushes"] == 2
+    assert not sinks.flush_due(200.0, None)  # None: never
+    failing = Sinks(FakeRec(fail=True), file, None)
+    for t in (0.0, 10.0, 20.0, 30.0):
+        failing.flush_due(t, 10.0)
+    assert failing.counters["flush_errors"] == 3 and failing.counters["flushes"] == 3
+    assert len(failing.notes) == 1 and "flush timed out" in failing.notes[0] and "\n" not in failing.notes[0]
+
+
+def test_rerun_allocator_starts_with_the_recorders_purge_delay():
+    """mimalloc inside rerun reads MIMALLOC_PURGE_DELAY once, when rerun is first imported; importing
+    the recorder's service module first must be enough (as `python -m services.recorder.service`)."""
+    code = "import services.recorder.service, services.recorder as r; print(r.PURGE_DELAY_SET)"
+    env = {"PATH": "/usr/bin:/bin", "MIMALLOC_VERBOSE": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120, env=env
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "True"
+    assert "option 'purge_delay': 0 " in out.stderr  # what rerun's mimalloc actually runs with
+
+
+@pytest.mark.slow
+def test_rss_stays_bounded_while_one_file_grows(tmp_path):
+    """~6,000 messages, ~90 MB into one .rrd at 3x the demo's rates (a fresh process, the recorder's
+    code path, its default config). As it was (issue 8) RSS rose ~0.2 MB per MB written without end;
+    now it levels off after the warm-up. The bound is generous: 40 MB over the last two thirds."""
+    out = tmp_path / "rss.json"
+    cmd = [sys.executable, "bench/repro_recorder_rss.py", "--minutes", "1", "--speed", "3"]
+    cmd += ["--every-s", "2", "--json", str(out), "--out", str(tmp_path / "rrd")]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads(out.read_text())
+    samples = summary["samples"]  # (wall s, message s, RSS MB)
+    warm = next(rss for _, msg_s, rss in samples if msg_s >= 20)
+    assert summary["flushes"] >= 4
+    assert max(rss for _, _, rss in samples[-3:]) - warm < 40, samples
