@@ -14,13 +14,16 @@ each thread's CPU time and each file's chunk count (`rerun rrd stats`).
     .venv/bin/python bench/repro_recorder_rss.py --minutes 10            # RecorderConfig() as it ships
     ... --speed 2   # message clock 2x the wall clock, flush tick and flush period scaled alike
 
-What it showed on rerun-sdk 0.31.4 (mimalloc 3.1.5 inside), 2 shared cores (README, issue 8):
-- --issue8 (rerun's 200 ms tick, no periodic flush, mimalloc's 1 s purge delay): RSS +160 MB after
-  10 minutes / 880 MB in one file, still growing, ~90 MB of it freed when the file is closed. Two parts:
-  rerun's footer index (one row per chunk, ~3 kB; ~80 chunks/s at a 200 ms tick) and the pages rerun's
-  threads freed, which its allocator keeps while they stay busy (+0.15-0.2 MB per MB written).
-- the shipped config (2 s tick, a flush every 10 s, purge delay 0): +17 MB after the first minute, then
-  +11 MB over the next five (purge delay 10 ms: +45, then +32 and level from minute 5 on).
+What it showed on rerun-sdk 0.31.4 (mimalloc 3.1.5 inside), 10 minutes at 1x, 2 shared cores at load 5-10:
+- --issue8 (rerun's 200 ms tick, no periodic flush, mimalloc's 1 s purge delay): RSS 242 -> 451 MB and
+  still rising (~0.2 MB per MB written), 1011 MB and 53,698 chunks in the file; closing the file gave
+  back 197 MB. Two parts: rerun's footer index (a row per chunk, ~3 kB; ~90 chunks/s at a 200 ms tick)
+  and the pages rerun's threads freed, which its allocator keeps while they stay busy.
+- with the 2 s tick, one more change is not enough: no flushes +163 MB at 9.5 minutes and rising;
+  flushes with mimalloc's purge delay level off at ~+77 MB; purge delay 0 without flushes keeps rising.
+- the shipped config (2 s tick, a flush every 10 s, purge delay 0): 261 MB after the first minute, then
+  264-275 MB to the end (938 MB, 7,162 chunks); closing the file gave back 20 MB (the footer index).
+  CPU: ~11 % of a core vs ~9.5 % (page faults of the file writer).
 """
 
 from __future__ import annotations

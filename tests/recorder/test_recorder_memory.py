@@ -2,8 +2,8 @@
 
 What rerun-sdk 0.31.4 keeps per open file: a footer index row per chunk (so the batcher's flush tick
 matters) and the pages its busy threads freed (so the periodic flush and mimalloc's purge delay matter).
-Checked here: each of the three settings reaches rerun, and RSS after a few thousand logged messages
-stays within a generous bound of where it was after the warm-up, in a process of its own.
+Checked here: each of the three settings reaches rerun, and after a few thousand logged messages the
+open file holds little memory (what closing it gives back), in a process of its own.
 """
 
 from __future__ import annotations
@@ -98,17 +98,17 @@ def test_rerun_allocator_starts_with_the_recorders_purge_delay():
 
 
 @pytest.mark.slow
-def test_rss_stays_bounded_while_one_file_grows(tmp_path):
-    """~6,000 messages, ~90 MB into one .rrd at 3x the demo's rates (a fresh process, the recorder's
-    code path, its default config). As it was (issue 8) RSS rose ~0.2 MB per MB written without end;
-    now it levels off after the warm-up. The bound is generous: 40 MB over the last two thirds."""
+def test_an_open_file_holds_little_memory(tmp_path):
+    """~6,000 messages, ~95 MB into one .rrd at 3x the demo's rates, in a fresh process (the recorder's
+    code path and default config, bench/repro_recorder_rss.py). What closing the file gives back is what
+    the open file held: as it was at issue 8 that was ~39 MB here (~200 MB after 10 minutes at 1x), now
+    ~4 MB (~20 MB after 10 minutes, most of it rerun's footer index). The bound is generous."""
     out = tmp_path / "rss.json"
     cmd = [sys.executable, "bench/repro_recorder_rss.py", "--minutes", "1", "--speed", "3"]
     cmd += ["--every-s", "2", "--json", str(out), "--out", str(tmp_path / "rrd")]
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads(out.read_text())
-    samples = summary["samples"]  # (wall s, message s, RSS MB)
-    warm = next(rss for _, msg_s, rss in samples if msg_s >= 20)
     assert summary["flushes"] >= 4
-    assert max(rss for _, _, rss in samples[-3:]) - warm < 40, samples
+    held_mb = summary["end_mb"] - summary["closed_mb"]
+    assert held_mb < 20, (held_mb, summary["samples"])
