@@ -12,7 +12,14 @@ p50 / p99 of the pooled samples and the ratio of medians with / without (target 
 priority the recorder ran at (the nice value of its scheduling autogroup, services/recorder/priority.py);
 writes the table to OUT/recorder_impact.md.
 
-    .venv/bin/python bench/bench_recorder_impact.py [--pairs 2] [--duration 60] [--warmup 10] [--order abba]
+--mode toggle (the default) runs the graph once and switches the recorder itself on and off every
+--segment seconds in ABBA order (Supervisor.hold / release), keeping the samples of each segment after
+--settle seconds (the recorder's start and its final flush): both arms then share one pipeline instance,
+its start-up phase and its sensors' timing, which between separate runs differed more than the effect
+(run medians 371..733 ms). --mode runs gives the separate-runs design.
+
+    .venv/bin/python bench/bench_recorder_impact.py [--mode toggle] [--pairs 4] [--segment 45] [--settle 10]
+    .venv/bin/python bench/bench_recorder_impact.py --mode runs [--pairs 2] [--duration 60] [--warmup 10]
 """
 
 from __future__ import annotations
@@ -101,6 +108,50 @@ def one_run(index: int, recorder: bool, args, model: Path) -> dict:
     return run
 
 
+def toggle_run(args, model: Path) -> list[dict]:
+    """One graph; the recorder held and released per segment. Returns one run-like dict per segment."""
+    from services.launcher.demo import LiveGraph
+    from services.launcher.run import prepare_demo
+
+    out = (args.out / "toggle").resolve()
+    setup = prepare_demo(out, model, args.scenario)
+    tap, segments = LatencyTap(), []
+    with LiveGraph(setup.sup, setup.settings) as live:
+        live.monitor.listeners.append(tap)
+        if not live.wait_for(lambda: tap.samples, timeout_s=120):
+            raise SystemExit("bench_recorder_impact: no safety command with a perception result in 120 s")
+        time.sleep(args.warmup)
+        for i, recorder in enumerate(order(args.pairs, args.order, args.start_without)):
+            st = live.sup.state("recorder")
+            if recorder and st.held:
+                live.sup.release("recorder")
+            elif not recorder and not st.held:
+                live.sup.hold("recorder")
+            t0_ns, load0, cpu0 = time.time_ns(), os.getloadavg()[0], cpu_s(st.popen) if st.alive else 0.0
+            time.sleep(args.segment)
+            t1_ns = time.time_ns()
+            cpu1 = cpu_s(st.popen) if recorder and st.alive else 0.0
+            nice = autogroup_nice(st.popen.pid) if recorder and st.alive else None
+            segments.append((i, recorder, t0_ns + int(args.settle * 1e9), t1_ns, load0, cpu1 - cpu0, nice))
+            n = sum(1 for t, _, _ in tap.samples if segments[-1][2] <= t <= t1_ns)
+            print(f"segment {i} ({'with' if recorder else 'without'}): n={n}", flush=True)
+    runs = []
+    for i, recorder, a_ns, b_ns, load0, cpu, nice in segments:
+        kept = [(e2e, st) for t, e2e, st in tap.samples if a_ns <= t <= b_ns]
+        run = {
+            "recorder": recorder,
+            "e2e_ms": [e for e, _ in kept],
+            "stage_ms": {k: [st[k] for _, st in kept if k in st] for k in STAGES},
+            # the recorder's share over the whole segment, its start included
+            "cpu_share": {"recorder": cpu / args.segment} if recorder else {},
+            "load1": (load0, os.getloadavg()[0] if i == len(segments) - 1 else load0),
+            "recorder_autogroup_nice": nice,
+        }
+        (out / f"segment{i}.json").write_text(json.dumps(run) + "\n")
+        runs.append(run)
+    return runs
+
+
 def autogroup_nice(pid: int) -> int | None:
     from services.recorder.priority import autogroup_nice as nice
 
@@ -130,9 +181,15 @@ def arm(runs: list[dict], recorder: bool) -> dict[str, list[float]]:
 
 
 def report(runs: list[dict], args) -> str:
+    if args.mode == "toggle":
+        design = (
+            f"one graph, the recorder switched on/off in {len(runs)} segments x {args.segment:.0f} s "
+            f"({args.order}; first {args.settle:.0f} s of each dropped)"
+        )
+    else:
+        design = f"{len(runs)} separate runs x {args.duration:.0f} s (first {args.warmup:.0f} s dropped)"
     lines = [
-        f"recorder impact: {len(runs)} alternating runs x {args.duration:.0f} s (first {args.warmup:.0f} s "
-        f"of samples dropped), scenario {args.scenario}, CPU-only profile, {os.cpu_count()} cores, shared",
+        f"recorder impact: {design}, scenario {args.scenario}, CPU-only profile, {os.cpu_count()} cores",
         "",
         "| run | recorder | n | e2e p50 ms | e2e p99 ms | inference p50 ms | recorder CPU % | recorder nice "
         "| load avg |",
@@ -166,6 +223,8 @@ def report(runs: list[dict], args) -> str:
         for a, b in zip(runs[::2], runs[1::2], strict=False)
     ]
     lines.append("\nratio of e2e medians per pair (with / without): " + ", ".join(f"{x:.2f}" for x in pairs))
+    if len(pairs) >= 2:
+        lines.append(f"median of the per-pair ratios: {float(np.median(pairs)):.3f}")
     per_run = [p(r["e2e_ms"], 50) for r in runs if r["e2e_ms"]]
     if len(per_run) >= 2:
         lines.append(
@@ -175,11 +234,21 @@ def report(runs: list[dict], args) -> str:
     return "\n".join(lines)
 
 
+def segment_index(f: Path) -> tuple[str, int]:
+    """Sort key: the folder, then the run or segment number (run10 after run9)."""
+    name = f.parent.name if f.name == "impact.json" else f.stem
+    digits = "".join(c for c in name.split("_")[0] if c.isdigit())
+    return (str(f.parent.parent if f.name == "impact.json" else f.parent), int(digits or 0))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", type=int, default=2, help="with/without pairs (default 2)")
-    ap.add_argument("--duration", type=float, default=60.0, help="seconds per run (default 60)")
-    ap.add_argument("--warmup", type=float, default=10.0, help="seconds of samples dropped per run")
+    ap.add_argument("--mode", choices=("toggle", "runs"), default="toggle", help="design (default toggle)")
+    ap.add_argument("--pairs", type=int, default=4, help="with/without pairs (default 4)")
+    ap.add_argument("--segment", type=float, default=45.0, help="toggle: seconds per segment (default 45)")
+    ap.add_argument("--settle", type=float, default=10.0, help="toggle: seconds dropped per segment")
+    ap.add_argument("--duration", type=float, default=60.0, help="runs: seconds per run (default 60)")
+    ap.add_argument("--warmup", type=float, default=10.0, help="seconds of samples dropped at the start")
     ap.add_argument("--start-without", action="store_true", help="the first run is without the recorder")
     ap.add_argument("--order", choices=("abba", "alternate"), default="abba", help="run order (default abba)")
     ap.add_argument("--scenario", default="deploy/scenarios/default.yaml")
@@ -188,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--analyse", nargs="+", type=Path, metavar="DIR", help="no run: pool earlier OUT folders")
     args = ap.parse_args(argv)
     if args.analyse:
-        runs = [json.loads(f.read_text()) for d in args.analyse for f in sorted(d.glob("run*/impact.json"))]
+        globs = ("run*/impact.json", "toggle/segment*.json")
+        found = [f for d in args.analyse for g in globs for f in d.glob(g)]
+        runs = [json.loads(f.read_text()) for f in sorted(found, key=segment_index)]
         print(report(runs, args))
         return 0
     from services.launcher.run import shipped_model
@@ -199,8 +270,9 @@ def main(argv: list[str] | None = None) -> int:
             "bench_recorder_impact: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr
         )
         return 2
-    runs = []
-    for i, with_recorder in enumerate(order(args.pairs, args.order, args.start_without)):
+    runs = toggle_run(args, Path(model)) if args.mode == "toggle" else []
+    separate = order(args.pairs, args.order, args.start_without) if args.mode == "runs" else []
+    for i, with_recorder in enumerate(separate):
         r = one_run(i, with_recorder, args, Path(model))
         print(
             f"run {i} ({'with' if r['recorder'] else 'without'}): n={len(r['e2e_ms'])} "

@@ -1,9 +1,12 @@
 """Soak run (not in CI): the demo graph for N minutes at its configured rates, sampled every few seconds.
 
-Samples the RSS of every process (psutil, children included) and, from Health, each service's drops and
-errors and the stream latency p99; the safety state and capture-to-command latency from the commands.
-Writes DIR/soak.csv, DIR/soak.png and DIR/soak.md; prints per-process RSS growth (first sample after
-warm-up to the last, target <= 5 %) and the drops that are not expected (latest-wins skips are).
+Samples the memory of every process (psutil, children included): RSS, USS (private) and RSS less the
+shared-memory pages it has touched (RssShmem in /proc/PID/status: the Zenoh publishing and transport
+pools of other processes, shared and bounded by the pools' sizes, which become resident in a reader
+as the pools' rings come round); from Health each service's drops and errors and the stream latency p99;
+the safety state and capture-to-command latency from the commands. Writes DIR/soak.csv, DIR/soak.png and
+DIR/soak.md; prints per-process growth (first sample after warm-up to the last, target <= 5 %) and the
+drops that are not expected (latest-wins skips are).
 Run: .venv/bin/python bench/soak.py --minutes 30 --model M.onnx --out out/soak
 """
 
@@ -24,17 +27,28 @@ RSS_TARGET_PCT = 5.0
 EXPECTED = ("dropped",)  # latest-wins skips on the ring channels: by design on a loaded box
 
 
-def memory_mb(popen) -> tuple[float, float]:
-    """(RSS, USS) of a process and its children. RSS counts the shared-memory pages a process has
-    mapped and read (the publishers' pools, bounded by their size); USS is its private memory only."""
+def rss_shmem_kb(pid: int) -> int:
+    """RssShmem of /proc/PID/status (kB): resident shared-memory pages (/dev/shm, SysV, shared anon)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("RssShmem:"):
+            return int(line.split()[1])
+    return 0
+
+
+def memory_mb(popen) -> tuple[float, float, float]:
+    """(RSS, USS, RSS less shared memory) of a process and its children. RSS counts the shared-memory
+    pages a process has mapped and read (the publishers' pools, bounded by their size); USS is its
+    private memory only; the third is RSS without those pool pages (its heap, stacks, code)."""
     import psutil
 
     try:
         procs = [p := psutil.Process(popen.pid), *p.children(recursive=True)]
         full = [q.memory_full_info() for q in procs]
-        return sum(f.rss for f in full) / 2**20, sum(f.uss for f in full) / 2**20
-    except (psutil.NoSuchProcess, psutil.AccessDenied):
-        return float("nan"), float("nan")
+        shmem_mb = sum(rss_shmem_kb(q.pid) for q in procs) / 1024
+        rss_mb = sum(f.rss for f in full) / 2**20
+        return rss_mb, sum(f.uss for f in full) / 2**20, rss_mb - shmem_mb
+    except (psutil.NoSuchProcess, psutil.AccessDenied, FileNotFoundError, ProcessLookupError):
+        return float("nan"), float("nan"), float("nan")
 
 
 def sample(live, t0: float) -> list[dict]:
@@ -43,13 +57,14 @@ def sample(live, t0: float) -> list[dict]:
     rows = []
     for st in live.sup.states:
         h = obs.health.get(st.spec.name)
-        rss, uss = memory_mb(st.popen) if st.alive else (float("nan"), float("nan"))
+        rss, uss, noshm = memory_mb(st.popen) if st.alive else (float("nan"),) * 3
         rows.append(
             {
                 "t_s": round(time.monotonic() - t0, 1),
                 "process": st.spec.name,
                 "rss_mb": round(rss, 1),
                 "uss_mb": round(uss, 1),
+                "rss_noshm_mb": round(noshm, 1),
                 "restarts": st.restarts,
                 "dropped": sum(i.dropped for i in h.inputs) if h else 0,
                 "errors": sum(i.errors for i in h.inputs) if h else 0,
@@ -64,7 +79,7 @@ def sample(live, t0: float) -> list[dict]:
 
 
 def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, tuple[float, float, float]]:
-    """process -> (first value after warm-up, last value, growth %) of `key` (rss_mb or uss_mb)."""
+    """process -> (first value after warm-up, last value, growth %) of `key` (a memory column)."""
     out = {}
     for name in dict.fromkeys(r["process"] for r in rows):
         v = [(r["t_s"], r[key]) for r in rows if r["process"] == name and not np.isnan(r.get(key, np.nan))]
@@ -78,19 +93,22 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
     lines = [
         f"soak: {minutes:.1f} min, RSS growth from t = {warmup_s:.0f} s (target <= {RSS_TARGET_PCT:.0f} %)",
         "",
-        "| process | RSS start MB | RSS end MB | RSS growth % | USS start MB | USS end MB | USS growth % "
+        "| process | RSS MB start -> end | RSS growth % | USS MB start -> end | USS growth % "
+        "| RSS less shm MB start -> end | RSS less shm growth % "
         "| restarts | dropped | errors | counted drops |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     last = {r["process"]: r for r in rows}
-    uss = growth(rows, warmup_s, "uss_mb")
-    for name, (a, b, g) in growth(rows, warmup_s).items():
+    nan3 = (np.nan, np.nan, np.nan)
+    uss, noshm = growth(rows, warmup_s, "uss_mb"), growth(rows, warmup_s, "rss_noshm_mb")
+
+    def cells(a: float, b: float, g: float) -> str:
+        return f"{a:.0f} -> {b:.0f} | {g:+.1f}{' **over**' if g > RSS_TARGET_PCT else ''}"
+
+    for name, rss in growth(rows, warmup_s).items():
         r = last[name]
-        ua, ub, ug = uss.get(name, (np.nan, np.nan, np.nan))
-        flag = " **over**" if g > RSS_TARGET_PCT else ""
-        uflag = " **over**" if ug > RSS_TARGET_PCT else ""
         lines.append(
-            f"| {name} | {a:.0f} | {b:.0f} | {g:+.1f}{flag} | {ua:.0f} | {ub:.0f} | {ug:+.1f}{uflag} | "
+            f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nan3))} | {cells(*noshm.get(name, nan3))} | "
             f"{r['restarts']} | {r['dropped']} | {r['errors']} | {r['counters']} |"
         )
     if e2e_ms:

@@ -44,6 +44,7 @@ class ProcessState:
     next_start: float | None = None
     exit_codes: list[int] = field(default_factory=list)
     gave_up: bool = False
+    held: bool = False  # stopped on purpose (Supervisor.hold): not restarted until released
 
     @property
     def alive(self) -> bool:
@@ -135,6 +136,7 @@ class Supervisor:
                 and st.popen.poll() is not None
                 and st.next_start is None
                 and not st.gave_up
+                and not st.held
             ):
                 code = st.popen.returncode
                 st.exit_codes.append(code)
@@ -166,6 +168,32 @@ class Supervisor:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(st.popen.pid, signal.SIGKILL)  # type: ignore[union-attr]
                 st.popen.wait()  # type: ignore[union-attr]
+
+    def hold(self, name: str) -> int | None:
+        """Stop one process on purpose (SIGTERM, its grace period, SIGKILL) and keep it stopped: the
+        restart policy does not apply until release(). Returns its exit code (None if it was not running).
+        For benchmarks that compare the graph with and without a service in one run."""
+        st = self.state(name)
+        st.held, st.next_start = True, None
+        if not st.alive:
+            return None
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(st.popen.pid, signal.SIGTERM)  # type: ignore[union-attr]
+        try:
+            return st.popen.wait(timeout=st.spec.stop_timeout_s)  # type: ignore[union-attr]
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(st.popen.pid, signal.SIGKILL)  # type: ignore[union-attr]
+            return st.popen.wait()  # type: ignore[union-attr]
+
+    def release(self, name: str) -> None:
+        """Start a held process again (a fresh start: not counted as a restart)."""
+        st = self.state(name)
+        if not st.held:
+            raise ValueError(f"{name} is not held")
+        st.held = False
+        if not st.alive and not self.stopping:
+            self._spawn(st)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         """Fault injection: signal one process (the supervisor restarts it by its policy)."""

@@ -145,3 +145,14 @@ def test_systemd_router_template_serves_each_unit(graph: Graph) -> None:
         argv = service["ExecStart"].replace("%i", unit.name).split()
         assert argv[1:4] == ["-m", "services.launcher.router", "--config"]
         assert argv[4] == str(unit.router.config)
+
+
+def test_the_recorder_gets_the_lowest_cpu_share_in_both_deployments(compose: dict) -> None:
+    """Under Docker or systemd the cgroup decides the recorder's CPU share, not the autogroup nice value
+    the service sets itself: both ask for about nice 19's weight against the pipeline's services."""
+    assert compose["recorder"]["cpu_shares"] <= 16
+    assert all("cpu_shares" not in s for name, s in compose.items() if name != "recorder")
+    service = unit_file("forksense-recorder.service")["Service"]
+    assert int(service["CPUWeight"]) == 1 and int(service["Nice"]) == 19
+    others = [u for u, _ in SYSTEMD_UNITS.values() if u != "forksense-recorder.service"]
+    assert all("CPUWeight" not in unit_file(u)["Service"] for u in others)

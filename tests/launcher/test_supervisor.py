@@ -108,3 +108,33 @@ def test_non_utf8_output_does_not_stop_the_pump(tmp_path):
     log = tmp_path / "binary.log"
     assert _wait(lambda: log.is_file() and "after" in log.read_text())
     assert sup.state("binary").exit_codes == [0]
+
+
+def test_a_held_process_stays_stopped_until_released(tmp_path):
+    sleeper = ProcessSpec(
+        "sleeper",
+        ["-c", "import time; print('up', flush=True); time.sleep(60)"],
+        RestartPolicy(policy="always", backoff_initial_ms=10),
+    )
+    sup = Supervisor([sleeper], log_dir=tmp_path, echo=None)
+    sup.start()
+    log = tmp_path / "sleeper.log"
+    try:
+        assert _wait(lambda: log.is_file() and log.read_text().count("up") == 1)
+        first = sup.state("sleeper").popen
+        assert sup.hold("sleeper") == -15
+        for _ in range(10):  # an "always" policy would restart it within 10 ms
+            assert sup.poll() == []
+            time.sleep(0.05)
+        st = sup.state("sleeper")
+        assert not st.alive and st.restarts == 0 and st.exit_codes == []
+        sup.release("sleeper")
+        assert _wait(lambda: log.read_text().count("up") == 2)
+        assert st.alive and st.popen is not first and st.restarts == 0
+        with pytest.raises(ValueError, match="not held"):
+            sup.release("sleeper")
+        st.popen.kill()  # after a release the restart policy applies again
+        assert _wait(lambda: (sup.poll() or True) and st.restarts == 1)
+    finally:
+        sup.stop()
+    assert not sup.state("sleeper").alive
