@@ -244,9 +244,10 @@ class Subscriber:
         depth: int,
         name: str,
         on_error: Callable[[str, bytes, PayloadError], None] | None = None,
+        admit: Callable[[str], bool] | None = None,
     ) -> None:
         self._svc, self._message, self.key, self.name = svc, message, key, name
-        self._on_error = on_error
+        self._on_error, self._admit = on_error, admit
         self._ring = _Ring(depth)
         self._sub = svc.session.declare_subscriber(key, self._ring.push)
         self.meter = StreamMeter(key)
@@ -281,6 +282,8 @@ class Subscriber:
             self.meter.error()
             self._svc.count(f"unknown_key:{self.name}")
             return None
+        if self._admit is not None and not self._admit(key):
+            return None  # the consumer does not want this one: not copied, not decoded (it counts it)
         payload = sample.payload.to_bytes()
         try:
             msg = decode(message, payload)
@@ -399,12 +402,15 @@ class Service:
         key_expr: str,
         depth: int = 4,
         on_error: Callable[[str, bytes, PayloadError], None] | None = None,
+        admit: Callable[[str], bool] | None = None,
     ) -> Subscriber:
         """Subscribe to any key expression; each sample is decoded by the stream its key matches.
 
         `on_error(key, payload, error)` sees each payload that does not decode (after it is counted).
+        `admit(key)`, where given, is asked first: False leaves the sample unread (no copy of its payload,
+        no decode, not in the tap's meter), e.g. the recorder's decimation of multi-MB streams.
         """
-        sub = Subscriber(self, None, key_expr, depth, key_expr, on_error)
+        sub = Subscriber(self, None, key_expr, depth, key_expr, on_error, admit)
         self._subs.append(sub)
         return sub
 

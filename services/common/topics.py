@@ -7,6 +7,7 @@ nothing else spells a key template.
 from __future__ import annotations
 
 import enum
+import functools
 import re
 import string
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ class Stream:
     shm: bool = False
     depth: int = 2  # ring-channel depth of each consumer
 
-    @property
+    @functools.cached_property
     def fields(self) -> tuple[str, ...]:
         return tuple(f for _, f, _, _ in string.Formatter().parse(self.key) if f)
 
@@ -49,6 +50,10 @@ class Stream:
         return self.key.format(**{f: ("*" if f != "vehicle" else vehicle) for f in self.fields})
 
     def pattern(self) -> re.Pattern[str]:
+        return self._pattern
+
+    @functools.cached_property
+    def _pattern(self) -> re.Pattern[str]:  # built once: match() runs for every tapped message
         regex = re.escape(self.key)
         for f in self.fields:
             regex = regex.replace(re.escape("{" + f + "}"), f"(?P<{f}>[^/]+)")
@@ -74,9 +79,7 @@ STREAMS: tuple[Stream, ...] = (
     ),
     Stream("safety_command", "fk/{vehicle}/safety/command", m.SafetyCommand, 50, Qos.BLOCK, "safety", True),
     Stream("vehicle_state", "fk/{vehicle}/vehicle/state", m.VehicleState, 50, Qos.BLOCK, "safety", True),
-    Stream(
-        "sim_pose", "fk/{vehicle}/sim/vehicle/pose", m.VehicleState, 50, Qos.BLOCK, "vehicle-sim", True
-    ),
+    Stream("sim_pose", "fk/{vehicle}/sim/vehicle/pose", m.VehicleState, 50, Qos.BLOCK, "vehicle-sim", True),
     Stream("health", "fk/{vehicle}/health/{service}", m.Health, 1, Qos.BEST_EFFORT, "every service", True),
     Stream(
         "sim_truth", "fk/{vehicle}/sim/truth/{sensor}", m.GroundTruth, 10, Qos.LATEST, "ingest", True, True
@@ -98,11 +101,17 @@ def stream(name: str) -> Stream:
 
 
 def match(key: str) -> tuple[Stream, dict[str, str]] | None:
-    """The stream a concrete key belongs to, with the template fields it carries."""
+    """The stream a concrete key belongs to, with the template fields it carries (a fresh dict)."""
+    hit = _match(key)
+    return None if hit is None else (hit[0], dict(hit[1]))
+
+
+@functools.lru_cache(maxsize=4096)  # a vehicle has a few dozen keys; the recorder asks per message
+def _match(key: str) -> tuple[Stream, tuple[tuple[str, str], ...]] | None:
     for s in STREAMS:
         hit = s.pattern().match(key)
         if hit:
-            return s, hit.groupdict()
+            return s, tuple(hit.groupdict().items())
     return None
 
 

@@ -129,11 +129,7 @@ class Pairer(Generic[T]):
             reason = "deadline"
         else:
             return None
-        overdue = [
-            p
-            for s in missing
-            if (p := self._pending.get(s)) is not None and now_ns - self._waiting_since[s] >= self._deadline_ns
-        ]
+        overdue = [p for s in missing if (p := self._pending.get(s)) is not None and self._overdue(s, now_ns)]
         if overdue:
             for p in overdue:
                 self.counters[f"overdue_{p.sensor}"] += 1
@@ -148,6 +144,9 @@ class Pairer(Generic[T]):
             return None
         first = min(self._waiting_since.values())
         return max(0, first + self._deadline_ns - now_ns)
+
+    def _overdue(self, sensor: str, now_ns: int) -> bool:
+        return now_ns - self._waiting_since[sensor] >= self._deadline_ns
 
     def _partner_gone(self, sensor: str, stamp_ns: int) -> bool:
         # The partner for this instant can no longer come: the sensor already holds a newer frame

@@ -77,6 +77,7 @@ class MessageLogger:
         self._last_state: int | None = None
         self._reversing = False
         self._last_seq: dict[tuple[str, str], int] = {}
+        self._skipped: Counter[str] = Counter()  # per key: decimated by admit() since its last message
         self._handlers: dict[str, Callable[[Message, dict[str, str]], None]] = {
             "scan": self._scan,
             "frame": self._frame,
@@ -110,26 +111,47 @@ class MessageLogger:
             return False
         return self.handle_message(stream.name, fields, msg, key)
 
+    def admit(self, key: str) -> bool:
+        """The tap's filter, before a payload is copied or decoded: the decimation of the multi-MB (SHM)
+        streams, whose every Nth message is all that is logged. Small streams are always admitted (a
+        safety state change is logged whatever the decimation, and needs the message to be seen)."""
+        hit = topics.match(key)
+        if hit is None or not hit[0].shm:
+            return True
+        stream, fields = hit
+        self.counters[f"received:{stream.name}"] += 1
+        if self.decimator.take(stream.name, fields.get("sensor", fields.get("service", ""))):
+            return True
+        self.counters[f"decimated:{stream.name}"] += 1
+        self._skipped[key] += 1
+        return False
+
     def handle_decoded(self, key: str, msg: Message) -> bool:
-        """Log one message the runtime's tap has decoded already (by the stream its key matches)."""
+        """Log one message the runtime's tap has decoded already (by the stream its key matches) and,
+        for the streams admit() decimates, admitted already."""
         hit = topics.match(key)
         if hit is None:
             self._reject("unknown_key", key, "no stream in the table matches this key")
             return False
-        return self.handle_message(hit[0].name, hit[1], msg, key)
+        return self.handle_message(hit[0].name, hit[1], msg, key, admitted=topics.stream(hit[0].name).shm)
 
     def reject_payload(self, key: str, payload: bytes, error: PayloadError) -> None:
         """A payload the tap could not decode: counted per stream and noted in the recording."""
         hit = topics.match(key)
         self._reject(f"malformed:{hit[0].name if hit else key}", key, str(error))
 
-    def handle_message(self, stream: str, fields: dict[str, str], msg: Message, key: str = "") -> bool:
+    def handle_message(
+        self, stream: str, fields: dict[str, str], msg: Message, key: str = "", admitted: bool = False
+    ) -> bool:
+        """Count, decimate (unless admit() has: `admitted`) and log one decoded message."""
         self._count_gaps(stream, key or stream, msg.header)
-        self.counters[f"received:{stream}"] += 1
-        changed = stream == "safety_command" and msg.state != self._last_state
-        if not changed and not self.decimator.take(stream, fields.get("sensor", fields.get("service", ""))):
-            self.counters[f"decimated:{stream}"] += 1
-            return True
+        if not admitted:
+            self.counters[f"received:{stream}"] += 1
+            changed = stream == "safety_command" and msg.state != self._last_state
+            sensor = fields.get("sensor", fields.get("service", ""))
+            if not changed and not self.decimator.take(stream, sensor):
+                self.counters[f"decimated:{stream}"] += 1
+                return True
         if not msg.header.valid:
             self.counters[f"invalid:{stream}"] += 1  # recorded all the same: that is worth seeing
         if msg.header.stamp_ns <= 0:
@@ -151,10 +173,12 @@ class MessageLogger:
 
     def _count_gaps(self, stream: str, key: str, header: m.Header) -> None:
         """Messages the ring channel (latest wins) or the network skipped, from the publisher's seq.
-        Per key and source: one service may publish several keys, each with its own sequence."""
+        Per key and source: one service may publish several keys, each with its own sequence. Those
+        admit() left unread on purpose are decimated, not dropped."""
         last = self._last_seq.get((key, header.source))
-        if last is not None and header.seq > last + 1:
-            self.counters[f"dropped:{stream}"] += header.seq - last - 1
+        skipped = self._skipped.pop(key, 0)
+        if last is not None and header.seq > last + 1 + skipped:
+            self.counters[f"dropped:{stream}"] += header.seq - last - 1 - skipped
         self._last_seq[(key, header.source)] = header.seq
 
     def _image(self, img: np.ndarray, sensor: str, staggered: bool) -> np.ndarray:

@@ -125,7 +125,9 @@ def body(svc: Service, cfg: RecorderConfig) -> None:
     log.info("rerun batcher: %s; rerun's allocator: %s", cfg.batcher.model_dump(), allocator_line())
     logger, sinks = open_recording(svc, cfg)
     logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
-    subs = [svc.tap(k, d, on_error=on_undecodable(logger, sinks)) for k, d in tap_keys(cfg)]
+    subs = [
+        svc.tap(k, d, on_error=on_undecodable(logger, sinks), admit=logger.admit) for k, d in tap_keys(cfg)
+    ]
     log.info("recording %s to %s", [k for k, _ in tap_keys(cfg)], sinks.current or cfg.grpc.url)
     handled = 0
     while svc.running:

@@ -165,3 +165,27 @@ def test_tap_decodes_by_key_and_reports_bad_payloads(local_service):
         tap.poll()
     assert errors and errors[0] == (key, b"\x0a\x05ab")
     assert svc.counters["malformed:fk/fk1/**"] >= 1 and svc.counters["unknown_key:fk/fk1/**"] >= 1
+
+
+def test_tap_admit_false_leaves_payload_unread(local_service):
+    """admit(key) is asked before the payload is copied or decoded: a refused sample never reaches the
+    decoder (a malformed one is not even counted as malformed) nor the tap's meter."""
+    svc = local_service
+    asked, errors = [], []
+    tap = svc.tap(
+        "fk/fk1/lidar/**",
+        on_error=lambda key, payload, exc: errors.append(key),
+        admit=lambda key: asked.append(key) or key.endswith("/front/frame"),
+    )
+    refused, wanted = svc.key("frame", sensor="rear_down"), svc.key("frame", sensor="front")
+
+    def put() -> None:
+        svc.session.put(refused, b"\x0a\x05ab")  # malformed: would be counted if it were decoded
+        svc.session.put(refused, codec.encode(frame(5)))
+        svc.session.put(wanted, codec.encode(frame(6)))
+
+    got = recv_until(tap, put, lambda m: True)
+    assert got is not None and codec.from_tensor(got.input)[0] == 6 and tap.last_key == wanted
+    assert refused in asked and wanted in asked
+    assert errors == [] and svc.counters["malformed:fk/fk1/lidar/**"] == 0
+    assert tap.meter.errors == 0

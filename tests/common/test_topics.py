@@ -111,3 +111,11 @@ def test_markdown_table_lists_every_stream_once():
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[0] == f"`{s.key}`" and cells[1] == s.message.DESCRIPTOR.name
         assert cells[4] == s.qos.value and cells[6] == ("yes" if s.shm else "no")
+
+
+def test_match_is_cached_but_hands_out_its_own_fields_dict():
+    first = topics.match("fk/fk1/lidar/front/scan")
+    first[1]["sensor"] = "changed by a caller"
+    again = topics.match("fk/fk1/lidar/front/scan")
+    assert again[0].name == "scan" and again[1] == {"vehicle": "fk1", "sensor": "front"}
+    assert topics.match("fk/fk1/lidar/front/scan/extra") is None

@@ -219,3 +219,46 @@ def test_the_simulator_pose_stream_is_logged_and_every_recorded_stream_has_a_han
     assert float(ent["/plots/sim_pose/y_m"][0].values["Scalars:scalars"][0]) == pytest.approx(-2.0)
     assert "/plots/speed/speed_mps" not in ent  # the truck's speed is vehicle/state's, read off CAN
     assert {s.name for s in topics.recorded()} <= set(logger._handlers)
+
+
+def run_tap_path(path, payloads, drop_keys=frozenset(), **cfg_fields):
+    """As the service does it: the tap asks admit(key) before decoding; a payload in `drop_keys` at an
+    odd position is lost on the way (a latest-wins ring or the network), after admit saw it or not."""
+    cfg = RecorderConfig(mounts_file=sample_mounts(path.parent), **cfg_fields)
+    rec = rr.RecordingStream("forksense_test", recording_id="dispatch_tap")
+    rec.save(str(path))
+    logger = MessageLogger(rec, cfg)
+    logger.log_static()
+    for i, (key, payload) in enumerate(payloads):
+        if key in drop_keys and i % 2:
+            continue  # never reached the recorder
+        if logger.admit(key):
+            logger.handle_decoded(key, decode(topics.match(key)[0].message, payload))
+    rec.flush()
+    rec.disconnect()
+    return logger, snapshot.read(path)
+
+
+def test_decimating_before_decode_logs_and_counts_as_decimating_after(tmp_path):
+    payloads = small_sequence()
+    after, _, ent_after = run_logger(tmp_path / "a.rrd", payloads)
+    before, ent_before = run_tap_path(tmp_path / "b.rrd", payloads)
+    assert {k: len(v) for k, v in ent_before.items()} == {k: len(v) for k, v in ent_after.items()}
+    counted = ("received:", "decimated:", "logged:", "dropped:")
+    assert {k: v for k, v in before.counters.items() if k.startswith(counted)} == {
+        k: v for k, v in after.counters.items() if k.startswith(counted)
+    }
+    assert before.counters["decimated:scan"] > 0 and not any(k.startswith("dropped:") for k in before.counters)
+
+
+def test_decimated_messages_are_not_counted_as_drops_but_lost_ones_are(tmp_path):
+    seg_key = "fk/fk1/perception/front/segmentation"
+    payloads = [(k, p) for k, p in small_sequence(8) if k == seg_key]  # seq 1..8 of one publisher
+    logger, _ = run_tap_path(tmp_path / "r.rrd", payloads, decimation={"every_nth": {"segmentation": 3}})
+    assert logger.counters["received:segmentation"] == 8
+    assert logger.counters["decimated:segmentation"] == 5 and logger.counters["logged:segmentation"] == 3
+    assert "dropped:segmentation" not in logger.counters
+    lossy, _ = run_tap_path(
+        tmp_path / "l.rrd", payloads, drop_keys={seg_key}, decimation={"every_nth": {"segmentation": 1}}
+    )
+    assert lossy.counters["logged:segmentation"] == 4 and lossy.counters["dropped:segmentation"] == 3
