@@ -1,13 +1,17 @@
 """Cost of one safety decision with 2 x 262,144 labelled points (target <= 5 ms on one core).
 
 Prints the median over repeats of decide() on synthetic yard-like clouds (most points on the ground and
-far away, a few near the path), beside a baseline of the same call on empty clouds, and the ratio.
+far away, a few near the path), beside a baseline of the same call on empty clouds, and the ratio, twice:
+"cached", the same Segmentation decided again (the 50 Hz loop between two messages: the per-message work,
+validity and prefilter, is memoised on the SensorInput), and "new msg", a new SensorInput for the same
+arrays every call (the cycle a Segmentation of every sensor has just arrived in).
 Run: .venv/bin/python bench/bench_safety.py [--repeats N]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -64,17 +68,21 @@ def main() -> int:
         vehicle = policy.VehicleInput(speed, steer, direction, now - 5_000_000, True)
         return policy.Inputs(sensors=sensors, vehicle=vehicle)
 
-    def run(inp: policy.Inputs) -> float:
+    def run(inp: policy.Inputs, fresh: bool = False) -> float:
         times = []
         state = policy.INITIAL_STATE
         for _ in range(args.repeats):
+            if fresh:  # a new message object per call: nothing memoised
+                sensors = {name: dataclasses.replace(s) for name, s in inp.sensors.items()}
+                inp = dataclasses.replace(inp, sensors=sensors)
             t0 = time.perf_counter()
             _, state = policy.decide(inp, state, limits, now)
             times.append(time.perf_counter() - t0)
         return statistics.median(times) * 1e3
 
-    base = run(inputs(0, 1.0, 0.0, Direction.FORWARD))
-    print(f"baseline (0 points):                     {base:7.3f} ms")
+    empty = inputs(0, 1.0, 0.0, Direction.FORWARD)
+    base, base_new = run(empty), run(empty, fresh=True)
+    print(f"baseline (0 points):                     {base:7.3f} ms cached, {base_new:7.3f} ms new msg")
     cases = [
         ("2 x 262k, 2 m/s straight forward", 2.0, 0.0, Direction.FORWARD),
         ("2 x 262k, 1 m/s turning left 0.4 rad", 1.0, 0.4, Direction.FORWARD),
@@ -82,8 +90,12 @@ def main() -> int:
         ("2 x 262k, standstill (both directions)", 0.0, 0.0, Direction.STANDSTILL),
     ]
     for label, speed, steer, direction in cases:
-        t = run(inputs(args.points, speed, steer, direction))
-        print(f"{label:41s} {t:7.3f} ms  (x{t / base:.1f} of baseline; target <= 5 ms)")
+        inp = inputs(args.points, speed, steer, direction)
+        t, t_new = run(inp), run(inp, fresh=True)
+        print(
+            f"{label:41s} {t:7.3f} ms cached (x{t / base:.1f} of baseline), "
+            f"{t_new:7.3f} ms new msg (x{t_new / base_new:.1f}); target <= 5 ms"
+        )
     return 0
 
 

@@ -1,8 +1,10 @@
 """The safety decision: `decide(inputs, state, limits, now_ns) -> (Decision, new_state)`. Pure.
 
 No I/O, no clock, no globals: the caller passes the time and the previous state in, and gets the new
-state back. Called at 50 Hz by services/safety/service.py; tested against tests/safety/
-expected_outcomes.csv and property tests.
+state back. What depends on a Segmentation alone (its validity, its points that can ever count) is worked
+out once per message and memoised on its SensorInput; that never changes a decision (see `_prefilter`).
+Called at 50 Hz by services/safety/service.py; tested against tests/safety/expected_outcomes.csv and
+property tests (tests/safety/test_decide_cache.py for the memo).
 
 Rules:
 - Fail safe, STOP: no input yet; a sensor stale (age > max(stale_periods x period, floor)), invalid
@@ -55,11 +57,16 @@ for _c in CLASSES:
 
 @dataclass(frozen=True)
 class SensorInput:
+    """One sensor's latest Segmentation. Treated as immutable (the service builds one per message, on
+    read-only views of its tensors): what depends only on the message is computed once, on the first
+    decision that needs it, and memoised on the object (`_memo`, see `_cached_well_formed`, `_reduced`)."""
+
     points_xyz_m: np.ndarray  # N x 3 float32, vehicle frame
     labels: np.ndarray  # N uint8 class ids
     confidence: np.ndarray  # N float16/float32
     stamp_ns: int  # capture time
     valid: bool
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -189,7 +196,7 @@ def _sensor_reason(sensor: SensorInput | None, limits: SafetyLimits, now_ns: int
         return Reason.NO_INPUT
     age_ms = (now_ns - sensor.stamp_ns) / NS_PER_MS
     w = limits.watchdog
-    if not sensor.valid or age_ms < -w.max_future_ms or not _well_formed(sensor):
+    if not sensor.valid or age_ms < -w.max_future_ms or not _cached_well_formed(sensor):
         return Reason.INVALID_INPUT
     return Reason.STALE_INPUT if age_ms > w.stale_bound_ms else NONE
 
@@ -205,6 +212,14 @@ def _well_formed(sensor: SensorInput) -> bool:
         and _labels_are_class_ids(sensor.labels)
         and bool(np.isfinite(pts).all())  # a NaN point is no evidence of a clear field: fail to STOP
     )
+
+
+def _cached_well_formed(sensor: SensorInput) -> bool:
+    """`_well_formed`, once per message. An exception is not memoised: it is raised again next cycle."""
+    memo = sensor._memo
+    if "well_formed" not in memo:
+        memo["well_formed"] = _well_formed(sensor)
+    return memo["well_formed"]
 
 
 def _labels_are_class_ids(labels: np.ndarray) -> bool:
@@ -256,7 +271,7 @@ def _assess(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Assessment:
         level, reason = SafetyState.STOP, reason | Reason.OVERSPEED
         band = len(limits.fields.speed_bands_mps) - 1
     fs = F.field_set(limits.fields.speed_bands_mps[band], limits)
-    hits = _Hits.collect([inputs.sensors[n] for n in usable], vehicle, fs, limits)
+    hits = _Hits.collect([_reduced(inputs.sensors[n], limits) for n in usable], vehicle, fs, limits)
     field_level, field_reason = hits.level(fs, limits, grown=False)
     release_level, _ = hits.level(fs, limits, grown=True)
     decision = Decision(
@@ -351,6 +366,16 @@ class _Hits:
         return level, reason
 
 
+def _height_band(limits: SafetyLimits) -> tuple[float, float]:
+    """(low, high): a point outside low <= z <= high never counts. One definition for `_sensor_hits` and
+    `_prefilter`, which must compare z exactly alike (same dtypes, same values: same result)."""
+    det = limits.detection
+    low = det.ground_z_m + min(
+        det.obstacle_min_height_m, det.person_min_height_m, det.raised_ground_min_height_m
+    )
+    return low, det.ground_z_m + det.max_height_m
+
+
 def _sensor_hits(
     sensor: SensorInput,
     paths: list[F.Path],
@@ -361,9 +386,7 @@ def _sensor_hits(
     """Prefilter by bounding box and height, classify, and return path coordinates of counted points."""
     det = limits.detection
     pts = sensor.points_xyz_m
-    low = det.ground_z_m + min(
-        det.obstacle_min_height_m, det.person_min_height_m, det.raised_ground_min_height_m
-    )
+    low, high = _height_band(limits)
     # one cut over the full cloud on the box's narrower side, the rest on what is left
     col, lo, hi = (0, box[0], box[1]) if box[1] - box[0] <= box[3] - box[2] else (1, box[2], box[3])
     first = pts[:, col]
@@ -371,7 +394,7 @@ def _sensor_hits(
     sub = pts.take(idx, axis=0)
     x, y, z = sub[:, 0], sub[:, 1], sub[:, 2]
     in_box = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
-    keep = np.flatnonzero(in_box & (z >= low) & (z <= det.ground_z_m + det.max_height_m))
+    keep = np.flatnonzero(in_box & (z >= low) & (z <= high))
     idx, sub = idx.take(keep), sub.take(keep, axis=0)
     h = sub[:, 2] - det.ground_z_m
     labels = sensor.labels.take(idx)
@@ -389,3 +412,64 @@ def _sensor_hits(
         o, p = obstacle & near, person & near
         out.append((s[o], d[o], labels[o], s[p], d[p]))
     return out
+
+
+# ---- per-message prefilter ----------------------------------------------------------------------------
+# A point can only count (be in `_Hits`) if `_sensor_hits` keeps it: height band, bounding box, and
+# `near`: s in [-FACE_TOLERANCE_M, L], d <= W for L, W of the band's widest field (person_slow grown by
+# hysteresis). Its foot on the path (arc length |s| from the leading face's centre) is at most |s| away
+# from that centre (a chord is never longer than its arc; straight: |s| exactly) and the point at most d
+# from its foot, so it lies within max(L, FACE_TOLERANCE_M) + W of the leading face's centre, (lead_x, 0),
+# for ANY steering angle, either face. The band is one of the configured ones (the last when overspeed):
+# the reach uses the largest L and W over all bands. The prefilter keeps the box around both such discs,
+# grown by a margin far above the float rounding of the path coordinates (compared in float64), and the
+# height band with `_sensor_hits`'s own comparison (`_height_band`); the per-cycle code then runs
+# unchanged on the kept points, in their original order, so it finds the same hits bit for bit (every
+# per-cycle test is per point) and the same first minimum.
+_REACH_MARGIN_M = 0.1
+_REACH_REL_MARGIN = 1e-3
+
+
+def _reach(limits: SafetyLimits) -> tuple[float, float, float]:
+    """(x_min, x_max, y_abs_max) outside of which no point can count, whatever the vehicle state."""
+    widest = [
+        F.field_set(band, limits).person_slow.grown(limits.release.hysteresis_m)
+        for band in limits.fields.speed_bands_mps
+    ]
+    reach = max(max(w.length_m for w in widest), F.FACE_TOLERANCE_M) + max(w.half_width_m for w in widest)
+    leads = [F.make_path(limits, 0.0, sign).lead_x_m for sign in (1, -1)]
+
+    def pad(v: float) -> float:
+        return _REACH_MARGIN_M + _REACH_REL_MARGIN * abs(v)
+
+    x_min, x_max = min(leads) - reach, max(leads) + reach
+    return x_min - pad(x_min), x_max + pad(x_max), reach + pad(reach)
+
+
+def _prefilter(sensor: SensorInput, limits: SafetyLimits) -> SensorInput:
+    """The points of a well-formed message that can ever count under `limits`, in their order."""
+    x_min, x_max, y_abs = (np.float64(v) for v in _reach(limits))  # compared in float64, padded
+    low, high = _height_band(limits)  # compared exactly as `_sensor_hits` does
+    pts = sensor.points_xyz_m
+    z = np.ascontiguousarray(pts[:, 2])  # same values; compares several times faster than strided
+    idx = np.flatnonzero((z >= low) & (z <= high))
+    sub = pts.take(idx, axis=0)
+    x, y = np.ascontiguousarray(sub[:, 0]), np.ascontiguousarray(sub[:, 1])
+    keep = np.flatnonzero((x >= x_min) & (x <= x_max) & (y >= -y_abs) & (y <= y_abs))
+    idx = idx.take(keep)
+    return SensorInput(
+        sub.take(keep, axis=0),
+        sensor.labels.take(idx),
+        sensor.confidence.take(idx),
+        sensor.stamp_ns,
+        sensor.valid,
+    )
+
+
+def _reduced(sensor: SensorInput, limits: SafetyLimits) -> SensorInput:
+    """`_prefilter`, once per message and limits (identity: SafetyLimits is frozen)."""
+    memo = sensor._memo
+    cached = memo.get("reduced")
+    if cached is None or cached[0] is not limits:
+        cached = memo["reduced"] = (limits, _prefilter(sensor, limits))
+    return cached[1]

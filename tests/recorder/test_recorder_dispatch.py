@@ -248,7 +248,8 @@ def test_decimating_before_decode_logs_and_counts_as_decimating_after(tmp_path):
     assert {k: v for k, v in before.counters.items() if k.startswith(counted)} == {
         k: v for k, v in after.counters.items() if k.startswith(counted)
     }
-    assert before.counters["decimated:scan"] > 0 and not any(k.startswith("dropped:") for k in before.counters)
+    assert before.counters["decimated:scan"] > 0
+    assert not any(k.startswith("dropped:") for k in before.counters)
 
 
 def test_decimated_messages_are_not_counted_as_drops_but_lost_ones_are(tmp_path):
