@@ -217,14 +217,17 @@ class _Ring:
     samples without bound, and `recv` wakes at once instead of polling.
     """
 
-    def __init__(self, depth: int) -> None:
+    def __init__(self, depth: int, wake: threading.Event | None = None) -> None:
         self._q: deque[zenoh.Sample] = deque(maxlen=depth)
         self._cv = threading.Condition()
+        self._wake = wake  # shared by several rings: one consumer waits for any of them
 
     def push(self, sample: zenoh.Sample) -> None:
         with self._cv:
             self._q.append(sample)
             self._cv.notify()
+        if self._wake is not None:
+            self._wake.set()
 
     def pop(self, timeout_s: float) -> zenoh.Sample | None:
         with self._cv:
@@ -245,10 +248,11 @@ class Subscriber:
         name: str,
         on_error: Callable[[str, bytes, PayloadError], None] | None = None,
         admit: Callable[[str], bool] | None = None,
+        wake: threading.Event | None = None,
     ) -> None:
         self._svc, self._message, self.key, self.name = svc, message, key, name
         self._on_error, self._admit = on_error, admit
-        self._ring = _Ring(depth)
+        self._ring = _Ring(depth, wake)
         self._sub = svc.session.declare_subscriber(key, self._ring.push)
         self.meter = StreamMeter(key)
         self.last_key = ""
@@ -403,14 +407,17 @@ class Service:
         depth: int = 4,
         on_error: Callable[[str, bytes, PayloadError], None] | None = None,
         admit: Callable[[str], bool] | None = None,
+        wake: threading.Event | None = None,
     ) -> Subscriber:
         """Subscribe to any key expression; each sample is decoded by the stream its key matches.
 
         `on_error(key, payload, error)` sees each payload that does not decode (after it is counted).
         `admit(key)`, where given, is asked first: False leaves the sample unread (no copy of its payload,
         no decode, not in the tap's meter), e.g. the recorder's decimation of multi-MB streams.
+        `wake`, where given, is set whenever a sample arrives: one event for several taps lets a consumer
+        sleep until any of them has something (Event.clear, poll them all, Event.wait) instead of polling.
         """
-        sub = Subscriber(self, None, key_expr, depth, key_expr, on_error, admit)
+        sub = Subscriber(self, None, key_expr, depth, key_expr, on_error, admit, wake)
         self._subs.append(sub)
         return sub
 

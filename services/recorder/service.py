@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
 import time
 import uuid
 
@@ -37,6 +38,7 @@ from services.recorder.sinks import SinkError, Sinks
 
 log = logging.getLogger("forksense")
 CONTROL_DEPTH = 16  # small 50 Hz messages: a few hundred ms of them survive a slow frame
+IDLE_WAIT_S = 0.05  # longest sleep without data: stop requests, sink retries and flushes are seen
 
 
 def tap_keys(cfg: RecorderConfig) -> list[tuple[str, int]]:
@@ -125,19 +127,21 @@ def body(svc: Service, cfg: RecorderConfig) -> None:
     log.info("rerun batcher: %s; rerun's allocator: %s", cfg.batcher.model_dump(), allocator_line())
     logger, sinks = open_recording(svc, cfg)
     logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
-    subs = [
-        svc.tap(k, d, on_error=on_undecodable(logger, sinks), admit=logger.admit) for k, d in tap_keys(cfg)
-    ]
+    wake = threading.Event()  # set by every tap's ring on arrival: the loop sleeps until one has data
+    notes = on_undecodable(logger, sinks)
+    subs = [svc.tap(k, d, on_error=notes, admit=logger.admit, wake=wake) for k, d in tap_keys(cfg)]
     log.info("recording %s to %s", [k for k, _ in tap_keys(cfg)], sinks.current or cfg.grpc.url)
-    handled = 0
+    next_sync = 0.0
     while svc.running:
+        wake.clear()  # before the polls: a sample that lands after its tap was polled sets it again
         got = sum(poll(sub, logger, sinks, svc) for sub in subs)
-        handled += got
-        if got == 0 or handled % 64 < got:  # counters and notes to Health about every 64 messages
+        now = time.monotonic()
+        if now >= next_sync:  # counters and notes to Health, 4 times per Health period
             sync_counters(svc, logger, sinks)
-        sinks.flush_due(time.monotonic(), cfg.batcher.flush_every_s)
+            next_sync = now + cfg.health_period_ms / 4000
+        sinks.flush_due(now, cfg.batcher.flush_every_s)
         if got == 0:
-            svc.wait(0.002)
+            wake.wait(IDLE_WAIT_S)
     sync_counters(svc, logger, sinks)
     log.info("recorded: %s", dict(sorted(logger.counters.items())))
 

@@ -189,3 +189,18 @@ def test_tap_admit_false_leaves_payload_unread(local_service):
     assert refused in asked and wanted in asked
     assert errors == [] and svc.counters["malformed:fk/fk1/lidar/**"] == 0
     assert tap.meter.errors == 0
+
+
+def test_taps_sharing_a_wake_event_set_it_on_arrival(local_service):
+    import threading
+
+    svc = local_service
+    wake = threading.Event()
+    taps = [svc.tap(f"fk/fk1/lidar/{s}/frame", wake=wake) for s in ("front", "rear_down")]
+    key = svc.key("frame", sensor="rear_down")
+    deadline = time.monotonic() + 5
+    while not wake.is_set() and time.monotonic() < deadline:
+        svc.session.put(key, codec.encode(frame(7)))
+        wake.wait(0.05)
+    assert wake.is_set()
+    assert taps[0].poll() is None and taps[1].recv(timeout_s=1.0) is not None
