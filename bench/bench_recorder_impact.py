@@ -180,6 +180,22 @@ def arm(runs: list[dict], recorder: bool) -> dict[str, list[float]]:
     return pooled
 
 
+def pair_bootstrap(runs: list[dict], draws: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """2.5 and 97.5 percentiles of the pooled-median ratio when whole pairs (with + without, adjacent
+    runs or segments) are drawn with replacement: samples within a segment are correlated, pairs less."""
+    rng = np.random.default_rng(seed)
+    pairs = [(a, b) if a["recorder"] else (b, a) for a, b in zip(runs[::2], runs[1::2], strict=False)]
+    ratios = []
+    for _ in range(draws):
+        pick = rng.integers(0, len(pairs), len(pairs))
+        with_ = np.concatenate([pairs[i][0]["e2e_ms"] for i in pick])
+        without = np.concatenate([pairs[i][1]["e2e_ms"] for i in pick])
+        if len(with_) and len(without):
+            ratios.append(np.median(with_) / np.median(without))
+    lo, hi = np.percentile(ratios, [2.5, 97.5]) if ratios else (float("nan"), float("nan"))
+    return float(lo), float(hi)
+
+
 def report(runs: list[dict], args) -> str:
     if args.mode == "toggle":
         design = (
@@ -225,6 +241,10 @@ def report(runs: list[dict], args) -> str:
     lines.append("\nratio of e2e medians per pair (with / without): " + ", ".join(f"{x:.2f}" for x in pairs))
     if len(pairs) >= 2:
         lines.append(f"median of the per-pair ratios: {float(np.median(pairs)):.3f}")
+        lo, hi = pair_bootstrap(runs)
+        lines.append(
+            f"pooled p50 ratio, 95 % interval over resampled pairs (2,000 draws): {lo:.3f} .. {hi:.3f}"
+        )
     per_run = [p(r["e2e_ms"], 50) for r in runs if r["e2e_ms"]]
     if len(per_run) >= 2:
         lines.append(

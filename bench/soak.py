@@ -7,7 +7,10 @@ as the pools' rings come round); from Health each service's drops and errors and
 the safety state and capture-to-command latency from the commands. Writes DIR/soak.csv, DIR/soak.png and
 DIR/soak.md; prints per-process growth (first sample after warm-up to the last, target <= 5 %) and the
 drops that are not expected (latest-wins skips are).
-Run: .venv/bin/python bench/soak.py --minutes 30 --model M.onnx --out out/soak
+--rate-hz sets both simulated sensors' rate (the demo graph's own is 2.5 Hz, what this 2-core box can
+ray-cast and segment; at 10 Hz the pipeline runs saturated and the ring channels skip what it cannot
+take: latest-wins drops, expected).
+Run: .venv/bin/python bench/soak.py --minutes 30 [--rate-hz 10] --model M.onnx --out out/soak
 """
 
 from __future__ import annotations
@@ -143,11 +146,19 @@ def plot(rows: list[dict], png: Path) -> None:
     plt.close(fig)
 
 
-def run(minutes: float, every_s: float, model: Path, out: Path, recorder: bool) -> int:
+def run(
+    minutes: float, every_s: float, model: Path, out: Path, recorder: bool, rate_hz: float | None = None
+) -> int:
     from services.launcher.demo import LiveGraph
     from services.launcher.run import prepare_demo
 
-    setup = prepare_demo(out, model, without=frozenset() if recorder else frozenset({"recorder"}))
+    period = {"source.period_ms": round(1000 / rate_hz)} if rate_hz else {}
+    setup = prepare_demo(
+        out,
+        model,
+        extra={"ingest_front": period, "ingest_rear_down": period},
+        without=frozenset() if recorder else frozenset({"recorder"}),
+    )
     rows: list[dict] = []
     t0 = time.monotonic()
     try:
@@ -169,6 +180,7 @@ def run(minutes: float, every_s: float, model: Path, out: Path, recorder: bool) 
         w.writerows(rows)
     plot(rows, out / "soak.png")
     text = report(rows, e2e, min(60.0, minutes * 60 / 5), minutes)
+    text += f"\nsensor rate: {f'{rate_hz:g} Hz each' if rate_hz else 'the demo graph default (2.5 Hz each)'}"
     (out / "soak.md").write_text(text + "\n")
     print(text)
     print(f"\n{out / 'soak.csv'}, {out / 'soak.png'}")
@@ -182,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
     p.add_argument("--out", type=Path, default=Path("out/soak"))
     p.add_argument("--no-recorder", action="store_true", help="leave the rerun recorder out")
+    p.add_argument("--rate-hz", type=float, help="both simulated sensors' rate (default: the graph's 2.5 Hz)")
     args = p.parse_args(argv)
     from services.launcher.run import shipped_model
 
@@ -190,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         print("soak: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    return run(args.minutes, args.every, model, args.out.resolve(), not args.no_recorder)
+    return run(args.minutes, args.every, model, args.out.resolve(), not args.no_recorder, args.rate_hz)
 
 
 if __name__ == "__main__":

@@ -76,6 +76,7 @@ class MessageLogger:
         self._reasons = reason_names()
         self._last_state: int | None = None
         self._reversing = False
+        self._drawn_fields: tuple | None = None  # what log_fields drew last (geometry and active field)
         self._last_seq: dict[tuple[str, str], int] = {}
         self._skipped: Counter[str] = Counter()  # per key: decimated by admit() since its last message
         self._handlers: dict[str, Callable[[Message, dict[str, str]], None]] = {
@@ -91,6 +92,7 @@ class MessageLogger:
 
     def log_static(self) -> None:
         """Class table and extrinsics; called again for every new file (sinks.Sinks.on_new_file)."""
+        self._drawn_fields = None  # a new file gets the fields again with the next command
         poses = {s: np.asarray(p) for s, p in self.cfg.extrinsics.items()}
         rr_log.log_static(self.rec, poses, self.cfg.model_dump_json(indent=2))
 
@@ -241,15 +243,25 @@ class MessageLogger:
             reason,
         )
         truck, reverse = self.cfg.truck, msg.speed_mps < 0 or self._reversing
-        start = truck.rear_x_m if reverse else truck.front_x_m
-        fields_xy = {
-            name: rr_log.field_polygon(
-                length, msg.field_width_m, msg.steering_angle_rad, start, truck.wheelbase_m, reverse
-            )
-            for name, length in (("stop", msg.stop_field_length_m), ("slow", msg.slow_field_length_m))
-        }
         active = {"STOP": "stop", "SLOW": "slow"}.get(state)
-        rr_log.log_fields(self.rec, fields_xy, active)
+        # drawn again only when what is drawn changes (to the mm and mrad): rerun shows the latest
+        # polygons until then, and two LineStrips3D per command were the recorder's largest cost
+        drawn = (
+            *(round(float(v), 3) for v in (msg.stop_field_length_m, msg.slow_field_length_m)),
+            *(round(float(v), 3) for v in (msg.field_width_m, msg.steering_angle_rad)),
+            reverse,
+            active,
+        )
+        if drawn != self._drawn_fields:
+            start = truck.rear_x_m if reverse else truck.front_x_m
+            fields_xy = {
+                name: rr_log.field_polygon(
+                    length, msg.field_width_m, msg.steering_angle_rad, start, truck.wheelbase_m, reverse
+                )
+                for name, length in (("stop", msg.stop_field_length_m), ("slow", msg.slow_field_length_m))
+            }
+            rr_log.log_fields(self.rec, fields_xy, active)
+            self._drawn_fields = drawn
         self._latency("safety_command", msg.header)
 
     def _vehicle(self, msg: m.VehicleState, fields: dict[str, str]) -> None:

@@ -42,6 +42,32 @@ def run_logger(path, payloads, **cfg_fields):
     return logger, results, snapshot.read(path)
 
 
+def field_changes(commands: list[m.SafetyCommand]) -> int:
+    """How often the recorder draws the fields: the first command and each change of what is drawn."""
+    drawn = [
+        (c.stop_field_length_m, c.slow_field_length_m, c.field_width_m, c.steering_angle_rad, c.state)
+        for c in commands
+    ]
+    return sum(1 for i, d in enumerate(drawn) if i == 0 or d != drawn[i - 1])
+
+
+def test_fields_are_drawn_again_when_they_change_and_in_every_new_file(tmp_path):
+    cmds = [sample.safety_command(sample.T0_NS + i, i + 1, person_x_m=30.0, speed_mps=1.0) for i in range(6)]
+    for c in cmds[3:]:
+        c.steering_angle_rad = -0.2  # a turn from the 4th on: new polygons once
+    cmds[5].state = m.SafetyState.Value("SAFETY_STATE_STOP")  # the stop field becomes the active one
+    full = {"every_nth": dict.fromkeys(topics.BY_NAME, 1)}
+    logger, _, ent = run_logger(
+        tmp_path / "r.rrd", [("fk/fk1/safety/command", c.SerializeToString()) for c in cmds], decimation=full
+    )
+    rows = ent["/vehicle/fields/stop"]
+    assert [r.capture_ns for r in rows] == [cmds[i].header.stamp_ns for i in (0, 3, 5)]
+    assert len(ent["/plots/speed/speed_cap_mps"]) == 6
+    drawn = logger._drawn_fields
+    logger.log_static()  # what the sinks call for each new file: the next command draws them again
+    assert drawn is not None and logger._drawn_fields is None
+
+
 def test_every_stream_lands_on_its_entities_at_its_capture_time(tmp_path):
     payloads = small_sequence()
     full = {"every_nth": dict.fromkeys(topics.BY_NAME, 1), "points_every_nth": 1}
@@ -63,7 +89,9 @@ def test_every_stream_lands_on_its_entities_at_its_capture_time(tmp_path):
         )
         assert len(points[0].values["Points3D:positions"]) == seg.point_labels.shape[0]
     assert len(ent["/plots/speed/speed_mps"]) == FRAMES * 5
-    assert len(ent["/vehicle/fields/stop"]) == FRAMES * 5
+    commands = [decode(m.SafetyCommand, p) for k, p in payloads if k.endswith("/safety/command")]
+    assert len(ent["/vehicle/fields/stop"]) == field_changes(commands) < len(commands) == FRAMES * 5
+    assert len(ent["/plots/speed/speed_cap_mps"]) == FRAMES * 5  # every command's values all the same
     assert "/recorder/config" in ent and "/recorder/log" not in ent
     assert logger.counters["logged:safety_command"] == FRAMES * 5
 

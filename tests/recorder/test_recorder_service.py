@@ -13,9 +13,10 @@ from pathlib import Path
 
 import pytest
 from helpers import open_test_session, start_with_config, stop, zenoh_section
+from test_recorder_dispatch import field_changes
 
 from services.common.codec import decode
-from services.common.messages import Health, Segmentation
+from services.common.messages import Health, SafetyCommand, Segmentation
 from services.recorder import priority, sample, snapshot
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -111,7 +112,9 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_por
     assert len(rows) == len(sent_seg) == 6
     assert [r.capture_ns for r in rows] == [s.header.stamp_ns for s in sent_seg]
     assert len(rows[0].values["Points3D:positions"]) == -(-sent_seg[0].point_labels.shape[0] // 2)
-    assert len(ent["/vehicle/fields/stop"]) == sum("safety" in k for k, _ in sent)
+    commands = [decode(SafetyCommand, p) for k, p in sent if "safety" in k]
+    assert len(ent["/vehicle/fields/stop"]) == field_changes(commands)  # drawn when they change
+    assert len(ent["/plots/speed/speed_cap_mps"]) == len(commands)
     assert any(t.startswith("STOP") for r in ent["/safety/log"] for t in r.values["TextLog:text"])
     assert any("cannot decode SafetyCommand" in r.values["TextLog:text"][0] for r in ent["/recorder/log"])
     assert counters["malformed:safety_command"] == 1 and counters["logged:segmentation"] == 12
