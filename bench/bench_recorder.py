@@ -1,10 +1,11 @@
 """Recorder cost: CPU per 100 ms scan period (both sensors) and MB per minute, full rate vs decimated.
 
 Synthetic 128 x 2048 scans of both sensors (services/recorder/sample.py) go through the recorder's
-MessageLogger exactly as payloads off Zenoh, into an .rrd in a temp folder. The streams are the default
-recorded set (scan, segmentation, sim_truth per sensor; 5 safety commands and 5 vehicle states per
-period). CPU is process time (it includes rerun's encoder and writer threads), after a final flush. The
-baseline is decoding alone (protobuf + Tensor views), run side by side; medians of --repeats runs.
+MessageLogger as the service's taps hand them over (admit, then decode, then log) into an .rrd in a
+temp folder. The streams are the default recorded set (scan, segmentation, sim_truth per sensor; 5
+safety commands and 5 vehicle states per period). CPU is process time (it includes rerun's encoder and
+writer threads), after a final flush. The baseline is decoding alone (protobuf + Tensor views), run side
+by side; medians of --repeats runs.
 
     .venv/bin/python bench/bench_recorder.py [--periods 20] [--repeats 3]
 """
@@ -59,8 +60,9 @@ def run_config(name: str, cfg: RecorderConfig, data: list[list[tuple[str, bytes]
         base = path.stat().st_size
         cpu0, wall0 = time.process_time(), time.perf_counter()
         for period in data:
-            for key, payload in period:
-                logger.handle(key, payload)
+            for key, payload in period:  # as the service's taps do: decimation first, then decode
+                if logger.admit(key):
+                    logger.handle_decoded(key, decode(topics.match(key)[0].message, payload))
         rec.flush()
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         size = path.stat().st_size - base
