@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from pathlib import Path
@@ -81,37 +82,46 @@ def sample(live, t0: float) -> list[dict]:
     return rows
 
 
-def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, tuple[float, float, float]]:
-    """process -> (first value after warm-up, last value, growth %) of `key` (a memory column)."""
+def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, tuple[float, ...]]:
+    """process -> (first value after warm-up, last value, growth % first to last, trend %) of `key` (a
+    memory column). The trend is the least-squares line through every sample after warm-up, as a % of
+    its start over the span: a leak shows as a slope, while the first-to-last figure also carries the
+    sample-to-sample swing of a heap (10-35 MB here) and says growth where there is only noise."""
     out = {}
     for name in dict.fromkeys(r["process"] for r in rows):
         v = [(r["t_s"], r[key]) for r in rows if r["process"] == name and not np.isnan(r.get(key, np.nan))]
         v = [x for x in v if x[0] >= warmup_s] or v
         if len(v) >= 2:
-            out[name] = (v[0][1], v[-1][1], 100.0 * (v[-1][1] - v[0][1]) / v[0][1])
+            t, y = np.array(v).T
+            slope, icpt = np.polyfit(t, y, 1) if len(v) >= 3 else (0.0, y[0])
+            start = icpt + slope * t[0]
+            trend = 100.0 * slope * (t[-1] - t[0]) / start
+            out[name] = (y[0], y[-1], 100.0 * (y[-1] - y[0]) / y[0], trend)
     return out
 
 
 def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: float) -> str:
     lines = [
-        f"soak: {minutes:.1f} min, RSS growth from t = {warmup_s:.0f} s (target <= {RSS_TARGET_PCT:.0f} %)",
+        f"soak: {minutes:.1f} min, memory from t = {warmup_s:.0f} s (the scenario's first minutes exercise "
+        f"code paths once: warm-up); growth target <= {RSS_TARGET_PCT:.0f} %, judged on the fitted trend",
         "",
-        "| process | RSS MB start -> end | RSS growth % | USS MB start -> end | USS growth % "
-        "| RSS less shm MB start -> end | RSS less shm growth % "
+        "| process | RSS MB start -> end | RSS growth % (trend) | USS MB start -> end | USS growth % (trend) "
+        "| RSS less shm MB start -> end | RSS less shm growth % (trend) "
         "| restarts | dropped | errors | counted drops |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     last = {r["process"]: r for r in rows}
-    nan3 = (np.nan, np.nan, np.nan)
+    nan4 = (np.nan,) * 4
     uss, noshm = growth(rows, warmup_s, "uss_mb"), growth(rows, warmup_s, "rss_noshm_mb")
 
-    def cells(a: float, b: float, g: float) -> str:
-        return f"{a:.0f} -> {b:.0f} | {g:+.1f}{' **over**' if g > RSS_TARGET_PCT else ''}"
+    def cells(a: float, b: float, g: float, trend: float) -> str:
+        over = " **over**" if trend > RSS_TARGET_PCT else ""
+        return f"{a:.0f} -> {b:.0f} | {g:+.1f} ({trend:+.1f}{over})"
 
     for name, rss in growth(rows, warmup_s).items():
         r = last[name]
         lines.append(
-            f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nan3))} | {cells(*noshm.get(name, nan3))} | "
+            f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nan4))} | {cells(*noshm.get(name, nan4))} | "
             f"{r['restarts']} | {r['dropped']} | {r['errors']} | {r['counters']} |"
         )
     if e2e_ms:
@@ -120,6 +130,10 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
     bad = [r["process"] for r in last.values() if r["errors"] or r["restarts"]]
     lines.append(f"unexpected (decode errors or restarts): {bad or 'none'}")
     return "\n".join(lines)
+
+
+def default_warmup_s(minutes: float) -> float:
+    return min(300.0, minutes * 60 / 6)
 
 
 def plot(rows: list[dict], png: Path) -> None:
@@ -147,7 +161,13 @@ def plot(rows: list[dict], png: Path) -> None:
 
 
 def run(
-    minutes: float, every_s: float, model: Path, out: Path, recorder: bool, rate_hz: float | None = None
+    minutes: float,
+    every_s: float,
+    model: Path,
+    out: Path,
+    recorder: bool,
+    rate_hz: float | None = None,
+    warmup_s: float | None = None,
 ) -> int:
     from services.launcher.demo import LiveGraph
     from services.launcher.run import prepare_demo
@@ -179,7 +199,8 @@ def run(
         w.writeheader()
         w.writerows(rows)
     plot(rows, out / "soak.png")
-    text = report(rows, e2e, min(60.0, minutes * 60 / 5), minutes)
+    (out / "soak_e2e.json").write_text(json.dumps(e2e))
+    text = report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes)
     text += f"\nsensor rate: {f'{rate_hz:g} Hz each' if rate_hz else 'the demo graph default (2.5 Hz each)'}"
     (out / "soak.md").write_text(text + "\n")
     print(text)
@@ -195,7 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/soak"))
     p.add_argument("--no-recorder", action="store_true", help="leave the rerun recorder out")
     p.add_argument("--rate-hz", type=float, help="both simulated sensors' rate (default: the graph's 2.5 Hz)")
+    p.add_argument("--warmup", type=float, metavar="S", help="seconds not judged (default min(300, run/6))")
+    p.add_argument("--analyse", type=Path, metavar="DIR", help="no run: the report of DIR/soak.csv again")
     args = p.parse_args(argv)
+    if args.analyse:
+        return analyse(args.analyse, args.warmup)
     from services.launcher.run import shipped_model
 
     model = args.model or shipped_model()
@@ -203,7 +228,28 @@ def main(argv: list[str] | None = None) -> int:
         print("soak: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    return run(args.minutes, args.every, model, args.out.resolve(), not args.no_recorder, args.rate_hz)
+    out = args.out.resolve()
+    return run(args.minutes, args.every, model, out, not args.no_recorder, args.rate_hz, args.warmup)
+
+
+def analyse(folder: Path, warmup_s: float | None) -> int:
+    with (folder / "soak.csv").open() as f:
+        rows = [
+            {
+                k: v
+                if k in ("process", "safety_state")
+                else float(v)
+                if k.endswith(("_s", "_mb", "_ms"))
+                else int(float(v))
+                for k, v in r.items()
+            }
+            for r in csv.DictReader(f)
+        ]
+    e2e_path = folder / "soak_e2e.json"
+    e2e = json.loads(e2e_path.read_text()) if e2e_path.is_file() else []
+    minutes = max(r["t_s"] for r in rows) / 60
+    print(report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes))
+    return 0
 
 
 if __name__ == "__main__":
