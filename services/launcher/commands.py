@@ -15,7 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run the whole graph as separate processes on this machine: two simulated OS0-128, "
         "preprocessing, inference with the shipped model, the safety stage on the project's Zenoh CAN "
         "bus with the simulated vehicle controller, and the recorder. Writes DIR/summary.json, "
-        "DIR/recording.rrd, DIR/can.log and DIR/logs/. Exits 0 when the pipeline ran end to end.",
+        "DIR/recording.rrd, DIR/can.log and DIR/logs/ (an earlier run's are replaced). Exits 0 when the "
+        "pipeline ran end to end.",
     )
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="seconds to run (default 60)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR", help="output folder")

@@ -124,6 +124,17 @@ class DemoSetup(NamedTuple):
     model: Path
 
 
+def clear_demo_outputs(out: Path) -> list[Path]:
+    """Remove what an earlier demo run wrote into `out` (its recordings, can.log, summary and process
+    logs): the recorder and the CAN log never truncate a file (a restarted service goes on after what
+    it wrote), so without this a second run would add to the first one's files. Nothing else is touched."""
+    gone = [*out.glob("recording*.rrd"), *out.glob("can.log"), *out.glob("summary.json")]
+    gone += list((out / "logs").glob("*.log"))
+    for path in gone:
+        path.unlink(missing_ok=True)
+    return gone
+
+
 def prepare_demo(
     out: Path,
     model: Path,
@@ -136,6 +147,7 @@ def prepare_demo(
     `extra` adds per-service config overrides, `without` leaves services out (tests, benchmarks)."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
+    clear_demo_outputs(out)
     port = free_port()
     graph = load_graph(graph_path)
     graph.units[0].router.listen = [f"tcp/127.0.0.1:{port}"]

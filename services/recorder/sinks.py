@@ -142,7 +142,19 @@ class Sinks:
                 f"{self.grpc.url}: no viewer or proxy listening (start `rerun --serve-grpc --bind 127.0.0.1"
                 f" --port {self.grpc.port}` first, or set grpc.mode: serve)"
             )
-        self._attach(self.file.path if self.file is not None else None)
+        if self.file is not None:
+            self.index = self._free_index(0)
+        self._attach(rotated_path(self.file.path, self.index) if self.file is not None else None)
+
+    def _free_index(self, start: int) -> int:
+        """The first index from `start` whose file does not exist yet: a recorder restarted after a crash
+        (or a second run into the same folder) goes on in recording.001.rrd, ... and never truncates a
+        recording it or another run wrote before."""
+        assert self.file is not None
+        index = start
+        while rotated_path(self.file.path, index).exists():
+            index += 1
+        return index
 
     def _attach(self, path: Path | None) -> None:
         sinks: list[rr.FileSink | rr.GrpcSink] = []
@@ -186,7 +198,7 @@ class Sinks:
 
     def rotate(self) -> None:
         assert self.file is not None
-        self.index += 1
+        self.index = self._free_index(self.index + 1)
         resumed, self.paused = self.paused, False
         self._attach(rotated_path(self.file.path, self.index))
         self.counters["rotations"] += 1

@@ -36,3 +36,13 @@ def test_frames_are_written_in_candump_format(tmp_path):
     flog.sent(can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(range(8))), 12.5)
     flog.stop()
     assert flog.errors == 0 and "100#0001020304050607" in path.read_text()
+
+
+def test_a_restarted_process_appends_to_the_log_it_wrote_before(tmp_path):
+    path = tmp_path / "can.log"
+    for can_id in (0x100, 0x101):  # the process before its crash, then the restarted one
+        flog = FrameLog(path)
+        flog.sent(can.Message(arbitration_id=can_id, is_extended_id=False, data=bytes(8)), 1.0)
+        flog.stop()
+    text = path.read_text()
+    assert "100#0000000000000000" in text and "101#0000000000000000" in text

@@ -74,6 +74,25 @@ def test_rotation_by_capture_time_gives_complete_files(tmp_path):
     assert [r.seq for r in merged] == list(range(30))
 
 
+def test_a_restarted_recorder_never_truncates_an_earlier_recording(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=None, rotate_s=1.0, min_free_mb=0)
+    cfg.check_period_s = 0.2
+    rec, sinks = make_sinks(cfg)  # the run before a crash: recording.rrd and, rotated, .001
+    log_seconds(rec, sinks, 1.5)
+    sinks.close()
+    rec.disconnect()
+    before = {p.name: p.read_bytes() for p in tmp_path.glob("*.rrd")}
+    assert sorted(before) == ["recording.001.rrd", "recording.rrd"]
+    rec, sinks = make_sinks(cfg)  # restarted: goes on after the files that exist
+    log_seconds(rec, sinks, 1.5, start_s=10.0)
+    sinks.close()
+    rec.disconnect()
+    assert [p.name for p in sinks.paths] == ["recording.002.rrd", "recording.003.rrd"]
+    assert {n: (tmp_path / n).read_bytes() for n in before} == before  # untouched
+    merged = snapshot.read(sorted(tmp_path.glob("*.rrd")))["/vehicle/points/front"]
+    assert len(merged) == 30
+
+
 def test_rotation_by_size(tmp_path):
     cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=0.3, min_free_mb=0, check_period_s=0.1)
     rec, sinks = make_sinks(cfg)

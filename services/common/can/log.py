@@ -1,9 +1,11 @@
 """A candump-format log (`can.Logger`, .log) of every CAN frame a process sends and receives.
 
-Sent frames are written with direction T, received ones with R. Thread-safe: the cyclic sender thread and
-the Notifier thread both write. `FrameLog(None)` logs nothing, so callers need no `if`. A write that fails
-(disk full, file gone) is counted in `errors` and logged once, never raised: the log is diagnostic, and an
-exception here would stop the safety frames (cyclic sender) or the vehicle state (Notifier thread).
+Sent frames are written with direction T, received ones with R. An existing log is appended to (a
+process restarted after a crash must not erase the frames that led up to it). Thread-safe: the cyclic
+sender thread and the Notifier thread both write. `FrameLog(None)` logs nothing, so callers need no
+`if`. A write that fails (disk full, file gone) is counted in `errors` and logged once, never raised: the
+log is diagnostic, and an exception here would stop the safety frames (cyclic sender) or the vehicle
+state (Notifier thread).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ class FrameLog(can.Listener):
         self.errors = 0  # writes that failed; the frames themselves went on
         if path is not None:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            self._writer = can.Logger(str(path))
+            # appended to, never truncated: a restarted safety stage keeps the frames before its crash
+            self._writer = can.Logger(str(path), append=True)
 
     def sent(self, msg: can.Message, timestamp: float) -> None:
         out = copy.copy(msg)
