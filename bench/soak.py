@@ -136,25 +136,29 @@ def default_warmup_s(minutes: float) -> float:
     return min(300.0, minutes * 60 / 6)
 
 
-def plot(rows: list[dict], png: Path) -> None:
+def plot(rows: list[dict], png: Path, warmup_s: float | None = None) -> None:
+    """RSS, private memory (USS) and the Health input latency p99 of every process over time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(9, 10), sharex=True)
     for i, name in enumerate(dict.fromkeys(r["process"] for r in rows)):
-        pts = [(r["t_s"], r["rss_mb"], r["latency_p99_ms"]) for r in rows if r["process"] == name]
-        t, rss, lat = zip(*pts, strict=True)
-        color = plt.cm.tab10(i % 10)  # one colour per process in both panels
-        a1.plot(t, rss, label=name, color=color)
+        mine = [r for r in rows if r["process"] == name]
+        t = [r["t_s"] for r in mine]
+        color = plt.cm.tab10(i % 10)  # one colour per process in every panel
+        a1.plot(t, [r["rss_mb"] for r in mine], label=name, color=color)
+        a2.plot(t, [r.get("uss_mb", np.nan) for r in mine], label=name, color=color)
+        lat = [r["latency_p99_ms"] for r in mine]
         if any(lat):
-            a2.plot(t, lat, label=name, color=color)
-    a1.set_ylabel("RSS MB")
-    a1.legend(fontsize=7, ncol=3)
-    a2.set_ylabel("input latency p99 ms (Health)")
-    a2.set_xlabel("s")
-    a2.legend(fontsize=7, ncol=3)
+            a3.plot(t, lat, label=name, color=color)
+    for ax, label in ((a1, "RSS MB"), (a2, "USS (private) MB"), (a3, "input latency p99 ms (Health)")):
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, ncol=3)
+        if warmup_s:
+            ax.axvline(warmup_s, color="k", lw=0.8, ls=":")  # memory is judged after this line
+    a3.set_xlabel("s")
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)
@@ -198,7 +202,7 @@ def run(
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    plot(rows, out / "soak.png")
+    plot(rows, out / "soak.png", default_warmup_s(minutes) if warmup_s is None else warmup_s)
     (out / "soak_e2e.json").write_text(json.dumps(e2e))
     text = report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes)
     text += f"\nsensor rate: {f'{rate_hz:g} Hz each' if rate_hz else 'the demo graph default (2.5 Hz each)'}"
@@ -248,7 +252,10 @@ def analyse(folder: Path, warmup_s: float | None) -> int:
     e2e_path = folder / "soak_e2e.json"
     e2e = json.loads(e2e_path.read_text()) if e2e_path.is_file() else []
     minutes = max(r["t_s"] for r in rows) / 60
-    print(report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes))
+    warmup_s = default_warmup_s(minutes) if warmup_s is None else warmup_s
+    plot(rows, folder / "soak.png", warmup_s)
+    print(report(rows, e2e, warmup_s, minutes))
+    print(f"\n{folder / 'soak.png'}")
     return 0
 
 
