@@ -172,15 +172,19 @@ def run(
     recorder: bool,
     rate_hz: float | None = None,
     warmup_s: float | None = None,
+    overrides: list[tuple[str, str, object]] | None = None,
 ) -> int:
     from services.launcher.demo import LiveGraph
     from services.launcher.run import prepare_demo
 
     period = {"source.period_ms": round(1000 / rate_hz)} if rate_hz else {}
+    extra: dict[str, dict] = {"ingest_front": dict(period), "ingest_rear_down": dict(period)}
+    for service, key, value in overrides or []:
+        extra.setdefault(service, {})[key] = value
     setup = prepare_demo(
         out,
         model,
-        extra={"ingest_front": period, "ingest_rear_down": period},
+        extra=extra,
         without=frozenset() if recorder else frozenset({"recorder"}),
     )
     rows: list[dict] = []
@@ -206,6 +210,7 @@ def run(
     (out / "soak_e2e.json").write_text(json.dumps(e2e))
     text = report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes)
     text += f"\nsensor rate: {f'{rate_hz:g} Hz each' if rate_hz else 'the demo graph default (2.5 Hz each)'}"
+    text += f"; overrides: {overrides}" if overrides else ""
     (out / "soak.md").write_text(text + "\n")
     print(text)
     print(f"\n{out / 'soak.csv'}, {out / 'soak.png'}")
@@ -222,6 +227,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate-hz", type=float, help="both simulated sensors' rate (default: the graph's 2.5 Hz)")
     p.add_argument("--warmup", type=float, metavar="S", help="seconds not judged (default min(300, run/6))")
     p.add_argument("--analyse", type=Path, metavar="DIR", help="no run: the report of DIR/soak.csv again")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE:KEY=VALUE",
+        help="a config override for one service, e.g. recorder:file.rotate_mb=64 (repeatable)",
+    )
     args = p.parse_args(argv)
     if args.analyse:
         return analyse(args.analyse, args.warmup)
@@ -232,8 +244,26 @@ def main(argv: list[str] | None = None) -> int:
         print("soak: no model (models/shipped/*.onnx missing; pass --model)", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        overrides = [parse_override(item) for item in args.set]
+    except ValueError as exc:
+        print(f"soak: {exc}", file=sys.stderr)
+        return 2
     out = args.out.resolve()
-    return run(args.minutes, args.every, model, out, not args.no_recorder, args.rate_hz, args.warmup)
+    return run(
+        args.minutes, args.every, model, out, not args.no_recorder, args.rate_hz, args.warmup, overrides
+    )
+
+
+def parse_override(item: str) -> tuple[str, str, object]:
+    """ "recorder:file.rotate_mb=64" -> ("recorder", "file.rotate_mb", 64) (the value read as YAML)."""
+    import yaml
+
+    service, sep, rest = item.partition(":")
+    key, eq, value = rest.partition("=")
+    if not (sep and eq and service and key):
+        raise ValueError(f"--set {item!r}: expected SERVICE:KEY=VALUE")
+    return service, key, yaml.safe_load(value)
 
 
 def analyse(folder: Path, warmup_s: float | None) -> int:
