@@ -79,6 +79,7 @@ class MessageLogger:
         self._drawn_fields: tuple | None = None  # what log_fields drew last (geometry and active field)
         self._last_seq: dict[tuple[str, str], int] = {}
         self._skipped: Counter[str] = Counter()  # per key: decimated by admit() since its last message
+        self.shedding = False  # set by the service while rerun's writer is behind (sinks.Sinks.behind)
         self._handlers: dict[str, Callable[[Message, dict[str, str]], None]] = {
             "scan": self._scan,
             "frame": self._frame,
@@ -115,16 +116,20 @@ class MessageLogger:
 
     def admit(self, key: str) -> bool:
         """The tap's filter, before a payload is copied or decoded: the decimation of the multi-MB (SHM)
-        streams, whose every Nth message is all that is logged. Small streams are always admitted (a
-        safety state change is logged whatever the decimation, and needs the message to be seen)."""
+        streams, whose every Nth message is all that is logged, and none of them while `shedding`.
+        Small streams are always admitted (a safety state change is logged whatever the decimation, and
+        needs the message to be seen)."""
         hit = topics.match(key)
         if hit is None or not hit[0].shm:
             return True
         stream, fields = hit
         self.counters[f"received:{stream.name}"] += 1
-        if self.decimator.take(stream.name, fields.get("sensor", fields.get("service", ""))):
+        if self.shedding:  # rerun cannot write what it has: nothing more of the large streams for now
+            self.counters[f"shed:{stream.name}"] += 1
+        elif self.decimator.take(stream.name, fields.get("sensor", fields.get("service", ""))):
             return True
-        self.counters[f"decimated:{stream.name}"] += 1
+        else:
+            self.counters[f"decimated:{stream.name}"] += 1
         self._skipped[key] += 1
         return False
 

@@ -140,6 +140,7 @@ def body(svc: Service, cfg: RecorderConfig) -> None:
             sync_counters(svc, logger, sinks)
             next_sync = now + cfg.health_period_ms / 4000
         sinks.flush_due(now, cfg.batcher.flush_every_s)
+        logger.shedding = sinks.behind  # a starved or stalled writer: memory would pile up in rerun
         if got == 0:
             wake.wait(IDLE_WAIT_S)
     sync_counters(svc, logger, sinks)

@@ -25,6 +25,7 @@ from services.recorder.config import FileSinkConfig, GrpcSinkConfig
 
 MIB = 1 << 20
 FLUSH_TIMEOUT_S = 2.0  # a periodic flush that takes longer (a stalled live viewer) is counted, not waited on
+BEHIND_RETRY_S = 1.0  # while a flush times out, the next one is tried this soon
 
 
 class SinkError(RuntimeError):
@@ -116,6 +117,9 @@ class Sinks:
         self._last_check_s: float | None = None
         self._last_retry_s = float("-inf")
         self._last_flush_s: float | None = None
+        # rerun's writer is behind: the last periodic flush timed out. The recorder sheds its multi-MB
+        # streams until a flush (every BEHIND_RETRY_S meanwhile) goes through again.
+        self.behind = False
 
     @property
     def current(self) -> Path | None:
@@ -223,15 +227,20 @@ class Sinks:
             return False
         if self._last_flush_s is None or now_s < self._last_flush_s:
             self._last_flush_s = now_s
-        if now_s - self._last_flush_s < every_s:
+        if now_s - self._last_flush_s < (min(every_s, BEHIND_RETRY_S) if self.behind else every_s):
             return False
         self._last_flush_s = now_s
         try:
             self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
-        except RuntimeError as exc:  # timed out (a slow live viewer) or a sink failed: noted once
+        except RuntimeError as exc:  # timed out (a slow live viewer, a starved writer) or a sink failed
             self.counters["flush_errors"] += 1
             if self.counters["flush_errors"] == 1:
                 self.notes.append(f"periodic flush: {str(exc).splitlines()[0]} (counted as flush_errors)")
+            if not self.behind:
+                self.counters["behind"] += 1  # times the recorder began shedding
+            self.behind = True
+        else:
+            self.behind = False
         self.counters["flushes"] += 1
         return True
 

@@ -291,3 +291,28 @@ def test_decimated_messages_are_not_counted_as_drops_but_lost_ones_are(tmp_path)
         tmp_path / "l.rrd", payloads, drop_keys={seg_key}, decimation={"every_nth": {"segmentation": 1}}
     )
     assert lossy.counters["logged:segmentation"] == 4 and lossy.counters["dropped:segmentation"] == 3
+
+
+def test_while_shedding_large_streams_are_refused_and_counted_small_ones_still_logged(tmp_path):
+    payloads = small_sequence(4)
+    cfg = RecorderConfig(mounts_file=sample_mounts(tmp_path), decimation={"every_nth": {"segmentation": 1}})
+    rec = rr.RecordingStream("forksense_test", recording_id="shed")
+    rec.save(str(tmp_path / "r.rrd"))
+    logger = MessageLogger(rec, cfg)
+    logger.shedding = True
+    admitted = [k for k, _ in payloads if logger.admit(k)]
+    assert admitted and all(not topics.match(k)[0].shm for k in admitted)
+    big = [k for k, _ in payloads if topics.match(k)[0].shm]
+    assert sum(v for k, v in logger.counters.items() if k.startswith("shed:")) == len(big)
+    assert logger.counters["shed:segmentation"] == 8 and "decimated:segmentation" not in logger.counters
+    # one key's messages seq 1..4: logged, shed, shed, logged again -> the gap is shed, not dropped
+    seg_key = "fk/fk1/perception/front/segmentation"
+    segs = [(k, p) for k, p in small_sequence(4) if k == seg_key]
+    logger.shedding = False
+    for i, (key, payload) in enumerate(segs):
+        logger.shedding = i in (1, 2)
+        if logger.admit(key):
+            logger.handle_decoded(key, decode(m.Segmentation, payload))
+    assert [decode(m.Segmentation, p).header.seq for _, p in segs] == [1, 2, 3, 4]
+    assert logger.counters["logged:segmentation"] == 2 and "dropped:segmentation" not in logger.counters
+    rec.disconnect()

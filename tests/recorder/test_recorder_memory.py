@@ -112,3 +112,19 @@ def test_an_open_file_holds_little_memory(tmp_path):
     assert summary["flushes"] >= 4
     held_mb = summary["end_mb"] - summary["closed_mb"]
     assert held_mb < 20, (held_mb, summary["samples"])
+
+
+def test_a_timed_out_flush_sheds_until_one_goes_through_again(tmp_path):
+    """A starved or stalled writer: rerun holds what it could not write yet, so while a periodic flush
+    times out the recorder sheds its large streams (MessageLogger.shedding) and retries every second."""
+    file = FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0)
+    rec = FakeRec(fail=True)
+    sinks = Sinks(rec, file, None)
+    assert not sinks.flush_due(0.0, 10.0) and not sinks.behind
+    assert sinks.flush_due(10.0, 10.0) and sinks.behind and sinks.counters["behind"] == 1
+    assert not sinks.flush_due(10.5, 10.0)  # retried after BEHIND_RETRY_S, not at once
+    assert sinks.flush_due(11.0, 10.0) and sinks.behind and sinks.counters["behind"] == 1
+    rec.fail = False
+    assert sinks.flush_due(12.0, 10.0) and not sinks.behind  # caught up: back to every 10 s
+    assert not sinks.flush_due(13.0, 10.0) and sinks.flush_due(22.0, 10.0)
+    assert sinks.counters["flush_errors"] == 2 and len(sinks.notes) == 1
