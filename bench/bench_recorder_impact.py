@@ -95,17 +95,23 @@ def one_run(index: int, recorder: bool, args, model: Path) -> dict:
         wall_s = time.monotonic() - t0
         cpu = {st.spec.name: cpu_s(st.popen) for st in live.sup.states if st.alive}
         nice = {st.spec.name: autogroup_nice(st.popen.pid) for st in live.sup.states if st.alive}
-    samples = tap.after_warmup(args.warmup)
-    run = {
+    share = {k: v / wall_s for k, v in cpu.items()}  # of one core, start-up included
+    load = (load0, os.getloadavg()[0])
+    run = record(recorder, tap.after_warmup(args.warmup), share, load, nice.get("recorder"))
+    (out / "impact.json").write_text(json.dumps(run) + "\n")
+    return run
+
+
+def record(recorder: bool, samples, cpu_share: dict, load1: tuple, nice: int | None) -> dict:
+    """One run's or segment's result, as impact.json / segmentN.json hold it."""
+    return {
         "recorder": recorder,
         "e2e_ms": [e for e, _ in samples],
         "stage_ms": {k: [st[k] for _, st in samples if k in st] for k in STAGES},
-        "cpu_share": {k: v / wall_s for k, v in cpu.items()},  # of one core, incl. start-up
-        "load1": (load0, os.getloadavg()[0]),
-        "recorder_autogroup_nice": nice.get("recorder"),
+        "cpu_share": cpu_share,
+        "load1": load1,
+        "recorder_autogroup_nice": nice,
     }
-    (out / "impact.json").write_text(json.dumps(run) + "\n")
-    return run
 
 
 def toggle_run(args, model: Path) -> list[dict]:
@@ -129,24 +135,19 @@ def toggle_run(args, model: Path) -> list[dict]:
                 live.sup.hold("recorder")
             t0_ns, load0, cpu0 = time.time_ns(), os.getloadavg()[0], cpu_s(st.popen) if st.alive else 0.0
             time.sleep(args.segment)
-            t1_ns = time.time_ns()
+            t1_ns, load1 = time.time_ns(), os.getloadavg()[0]
             cpu1 = cpu_s(st.popen) if recorder and st.alive else 0.0
             nice = autogroup_nice(st.popen.pid) if recorder and st.alive else None
-            segments.append((i, recorder, t0_ns + int(args.settle * 1e9), t1_ns, load0, cpu1 - cpu0, nice))
-            n = sum(1 for t, _, _ in tap.samples if segments[-1][2] <= t <= t1_ns)
+            segments.append(
+                (recorder, t0_ns + int(args.settle * 1e9), t1_ns, (load0, load1), cpu1 - cpu0, nice)
+            )
+            n = sum(1 for t, _, _ in tap.samples if segments[-1][1] <= t <= t1_ns)
             print(f"segment {i} ({'with' if recorder else 'without'}): n={n}", flush=True)
     runs = []
-    for i, recorder, a_ns, b_ns, load0, cpu, nice in segments:
+    for i, (recorder, a_ns, b_ns, load1, cpu, nice) in enumerate(segments):
         kept = [(e2e, st) for t, e2e, st in tap.samples if a_ns <= t <= b_ns]
-        run = {
-            "recorder": recorder,
-            "e2e_ms": [e for e, _ in kept],
-            "stage_ms": {k: [st[k] for _, st in kept if k in st] for k in STAGES},
-            # the recorder's share over the whole segment, its start included
-            "cpu_share": {"recorder": cpu / args.segment} if recorder else {},
-            "load1": (load0, os.getloadavg()[0] if i == len(segments) - 1 else load0),
-            "recorder_autogroup_nice": nice,
-        }
+        # the recorder's share over the whole segment, its start included
+        run = record(recorder, kept, {"recorder": cpu / args.segment} if recorder else {}, load1, nice)
         (out / f"segment{i}.json").write_text(json.dumps(run) + "\n")
         runs.append(run)
     return runs

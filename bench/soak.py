@@ -5,8 +5,8 @@ shared-memory pages it has touched (RssShmem in /proc/PID/status: the Zenoh publ
 pools of other processes, shared and bounded by the pools' sizes, which become resident in a reader
 as the pools' rings come round); from Health each service's drops and errors and the stream latency p99;
 the safety state and capture-to-command latency from the commands. Writes DIR/soak.csv, DIR/soak.png and
-DIR/soak.md; prints per-process growth (first sample after warm-up to the last, target <= 5 %) and the
-drops that are not expected (latest-wins skips are).
+DIR/soak.md; prints per-process growth after the warm-up (first to last sample, and the fitted trend
+that the <= 5 % target is judged on) and the drops that are not expected (latest-wins skips are).
 --rate-hz sets both simulated sensors' rate (the demo graph's own is 2.5 Hz, what this 2-core box can
 ray-cast and segment; at 10 Hz the pipeline runs saturated and the ring channels skip what it cannot
 take: latest-wins drops, expected).

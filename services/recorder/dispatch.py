@@ -54,6 +54,11 @@ def shifts_from_metadata(metadata_json: str | bytes) -> np.ndarray | None:
     return np.asarray(shifts, dtype=np.int64) if shifts else None
 
 
+def source(fields: Mapping[str, str]) -> str:
+    """Whose message a key carries (its sensor or service): decimation counts per stream and source."""
+    return fields.get("sensor", fields.get("service", ""))
+
+
 def state_name(value: int) -> str:
     return m.SafetyState.Name(value).removeprefix("SAFETY_STATE_") if value in m.SafetyState.values() else "?"
 
@@ -126,7 +131,7 @@ class MessageLogger:
         self.counters[f"received:{stream.name}"] += 1
         if self.shedding:  # rerun cannot write what it has: nothing more of the large streams for now
             self.counters[f"shed:{stream.name}"] += 1
-        elif self.decimator.take(stream.name, fields.get("sensor", fields.get("service", ""))):
+        elif self.decimator.take(stream.name, source(fields)):
             return True
         else:
             self.counters[f"decimated:{stream.name}"] += 1
@@ -140,7 +145,7 @@ class MessageLogger:
         if hit is None:
             self._reject("unknown_key", key, "no stream in the table matches this key")
             return False
-        return self.handle_message(hit[0].name, hit[1], msg, key, admitted=topics.stream(hit[0].name).shm)
+        return self.handle_message(hit[0].name, hit[1], msg, key, admitted=hit[0].shm)
 
     def reject_payload(self, key: str, payload: bytes, error: PayloadError) -> None:
         """A payload the tap could not decode: counted per stream and noted in the recording."""
@@ -155,8 +160,7 @@ class MessageLogger:
         if not admitted:
             self.counters[f"received:{stream}"] += 1
             changed = stream == "safety_command" and msg.state != self._last_state
-            sensor = fields.get("sensor", fields.get("service", ""))
-            if not changed and not self.decimator.take(stream, sensor):
+            if not changed and not self.decimator.take(stream, source(fields)):
                 self.counters[f"decimated:{stream}"] += 1
                 return True
         if not msg.header.valid:

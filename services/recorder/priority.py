@@ -20,7 +20,8 @@ Policies (config `priority.policy`):
           on the 2-core box a normal thread waited up to 1.5 s for the GIL of a SCHED_IDLE holder, 0.37 s
           for a nice-19 one (12 ms at nice 0). Waiting samples keep the publishers' shared-memory buffers.
   normal  leave the priority as it is.
-Under systemd or in a container, the service's cgroup decides (CPUWeight=idle, docker --cpu-shares).
+Under systemd or in a container, the service's cgroup decides: deploy/systemd/forksense-recorder.service
+sets CPUWeight=1 and compose.yaml cpu_shares 16, about nice 19's weight.
 A refused call leaves the priority as it is and says so in the returned line; it never stops the recorder.
 """
 
