@@ -10,6 +10,10 @@ that the <= 5 % target is judged on) and the drops that are not expected (latest
 --rate-hz sets both simulated sensors' rate (the demo graph's own is 2.5 Hz, what this 2-core box can
 ray-cast and segment; at 10 Hz the pipeline runs saturated and the ring channels skip what it cannot
 take: latest-wins drops, expected).
+Where a process's private memory grows, the per-mapping columns (smaps: glibc's main heap, its thread
+arenas, other anonymous mappings) and the services' own heap log lines (`--set
+SERVICE:heap.report_every_s=60`: glibc's in-use vs freed-but-kept) say where; `--env SERVICE:NAME=VALUE`
+sets an environment variable for one service (PYTHONTRACEMALLOC=1 adds Python's traced memory).
 Run: .venv/bin/python bench/soak.py --minutes 30 [--rate-hz 10] --model M.onnx --out out/soak
 """
 
@@ -55,6 +59,40 @@ def memory_mb(popen) -> tuple[float, float, float]:
         return float("nan"), float("nan"), float("nan")
 
 
+ARENA_SPAN = 64 << 20  # glibc's per-thread heaps: 64 MiB reservations, 64 MiB aligned (HEAP_MAX_SIZE)
+PARTS = ("heap", "arena", "anon")  # where private memory lives, by mapping (smaps_mb)
+
+
+def smaps_mb(pid: int) -> dict[str, float]:
+    """A process's private memory by the mapping it lives in (/proc/PID/smaps), MiB:
+    heap: glibc's main arena ([heap]); arena: anonymous mappings inside a 64 MiB aligned reservation
+    (glibc's thread arenas; the zenoh runtime's threads allocate there); anon: every other anonymous
+    mapping (mimalloc's segments in rerun, Python's object arenas, thread stacks, big numpy arrays)."""
+    out = dict.fromkeys(PARTS, 0.0)
+    part = None
+    for line in Path(f"/proc/{pid}/smaps").read_text().splitlines():
+        head = line.split(maxsplit=5)
+        if "-" in head[0] and not head[0].endswith(":"):  # a mapping's first line: range perms ... [path]
+            start, end = (int(x, 16) for x in head[0].split("-"))
+            path = head[5] if len(head) > 5 else ""
+            aligned = start % ARENA_SPAN == 0 and end - start <= ARENA_SPAN
+            part = "heap" if path == "[heap]" else None if path else "arena" if aligned else "anon"
+        elif part and head[0] in ("Private_Clean:", "Private_Dirty:"):
+            out[part] += int(head[1]) / 1024
+    return out
+
+
+def parts_mb(popen) -> dict[str, float]:
+    import psutil
+
+    try:
+        procs = [p := psutil.Process(popen.pid), *p.children(recursive=True)]
+        per = [smaps_mb(q.pid) for q in procs]
+    except (psutil.NoSuchProcess, FileNotFoundError, ProcessLookupError):
+        return dict.fromkeys(PARTS, float("nan"))
+    return {k: sum(d[k] for d in per) for k in PARTS}
+
+
 def sample(live, t0: float) -> list[dict]:
     """One row per process: RSS, restarts; with Health drops/errors/latency where the service has one."""
     obs = live.monitor.obs
@@ -62,6 +100,7 @@ def sample(live, t0: float) -> list[dict]:
     for st in live.sup.states:
         h = obs.health.get(st.spec.name)
         rss, uss, noshm = memory_mb(st.popen) if st.alive else (float("nan"),) * 3
+        parts = parts_mb(st.popen) if st.alive else dict.fromkeys(PARTS, float("nan"))
         rows.append(
             {
                 "t_s": round(time.monotonic() - t0, 1),
@@ -69,6 +108,7 @@ def sample(live, t0: float) -> list[dict]:
                 "rss_mb": round(rss, 1),
                 "uss_mb": round(uss, 1),
                 "rss_noshm_mb": round(noshm, 1),
+                **{f"{k}_mb": round(v, 1) for k, v in parts.items()},
                 "restarts": st.restarts,
                 "dropped": sum(i.dropped for i in h.inputs) if h else 0,
                 "errors": sum(i.errors for i in h.inputs) if h else 0,
@@ -83,10 +123,11 @@ def sample(live, t0: float) -> list[dict]:
 
 
 def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, tuple[float, ...]]:
-    """process -> (first value after warm-up, last value, growth % first to last, trend %) of `key` (a
-    memory column). The trend is the least-squares line through every sample after warm-up, as a % of
-    its start over the span: a leak shows as a slope, while the first-to-last figure also carries the
-    sample-to-sample swing of a heap (10-35 MB here) and says growth where there is only noise."""
+    """process -> (first value after warm-up, last value, growth % first to last, trend %, trend in the
+    column's unit) of `key` (a memory column). The trend is the least-squares line through every sample
+    after warm-up, over the span (as a % of its start, and in MB): a leak shows as a slope, while the
+    first-to-last figure also carries the sample-to-sample swing of a heap (10-35 MB here) and says
+    growth where there is only noise."""
     out = {}
     for name in dict.fromkeys(r["process"] for r in rows):
         v = [(r["t_s"], r[key]) for r in rows if r["process"] == name and not np.isnan(r.get(key, np.nan))]
@@ -96,7 +137,7 @@ def growth(rows: list[dict], warmup_s: float, key: str = "rss_mb") -> dict[str, 
             slope, icpt = np.polyfit(t, y, 1) if len(v) >= 3 else (0.0, y[0])
             start = icpt + slope * t[0]
             trend = 100.0 * slope * (t[-1] - t[0]) / start
-            out[name] = (y[0], y[-1], 100.0 * (y[-1] - y[0]) / y[0], trend)
+            out[name] = (y[0], y[-1], 100.0 * (y[-1] - y[0]) / y[0], trend, slope * (t[-1] - t[0]))
     return out
 
 
@@ -111,10 +152,10 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     last = {r["process"]: r for r in rows}
-    nan4 = (np.nan,) * 4
+    nan4 = (np.nan,) * 5
     uss, noshm = growth(rows, warmup_s, "uss_mb"), growth(rows, warmup_s, "rss_noshm_mb")
 
-    def cells(a: float, b: float, g: float, trend: float) -> str:
+    def cells(a: float, b: float, g: float, trend: float, *_: float) -> str:
         over = " **over**" if trend > RSS_TARGET_PCT else ""
         return f"{a:.0f} -> {b:.0f} | {g:+.1f} ({trend:+.1f}{over})"
 
@@ -124,6 +165,19 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
             f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nan4))} | {cells(*noshm.get(name, nan4))} | "
             f"{r['restarts']} | {r['dropped']} | {r['errors']} | {r['counters']} |"
         )
+    over = [n for n, g in uss.items() if g[3] > RSS_TARGET_PCT]
+    if over and all(f"{k}_mb" in rows[0] for k in PARTS):
+        lines += [
+            "",
+            "where the private memory of those over target went (smaps; MB first -> last, trend MB):",
+        ]
+        for name in over:
+            cells_ = []
+            for k in PARTS:
+                g = growth(rows, warmup_s, f"{k}_mb").get(name)
+                if g:
+                    cells_.append(f"{k} {g[0]:.0f} -> {g[1]:.0f} ({g[4]:+.0f})")
+            lines.append(f"- {name}: " + ", ".join(cells_))
     if e2e_ms:
         p50, p99 = np.percentile(e2e_ms, [50, 99])
         lines.append(f"\ncapture to command: p50 {p50:.0f} ms, p99 {p99:.0f} ms (n={len(e2e_ms)})")
@@ -173,6 +227,7 @@ def run(
     rate_hz: float | None = None,
     warmup_s: float | None = None,
     overrides: list[tuple[str, str, object]] | None = None,
+    env: list[tuple[str, str, str]] | None = None,
 ) -> int:
     from services.launcher.demo import LiveGraph
     from services.launcher.run import prepare_demo
@@ -187,6 +242,11 @@ def run(
         extra=extra,
         without=frozenset() if recorder else frozenset({"recorder"}),
     )
+    names = {st.spec.name: st.spec for st in setup.sup.states}
+    for service, name, value in env or []:
+        if service not in names:
+            raise SystemExit(f"soak: --env {service}:{name}: no service {service!r} in {sorted(names)}")
+        names[service].env[name] = value
     rows: list[dict] = []
     t0 = time.monotonic()
     try:
@@ -211,6 +271,7 @@ def run(
     text = report(rows, e2e, default_warmup_s(minutes) if warmup_s is None else warmup_s, minutes)
     text += f"\nsensor rate: {f'{rate_hz:g} Hz each' if rate_hz else 'the demo graph default (2.5 Hz each)'}"
     text += f"; overrides: {overrides}" if overrides else ""
+    text += f"; environment: {env}" if env else ""
     (out / "soak.md").write_text(text + "\n")
     print(text)
     print(f"\n{out / 'soak.csv'}, {out / 'soak.png'}")
@@ -234,6 +295,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="SERVICE:KEY=VALUE",
         help="a config override for one service, e.g. recorder:file.rotate_mb=64 (repeatable)",
     )
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="SERVICE:NAME=VALUE",
+        help="an environment variable for one service, e.g. recorder:MALLOC_ARENA_MAX=2 (repeatable)",
+    )
     args = p.parse_args(argv)
     if args.analyse:
         return analyse(args.analyse, args.warmup)
@@ -246,12 +314,13 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     try:
         overrides = [parse_override(item) for item in args.set]
+        env = [parse_env(item) for item in args.env]
     except ValueError as exc:
         print(f"soak: {exc}", file=sys.stderr)
         return 2
     out = args.out.resolve()
     return run(
-        args.minutes, args.every, model, out, not args.no_recorder, args.rate_hz, args.warmup, overrides
+        args.minutes, args.every, model, out, not args.no_recorder, args.rate_hz, args.warmup, overrides, env
     )
 
 
@@ -264,6 +333,15 @@ def parse_override(item: str) -> tuple[str, str, object]:
     if not (sep and eq and service and key):
         raise ValueError(f"--set {item!r}: expected SERVICE:KEY=VALUE")
     return service, key, yaml.safe_load(value)
+
+
+def parse_env(item: str) -> tuple[str, str, str]:
+    """ "recorder:MALLOC_ARENA_MAX=2" -> ("recorder", "MALLOC_ARENA_MAX", "2")."""
+    service, sep, rest = item.partition(":")
+    name, eq, value = rest.partition("=")
+    if not (sep and eq and service and name):
+        raise ValueError(f"--env {item!r}: expected SERVICE:NAME=VALUE")
+    return service, name, value
 
 
 def analyse(folder: Path, warmup_s: float | None) -> int:

@@ -50,7 +50,7 @@ from services.common import topics
 from services.common.bus import open_session
 from services.common.codec import PayloadError, Split, decode, encode, message_of
 from services.common.config import ConfigError, ServiceSettings, load
-from services.common.memory import tune_heap
+from services.common.memory import heap_line, tune_heap
 from services.common.messages import Header, Health, StageStamp, StreamStats
 
 S = TypeVar("S", bound=ServiceSettings)
@@ -211,16 +211,41 @@ class _ShmOut:
 
 
 class _Ring:
-    """Latest-wins buffer of raw samples filled by Zenoh's callback thread.
+    """Latest-wins buffer of raw samples, fed from a Zenoh ring channel by a thread of its own.
 
-    The callback only appends (bounded, O(1)) and wakes the consumer, so a slow consumer never queues
-    samples without bound, and `recv` wakes at once instead of polling.
+    Zenoh keeps the newest `depth` samples in its own ring channel (zenoh.handlers.RingChannel: bounded,
+    drops the oldest, no GIL needed to fill it); the feeder thread waits on it without the GIL and
+    moves each sample into this deque, where the consumer waits with a timeout and several rings can
+    share one wake event. At most 2 x depth + 1 samples are held however far behind the consumer or
+    the feeder falls. Not a Python callback: zenoh-python runs one on a thread of its own fed by an
+    unbounded channel (its default, `indirect=True`), so a process starved of CPU queued every sample
+    until it caught up (measured: 200 x 1 MiB put while the callback was blocked, all 200 delivered
+    afterwards, +204 MiB; the recorder at nice 19 grew by hundreds of MB in a 2 x 10 Hz soak).
     """
 
     def __init__(self, depth: int, wake: threading.Event | None = None) -> None:
         self._q: deque[zenoh.Sample] = deque(maxlen=depth)
         self._cv = threading.Condition()
         self._wake = wake  # shared by several rings: one consumer waits for any of them
+        self._feeder: threading.Thread | None = None
+
+    def feed_from(self, handler: Any, name: str) -> None:
+        """Start the feeder on a subscriber's ring channel handler; it ends when that is undeclared."""
+
+        def run() -> None:
+            while True:
+                try:
+                    sample = handler.recv()  # blocks without the GIL
+                except zenoh.ZError:  # the channel is closed: the subscriber was undeclared
+                    return
+                self.push(sample)
+
+        self._feeder = threading.Thread(target=run, name=f"feed {name}"[:60], daemon=True)
+        self._feeder.start()
+
+    def join(self, timeout_s: float) -> None:
+        if self._feeder is not None:
+            self._feeder.join(timeout_s)
 
     def push(self, sample: zenoh.Sample) -> None:
         with self._cv:
@@ -253,7 +278,8 @@ class Subscriber:
         self._svc, self._message, self.key, self.name = svc, message, key, name
         self._on_error, self._admit = on_error, admit
         self._ring = _Ring(depth, wake)
-        self._sub = svc.session.declare_subscriber(key, self._ring.push)
+        self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        self._ring.feed_from(self._sub.handler, key)
         self.meter = StreamMeter(key)
         self.last_key = ""
 
@@ -304,7 +330,8 @@ class Subscriber:
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
-            self._sub.undeclare()
+            self._sub.undeclare()  # closes the ring channel: its feeder thread ends
+        self._ring.join(1.0)
 
 
 class _StageTimer:
@@ -373,6 +400,9 @@ class Service:
         self._stop.set()
         if getattr(self, "_health_thread", None):
             self._health_thread.join(timeout=2)
+            with contextlib.suppress(Exception):  # the final counters, for whoever watches (not ok now)
+                self.status = "stopped"
+                self._health.put(self.health())
         for fn in reversed(self._closers):
             with contextlib.suppress(Exception):
                 fn()
@@ -470,9 +500,14 @@ class Service:
 
     def _health_loop(self) -> None:
         period = self.settings.health_period_ms / 1000
+        every = self.settings.heap.report_every_s
+        next_heap = time.monotonic() + every
         while not self._stop.wait(period):
             with contextlib.suppress(Exception):
                 self._health.put(self.health())
+            if every and time.monotonic() >= next_heap:  # where a soak's memory goes (memory.py)
+                next_heap += every
+                log.info("%s", heap_line())
 
 
 def _parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:

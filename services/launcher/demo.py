@@ -76,6 +76,7 @@ class Demo:
 
         view = LiveView(live, title=f"forksense demo ({duration_s:.0f} s) -> {self.out}")
         svc: Service | None = None
+        monitor: Monitor | None = None
         try:
             self.sup.start()
             svc = Service("launcher", self.settings).open()
@@ -90,7 +91,9 @@ class Demo:
                     stop.wait(0.1)
                 monitor.poll()
         finally:
-            self.sup.stop()
+            self.sup.stop()  # the sensors last: each service's final Health carries its final counters
+            if monitor is not None:
+                monitor.poll()  # so the summary's counts are all final, not a second apart
             if svc is not None:
                 svc.close()
         return self._finish(monitor)

@@ -13,6 +13,9 @@ imports rerun; an operator's own MIMALLOC_PURGE_DELAY wins. With the periodic fl
 default: +32 MB, levelling off at ~+77 MB over the start); the price is page faults, ~2 % of a core
 at the demo's rates.
 `PURGE_DELAY_SET` says whether it came in time (False: rerun was imported before services.recorder).
+Importing rerun also starts threads that take glibc arenas of their own (3 of them), so the default
+heap settings, the arena cap among them (services/common/memory.py), are applied here too, before
+that import; the service applies its configured ones again when it opens.
 """
 
 import os as _os
@@ -21,3 +24,8 @@ import sys as _sys
 PURGE_DELAY_MS = "0"
 PURGE_DELAY_SET = "rerun_bindings" not in _sys.modules
 _os.environ.setdefault("MIMALLOC_PURGE_DELAY", PURGE_DELAY_MS)
+if PURGE_DELAY_SET:
+    from services.common.config import HeapSettings as _HeapSettings
+    from services.common.memory import tune_heap as _tune_heap
+
+    _tune_heap(_HeapSettings())

@@ -204,3 +204,51 @@ def test_taps_sharing_a_wake_event_set_it_on_arrival(local_service):
         wake.wait(0.05)
     assert wake.is_set()
     assert taps[0].poll() is None and taps[1].recv(timeout_s=1.0) is not None
+
+
+def test_a_service_logs_its_heap_when_asked(caplog):
+    """heap.report_every_s > 0 (a soak's probe): glibc's account of the heap in the service's log."""
+    settings = ServiceSettings(zenoh=zenoh_settings(), health_period_ms=50, heap={"report_every_s": 0.1})
+    quiet = Service("quiet", ServiceSettings(zenoh=zenoh_settings(), health_period_ms=50))
+    with caplog.at_level("INFO", logger="forksense"):
+        for svc in (Service("probed", settings), quiet):
+            svc.open()
+            try:
+                time.sleep(1.0)
+            finally:
+                svc.close()
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("heap: ")]
+    assert 2 <= len(lines) <= 11, lines  # every 0.1 s for 1 s, from one of the two services only
+
+
+def test_a_starved_subscriber_holds_a_bounded_number_of_samples(local_service):
+    """A consumer that cannot take samples for a while (a process starved of CPU): Zenoh's ring channel
+    drops the oldest, so at most depth + 1 more reach the subscriber's ring afterwards, the newest
+    among them. (A zenoh-python callback would have queued all 40 and delivered them late.)"""
+    from collections import deque
+
+    class Counting(deque):
+        appended = 0
+
+        def append(self, x):
+            Counting.appended += 1
+            super().append(x)
+
+    svc = local_service
+    depth = 2
+    sub = svc.subscriber("frame", depth=depth, sensor="front")
+    pub = svc.publisher("frame", sensor="front")
+    assert recv_until(sub, lambda: pub.put(frame(0)), lambda m: True) is not None
+    time.sleep(0.2)
+    while sub.poll() is not None:
+        pass
+    ring = sub._ring
+    ring._q = Counting(maxlen=depth)
+    with ring._cv:  # the feeder blocks on this lock, as a starved thread would not run
+        for n in range(1, 41):
+            pub.put(frame(n))
+        time.sleep(0.5)  # every put has been delivered to the subscriber by now
+    time.sleep(0.5)
+    assert 1 <= Counting.appended <= depth + 1, Counting.appended
+    got = [codec.from_tensor(m.input)[0] for m in iter(sub.poll, None)]
+    assert got and got[-1] == 40 and len(got) <= depth
