@@ -102,7 +102,7 @@ services:
       - /etc/forksense:/etc/forksense:ro
       - recordings:/var/lib/forksense
     command: ["-m", "services.recorder.service", "--config", "/opt/forksense/deploy/config/recorder.yaml",
-              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"",
+              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "file.keep_mb=20000",
               "--zenoh-connect", "tcp/127.0.0.1:7447"]
 
   # --- gpu unit ------------------------------------------------------------------------------------------

@@ -11,6 +11,8 @@ file:
   rotate_s: null          # capture time per file, e.g. 600
   min_free_mb: 256        # refuse to start below this; pause (counted) when the disk gets there
   check_period_s: 1.0
+  keep_mb: null           # retention, e.g. 20000: the series' oldest files are deleted past this total
+                          # (and on a full disk before pausing); null keeps every file
 grpc: null
 # grpc:
 #   mode: serve           # or connect (to a viewer/proxy already listening)

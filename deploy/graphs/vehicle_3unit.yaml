@@ -60,7 +60,7 @@ services:
   - name: recorder
     module: services.recorder.service
     config: deploy/config/recorder.yaml
-    set: {zenoh.mode: client}
+    set: {zenoh.mode: client, file.keep_mb: 20000}  # a 20 GB ring of .rrd files: the oldest go first
     unit: sensor
   - name: inference
     module: services.inference.service

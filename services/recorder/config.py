@@ -27,6 +27,16 @@ class FileSinkConfig(StrictModel):
     rotate_s: float | None = Field(None, gt=0)  # new file after this much capture time; None = never
     min_free_mb: float = Field(256.0, ge=0)  # refuse to start / stop writing below this free space
     check_period_s: float = Field(1.0, gt=0)  # how often (capture time) size and free space are checked
+    # Retention: None keeps every file. A size deletes the series' oldest files (recording.rrd,
+    # recording.NNN.rrd in the folder, by age, never the one being written) whenever a new file starts
+    # and they are larger together, and also makes room on a full disk before the sink pauses.
+    keep_mb: float | None = Field(None, gt=0)
+
+    @model_validator(mode="after")
+    def _keep_holds_a_file(self) -> FileSinkConfig:
+        if self.keep_mb is not None and self.rotate_mb is not None and self.keep_mb < self.rotate_mb:
+            raise ValueError(f"keep_mb ({self.keep_mb:g}) must be at least rotate_mb ({self.rotate_mb:g})")
+        return self
 
 
 class GrpcSinkConfig(StrictModel):

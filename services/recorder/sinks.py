@@ -4,12 +4,16 @@ Files rotate by size or by capture time: recording.rrd, recording.001.rrd, recor
 file is complete on its own (the static data and the blueprint are re-logged into it) and all share one
 recording id, so `rerun rrd merge` joins them. An unwritable folder or too little free space is a
 `SinkError` (one line) at start; running low on space later pauses the file sink (counted, noted on
-recorder/log) and resumes in a fresh file when space is back. The pipeline never waits on any of it.
+recorder/log) and resumes in a fresh file when space is back. With `file.keep_mb` the series is a ring:
+its oldest files are deleted when a new file starts and they are over that size together, and on a full
+disk before the sink pauses (counted as `deleted`, logged). The pipeline never waits on any of it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import re
 import shutil
 import subprocess
 import sys
@@ -23,6 +27,7 @@ import rerun.blueprint as rrb
 
 from services.recorder.config import FileSinkConfig, GrpcSinkConfig
 
+log = logging.getLogger("forksense")
 MIB = 1 << 20
 FLUSH_TIMEOUT_S = 2.0  # a periodic flush that takes longer (a stalled live viewer) is counted, not waited on
 BEHIND_RETRY_S = 1.0  # while a flush times out, the next one is tried this soon
@@ -35,6 +40,21 @@ class SinkError(RuntimeError):
 def rotated_path(path: Path, index: int) -> Path:
     """recording.rrd for index 0, then recording.001.rrd, recording.002.rrd, ..."""
     return path if index == 0 else path.with_name(f"{path.stem}.{index:03d}{path.suffix}")
+
+
+def series(path: Path) -> list[tuple[int, Path]]:
+    """(index, file) of every file of `path`'s rotated series in its folder, oldest first: recording.rrd
+    is 0, recording.NNN.rrd is NNN. Indexes only go up (a new run starts after the highest one), so
+    their order is the order the files were started in; modification times are not (rerun finishes a
+    file's footer after the next file has started)."""
+    pattern = re.compile(rf"{re.escape(path.stem)}(?:\.(\d{{3,}}))?{re.escape(path.suffix)}")
+    folder = path.parent if str(path.parent) else Path(".")
+    found = []
+    with contextlib.suppress(FileNotFoundError):
+        for p in folder.iterdir():
+            if m := pattern.fullmatch(p.name):
+                found.append((int(m.group(1) or 0), p))
+    return sorted(found)
 
 
 def free_mb(folder: Path) -> float:
@@ -146,9 +166,10 @@ class Sinks:
                 f"{self.grpc.url}: no viewer or proxy listening (start `rerun --serve-grpc --bind 127.0.0.1"
                 f" --port {self.grpc.port}` first, or set grpc.mode: serve)"
             )
-        if self.file is not None:
-            self.index = self._free_index(0)
+        if self.file is not None:  # after every file of the series there is (an earlier run's, a crash's)
+            self.index = self._free_index(max((i + 1 for i, _ in series(self.file.path)), default=0))
         self._attach(rotated_path(self.file.path, self.index) if self.file is not None else None)
+        self.prune()
 
     def _free_index(self, start: int) -> int:
         """The first index from `start` whose file does not exist yet: a recorder restarted after a crash
@@ -184,7 +205,7 @@ class Sinks:
         if self._last_check_s is not None and abs(capture_s - self._last_check_s) < f.check_period_s:
             return
         self._last_check_s = capture_s
-        low = free_mb(f.path.parent) < f.min_free_mb
+        low = free_mb(f.path.parent) < f.min_free_mb and not self.make_room()
         if low and not self.paused:
             self._pause(f"disk below min_free_mb={f.min_free_mb:g} at {f.path.parent}: file sink paused")
         elif self.paused and not low:
@@ -208,6 +229,49 @@ class Sinks:
         self.counters["rotations"] += 1
         if resumed:
             self.notes.append(f"disk has room again: file sink resumed in {self.current}")
+        self.prune()
+
+    def prune(self) -> None:
+        """file.keep_mb: delete the series' oldest files, never the one being written, while all of them
+        together are larger."""
+        f = self.file
+        if f is None or f.keep_mb is None:
+            return
+        files = [p for _, p in series(f.path)]
+        sizes = {p: _size(p) for p in files}
+        total = sum(sizes.values())
+        for p in files:
+            if total <= f.keep_mb * MIB:
+                break
+            if p != self.current and self._delete(p, f"over keep_mb={f.keep_mb:g}"):
+                total -= sizes[p]
+
+    def make_room(self) -> bool:
+        """On a disk below min_free_mb, with file.keep_mb set: delete the series' oldest files (never the
+        one being written) until there is room. True if there is room now."""
+        f = self.file
+        if f is None or f.keep_mb is None:
+            return False
+        for _, p in series(f.path):
+            if free_mb(f.path.parent) >= f.min_free_mb:
+                break
+            if p != self.current or self.paused:
+                self._delete(p, f"disk below min_free_mb={f.min_free_mb:g}")
+        return free_mb(f.path.parent) >= f.min_free_mb
+
+    def _delete(self, path: Path, why: str) -> bool:
+        size = _size(path)
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            return True  # somebody else removed it: it no longer counts
+        except OSError as exc:
+            self.counters["delete_errors"] += 1
+            self.notes.append(f"retention: cannot delete {path}: {exc.strerror or exc}")
+            return False
+        self.counters["deleted"] += 1
+        log.info("retention: deleted %s (%.1f MiB, %s)", path, size / MIB, why)
+        return True
 
     def retry(self, now_s: float) -> None:
         """While paused with nothing to write to, no message reaches tick(): the loop calls this with a
@@ -216,7 +280,7 @@ class Sinks:
         if not self.paused or f is None or now_s - self._last_retry_s < f.check_period_s:
             return
         self._last_retry_s = now_s
-        if free_mb(f.path.parent) >= f.min_free_mb:
+        if free_mb(f.path.parent) >= f.min_free_mb or self.make_room():
             self.rotate()
 
     def flush_due(self, now_s: float, every_s: float | None) -> bool:
@@ -261,6 +325,13 @@ class Sinks:
         if self._proxy is not None:
             _stop_group(self._proxy)
             self._proxy = None
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0
 
 
 def _stop_group(proc: subprocess.Popen) -> None:

@@ -211,3 +211,92 @@ def test_connect_mode_streams_to_a_listening_viewer(tmp_path, free_port):
             os.killpg(viewer.pid, signal.SIGKILL)  # rerun leaves a child behind otherwise
     assert len(snapshot.read(live)["/vehicle/points/front"]) == 5
     assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
+
+
+def log_big(rec, sinks, n, start=0, points=5000):
+    xyz = np.random.default_rng(start).normal(size=(points, 3)).astype(np.float32)
+    for i in range(start, start + n):
+        rr_log.set_time(rec, T0 + i * 100_000_000, i)
+        sinks.tick((T0 + i * 100_000_000) * 1e-9)
+        rr_log.log_points(rec, "front", xyz, np.zeros(points, np.uint8))
+        rec.flush()  # file sizes visible to the size checks in a short test
+
+
+def series_mb(folder):
+    return sum(p.stat().st_size for p in folder.glob("*.rrd")) / 2**20
+
+
+def test_keep_mb_must_hold_at_least_one_file():
+    with pytest.raises(ValidationError, match="keep_mb .* at least rotate_mb"):
+        FileSinkConfig(rotate_mb=100, keep_mb=50)
+    assert FileSinkConfig(rotate_mb=None, keep_mb=50).keep_mb == 50  # rotation by time only
+
+
+def test_keep_mb_deletes_the_oldest_files_as_new_ones_start(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=0.3, keep_mb=0.7, min_free_mb=0)
+    cfg.check_period_s = 0.1
+    (tmp_path / "other.rrd").write_bytes(b"x" * 2**20)  # not of this series: never touched
+    rec, sinks = make_sinks(cfg)
+    log_big(rec, sinks, 40)
+    sinks.close()
+    kept = sorted(p.name for p in tmp_path.glob("recording*.rrd"))
+    assert sinks.counters["rotations"] >= 5 and sinks.counters["deleted"] >= 3
+    assert sinks.counters["deleted"] + len(kept) == len(sinks.paths)
+    assert kept == sorted(p.name for p in sinks.paths[-len(kept) :])  # the newest are kept
+    assert sinks.current.exists() and (tmp_path / "other.rrd").stat().st_size == 2**20
+    assert series_mb(tmp_path) - 1 <= 0.7 + 0.3 + 0.1  # the budget, and the file being written
+    for p in tmp_path.glob("recording*.rrd"):
+        assert len(snapshot.read(p)["/vehicle/points/front"]) >= 1  # what is kept is complete
+
+
+def test_a_restarted_recorder_prunes_what_earlier_runs_left(tmp_path):
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=0.3, min_free_mb=0, check_period_s=0.1)
+    rec, sinks = make_sinks(cfg)  # no retention: every file kept
+    log_big(rec, sinks, 20)
+    sinks.close()
+    rec.disconnect()
+    before = list(sinks.paths)  # in the order they were started
+    assert len(before) >= 3 and sorted(tmp_path.glob("recording*.rrd")) == sorted(before)
+    cfg.keep_mb = before[-1].stat().st_size / 2**20 + 0.2  # the newest earlier file and a new one
+    rec, sinks = make_sinks(cfg)
+    sinks.close()
+    left = set(tmp_path.glob("recording*.rrd"))
+    assert left == {before[-1], sinks.current}  # the newest earlier file and the new one
+    assert sinks.counters["deleted"] == len(before) - 1
+
+
+def test_a_new_run_starts_after_the_highest_index_so_age_follows_index(tmp_path):
+    from services.recorder.sinks import series
+
+    for name in ("recording.002.rrd", "recording.007.rrd", "recording.rrd", "recording.x.rrd", "other.rrd"):
+        (tmp_path / name).write_bytes(b"")
+    assert [(i, p.name) for i, p in series(tmp_path / "recording.rrd")] == [
+        (0, "recording.rrd"),
+        (2, "recording.002.rrd"),
+        (7, "recording.007.rrd"),
+    ]
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", min_free_mb=0)
+    rec, sinks = make_sinks(cfg)
+    sinks.close()
+    assert sinks.current.name == "recording.008.rrd"  # not the free 001 before the newest
+
+
+def test_on_a_full_disk_retention_makes_room_before_the_sink_pauses(tmp_path, monkeypatch):
+    from services.recorder import sinks as sinks_mod
+
+    disk_mb = 1.2  # a small disk that holds only what is in the folder
+    monkeypatch.setattr(sinks_mod, "free_mb", lambda folder: disk_mb - series_mb(tmp_path))
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=0.3, min_free_mb=0.2, check_period_s=0.1)
+    rec, sinks = make_sinks(cfg)
+    log_big(rec, sinks, 30)  # without retention the disk fills and the sink pauses
+    assert sinks.paused and sinks.counters["sink_errors"] == 1 and sinks.counters["deleted"] == 0
+    sinks.close()
+    rec.disconnect()
+    for p in tmp_path.glob("*.rrd"):
+        p.unlink()
+    cfg.keep_mb = 10.0  # larger than the disk: only the free space limits the series now
+    rec, sinks = make_sinks(cfg)
+    log_big(rec, sinks, 60)
+    sinks.close()
+    assert not sinks.paused and sinks.counters["sink_errors"] == 0 and sinks.counters["deleted"] >= 2
+    assert sinks.current.exists() and series_mb(tmp_path) <= disk_mb
