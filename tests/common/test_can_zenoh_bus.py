@@ -135,3 +135,41 @@ def test_zenoh_settings_passed_through(free_port):
     assert bus.key == "fk/fk9/can/can1"
     bus.shutdown()
     bus.shutdown()  # idempotent
+
+
+def test_a_starved_receiver_holds_a_bounded_number_of_frames(free_port):
+    """While the receiving side takes nothing, Zenoh's ring channel keeps only the newest `queue_depth`
+    frames (a zenoh-python callback would have queued every one of them, without bound)."""
+    import threading
+
+    port = free_port
+    depth = 8
+    a = can.Bus(interface="zenoh", channel="vcan0", listen=[f"tcp/127.0.0.1:{port}"], connect=[])
+    b = can.Bus(interface="zenoh", channel="vcan0", connect=[f"tcp/127.0.0.1:{port}"], queue_depth=depth)
+    try:
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and b.recv(0.05) is None:
+            a.send(can.Message(arbitration_id=0x7FF, data=b""))
+        while b.recv(0.05) is not None:
+            pass
+        gate, taken = threading.Event(), []
+        on_sample = b._on_sample
+
+        def starved(sample):
+            gate.wait()
+            taken.append(sample)
+            on_sample(sample)
+
+        b._on_sample = starved
+        for i in range(200):
+            a.send(can.Message(arbitration_id=0x200, data=i.to_bytes(2, "little")))
+        time.sleep(1.0)  # all 200 have reached the receiving session by now
+        gate.set()
+        time.sleep(0.5)
+        assert 1 <= len(taken) <= depth + 1, len(taken)
+        got = [int.from_bytes(m.data, "little") for m in iter(lambda: b.recv(0.05), None)]
+        assert len(got) + b.dropped == len(taken)  # what the full queue refused is counted
+        assert got and min(got[1:] or got) >= 200 - depth - 1, got  # the newest (after the first taken)
+    finally:
+        a.shutdown()
+        b.shutdown()

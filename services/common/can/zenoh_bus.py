@@ -66,7 +66,8 @@ def decode_frame(payload: bytes, channel: str, received_s: float) -> tuple[int, 
 
 
 class ZenohBus(can.BusABC):
-    """CAN over Zenoh. Thread-safe send; received frames queue up to `queue_depth` (drops counted)."""
+    """CAN over Zenoh. Thread-safe send; received frames queue up to `queue_depth` (drops counted) behind
+    a Zenoh ring channel of the same depth (a starved receiver loses the oldest frames, uncounted)."""
 
     def __init__(
         self,
@@ -110,8 +111,24 @@ class ZenohBus(can.BusABC):
         self._lock = threading.Lock()
         self.dropped = 0  # received frames lost to a full queue
         self.malformed = 0  # payloads that were not frames
-        self._subscriber = self._session.declare_subscriber(f"{self.key}/**", self._on_sample)
+        # Zenoh's own ring channel (bounded, drops the oldest) and a feeder thread, not a Python callback:
+        # zenoh-python feeds a callback's thread from an unbounded queue, so a starved process queued
+        # every frame (services/common/runtime.py, _Ring). Frames zenoh's ring drops are not counted.
+        ring = zenoh.handlers.RingChannel(max(queue_depth, 1))
+        self._subscriber = self._session.declare_subscriber(f"{self.key}/**", ring)
+        self._feeder = threading.Thread(
+            target=self._feed, args=(self._subscriber.handler,), name=f"can rx {self.channel}", daemon=True
+        )
+        self._feeder.start()
         super().__init__(channel=channel, **kwargs)
+
+    def _feed(self, handler: Any) -> None:
+        while True:
+            try:
+                sample = handler.recv()  # blocks without the GIL
+            except self._zenoh.ZError:  # closed: the subscriber was undeclared
+                return
+            self._on_sample(sample)
 
     def _on_sample(self, sample: Any) -> None:
         try:
@@ -154,7 +171,8 @@ class ZenohBus(can.BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
-        self._subscriber.undeclare()
+        self._subscriber.undeclare()  # closes the ring channel: the feeder ends
+        self._feeder.join(1.0)
         for pub in self._publishers.values():
             pub.undeclare()
         if self._owns_session:
