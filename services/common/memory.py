@@ -19,7 +19,7 @@ With two arenas that retention is bounded by 2 x the trim threshold.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import functools
 import logging
 
 from services.common.config import HeapSettings
@@ -32,14 +32,21 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8  # glibc malloc.h
 _applied: HeapSettings | None = None
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL:
+    """The C library the process already runs on, from its own symbol table (dlopen(NULL)). Not
+    ctypes.util.find_library, which runs `ldconfig -p` in a child process on every call: a 500 MB
+    service spawning a process for each heap line (the soak counted that vfork child's memory twice)."""
+    return ctypes.CDLL(None)
+
+
 def tune_heap(settings: HeapSettings) -> bool:
     """Apply `settings` with mallopt (once per process and value); False where mallopt is missing."""
     global _applied
     if _applied == settings:
         return True
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
-        mallopt = libc.mallopt
+        mallopt = _libc().mallopt
     except (OSError, AttributeError):
         log.info("no mallopt in this C library: heap settings left at their defaults")
         return False
@@ -70,7 +77,7 @@ def heap_report() -> dict[str, float] | None:
     import xml.etree.ElementTree as ET
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        libc = _libc()
         malloc_info, open_memstream, fclose = libc.malloc_info, libc.open_memstream, libc.fclose
     except (OSError, AttributeError):
         return None

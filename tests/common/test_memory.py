@@ -129,3 +129,22 @@ def test_heap_line_says_what_it_knows():
         del kept
     finally:
         tracemalloc.stop()
+
+
+def test_heap_tools_start_no_process(monkeypatch):
+    """A service's heap settings and heap lines come from the C library it already runs on, without a
+    child process (ctypes.util.find_library runs `ldconfig -p`: a fork of a 500 MB service per line)."""
+    from services.common import memory
+
+    spawned = []
+
+    def no_popen(*args, **kwargs):
+        spawned.append(args)
+        raise OSError("no child processes in this test")
+
+    monkeypatch.setattr(subprocess, "Popen", no_popen)
+    memory._libc.cache_clear()
+    memory._applied = None
+    assert memory.tune_heap(HeapSettings()) is GLIBC
+    memory.heap_line()
+    assert spawned == []
