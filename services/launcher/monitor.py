@@ -121,6 +121,7 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
                 "counters": dict(h.counters),
             }
             for name, h in sorted(obs.health.items())
+            if name not in OWN_SESSIONS  # the launcher's own monitor is not a service of the graph
         },
     }
 

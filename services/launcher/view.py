@@ -69,11 +69,13 @@ def safety_line(obs: Observed) -> Text:
     state = STATE_NAMES.get(c.state, "?")
     person = f"{c.nearest_person_m:.1f} m" if c.nearest_person_m >= 0 else "-"
     obstacle = f"{c.nearest_obstacle_m:.1f} m" if c.nearest_obstacle_m >= 0 else "-"
+    # the safety stage caps the age at 1e9 ms when it has had no segmentation at all
+    age = f"{c.perception_age_ms:.0f} ms" if c.perception_age_ms < 1e9 else "- (none yet)"
     t = Text("safety: ")
     t.append(f"{state:5s}", style=STATE_STYLE.get(state, ""))
     t.append(
         f"  cap {c.speed_cap_mps:.2f} m/s  speed {obs.speed_mps:.2f} m/s  person {person}  "
-        f"obstacle {obstacle}  perception age {c.perception_age_ms:.0f} ms  "
+        f"obstacle {obstacle}  perception age {age}  "
         f"events {len(obs.events)}  pose ({obs.pose[0]:.1f}, {obs.pose[1]:.1f})"
     )
     return t

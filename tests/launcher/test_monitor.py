@@ -73,6 +73,7 @@ def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_o
     assert s["frames_segmented"] == 13
     assert s["drops"] == {"frame": 4, "inference:skip_spec_mismatch:front": 1, "inference:skipped_invalid": 2}
     assert s["can_frames_sent"] == 10 and s["model"] == "m.onnx"
+    assert sorted(s["services"]) == ["inference", "ingest_front"]  # not the launcher's own session
 
 
 def test_can_frames_are_counted_from_a_candump_log(tmp_path):
@@ -105,3 +106,19 @@ def test_judge_names_what_went_wrong(tmp_path):
         "processes": {"safety": {"gave_up": False}},
     }
     assert judge(summary, tmp_path) == []
+
+
+def test_the_status_line_says_when_there_has_been_no_perception_yet():
+    from services.launcher.view import safety_line
+
+    obs = Observed(t0_ns=0)
+    assert "no SafetyCommand yet" in safety_line(obs).plain
+    never = _cmd(3, 1, 0, 1_000_000_000)
+    never.perception_age_ms = 1e9  # the safety stage's cap: no segmentation at all yet
+    obs.command(never, NAMES)
+    assert "perception age - (none yet)" in safety_line(obs).plain
+    seen = _cmd(1, 0, 0, 2_000_000_000)
+    seen.perception_age_ms = 812.4
+    obs.command(seen, NAMES)
+    line = safety_line(obs).plain
+    assert "DRIVE" in line and "perception age 812 ms" in line
