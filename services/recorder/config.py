@@ -107,7 +107,10 @@ class BatcherConfig(StrictModel):
     - the pages its threads freed: its allocator (mimalloc 3.1.5) kept them while rerun's batcher and
       file writer stayed busy (+0.15-0.2 MB RSS per MB written, until the file was closed). A flush
       every `flush_every_s` and the purge delay services/recorder/__init__.py sets (0) give them back:
-      RSS levels off after the warm-up (either one alone did not).
+      RSS levels off after the warm-up (either one alone did not) at the demo's 2 x 2.5 Hz. At 2 x 10 Hz
+      on a saturated box the two together still grew ~0.12 MB per MB written (+65 MB over a 512 MB
+      file, 11,579 chunks), all of it given back when the file rotated (bench/soak.py): the file
+      sink's rotate_mb / rotate_s bounds it.
     A live viewer sees data up to a tick later; a flush blocks the recorder's loop for a few ms.
     """
 
