@@ -18,6 +18,9 @@ Rules:
   below min_confidence when it is above obstacle height. min_points_* points in a field trigger it.
 - Escalation is immediate. Release (to a less restrictive state) happens only when the inputs have
   asked for less for hold_ms without a break, judged on fields grown by hysteresis_m in length and width.
+  While a hold (or the hysteresis margin) keeps the earlier state, its reasons are reported with
+  RELEASE_HOLD, and so is whatever is wrong with the inputs now (INPUT_FAULTS): a sensor that goes stale
+  while the truck is held in STOP for a person says STALE_INPUT in that cycle, not after the hold.
 - FAULT latches on INTERNAL_ERROR (an exception here) and CONFIG_ERROR (the service could not load its
   limits, see `fault_decision`). It stays until the process restarts (which starts in STOP) or a reset
   request arrives while the vehicle state is fresh, valid and at standstill; a reset goes to STOP, and
@@ -40,6 +43,8 @@ from services.safety.config import SafetyLimits
 NS_PER_MS = 1_000_000
 NONE = Reason(0)
 HEALTH_BITS = Reason.NO_INPUT | Reason.STALE_INPUT | Reason.INVALID_INPUT | Reason.SENSOR_UNCOVERED
+# reported in every cycle they hold, whatever state a hold keeps (not kept in PolicyState: not sticky)
+INPUT_FAULTS = HEALTH_BITS | Reason.VEHICLE_STATE_BAD | Reason.UPSTREAM_UNHEALTHY | Reason.OVERSPEED
 
 # point roles for counting, from the class table (never literal ids); unknown ids count as uncertain
 _OBSTACLE, _PERSON, _RAISED, _FREE, _UNCERTAIN = 0, 1, 2, 3, 4
@@ -145,9 +150,8 @@ def _decide(
     assessed = _assess(inputs, limits, now_ns)
     new_state = _transition(state, assessed, limits, now_ns)
     cap = _cap(new_state.state, limits)
-    return replace(assessed.decision, state=new_state.state, speed_cap_mps=cap, reason=new_state.reason), (
-        new_state
-    )
+    reason = new_state.reason | (assessed.reason & INPUT_FAULTS)
+    return replace(assessed.decision, state=new_state.state, speed_cap_mps=cap, reason=reason), new_state
 
 
 def _reset_allowed(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> bool:

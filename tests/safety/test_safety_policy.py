@@ -247,3 +247,23 @@ def test_cap_never_exceeds_max_and_is_deterministic(scene, veh, prev):
     assert 0.0 <= a[0].speed_cap_mps <= LIMITS.speed.max_speed_mps
     if a[0].state in (SafetyState.STOP, SafetyState.FAULT):
         assert a[0].speed_cap_mps == 0.0
+
+
+def test_a_sensor_going_stale_during_a_hold_is_reported_at_once_and_not_kept():
+    """In STOP for an obstacle, the front sensor goes stale: the assessment drops to SLOW (rear_down
+    covers), the hold keeps STOP, and the command says STALE_INPUT in that cycle, not after the hold."""
+    obstacle = [(3.2, 0.0, 0.5, OBJECT)]
+    _, s = decide(make_inputs(obstacle))
+    assert s.state is SafetyState.STOP
+    t = NOW + 100 * MS
+    stale = make_inputs(now=t)
+    front = next(iter(LIMITS.sensors))
+    old = stale.sensors[front]
+    stamp = t - 60_000 * MS
+    stale.sensors[front] = policy.SensorInput(old.points_xyz_m, old.labels, old.confidence, stamp, True)
+    d, s = decide(stale, s, t)
+    assert d.state is SafetyState.STOP and d.reason & Reason.RELEASE_HOLD
+    assert d.reason & Reason.STALE_INPUT and d.reason & Reason.OBSTACLE_STOP  # now, and why it is held
+    assert not s.reason & Reason.STALE_INPUT  # the held state does not keep it
+    d, s = decide(make_inputs(now=t + 20 * MS), s, t + 20 * MS)  # fresh again, still in the hold
+    assert d.state is SafetyState.STOP and not d.reason & Reason.STALE_INPUT
