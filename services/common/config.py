@@ -29,7 +29,7 @@ class HeapSettings(StrictModel):
 
     mmap_threshold_mib: int = Field(32, ge=0, le=32)
     trim_threshold_mib: int = Field(32, ge=0)  # keeps a few 4-8 MB buffers; more only grows RSS
-    arena_max: int = Field(2, ge=0)  # each arena keeps up to the trim threshold: bounded by their number
+    arena_max: int = Field(2, ge=0, le=1024)  # each arena keeps up to the trim threshold: bound them
     report_every_s: float = Field(0.0, ge=0)  # > 0: log glibc's heap account this often (a soak's probe)
 
 

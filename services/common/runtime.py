@@ -229,8 +229,9 @@ class _Ring:
         self._wake = wake  # shared by several rings: one consumer waits for any of them
         self._feeder: threading.Thread | None = None
 
-    def feed_from(self, handler: Any, name: str) -> None:
-        """Start the feeder on a subscriber's ring channel handler; it ends when that is undeclared."""
+    def feed_from(self, handler: Any, name: str, on_error: Callable[[], None] | None = None) -> None:
+        """Start the feeder on a subscriber's ring channel handler; it ends when that is undeclared.
+        A receive that fails otherwise is `on_error` (counted) and the feeder goes on."""
 
         def run() -> None:
             while True:
@@ -238,6 +239,11 @@ class _Ring:
                     sample = handler.recv()  # blocks without the GIL
                 except zenoh.ZError:  # the channel is closed: the subscriber was undeclared
                     return
+                except Exception:  # never seen; a dead feeder would leave the subscription deaf
+                    if on_error is not None:
+                        with contextlib.suppress(Exception):
+                            on_error()
+                    continue
                 self.push(sample)
 
         self._feeder = threading.Thread(target=run, name=f"feed {name}"[:60], daemon=True)
@@ -278,10 +284,14 @@ class Subscriber:
         self._svc, self._message, self.key, self.name = svc, message, key, name
         self._on_error, self._admit = on_error, admit
         self._ring = _Ring(depth, wake)
-        self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
-        self._ring.feed_from(self._sub.handler, key)
         self.meter = StreamMeter(key)
+        self._sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        self._ring.feed_from(self._sub.handler, key, self._feed_error)
         self.last_key = ""
+
+    def _feed_error(self) -> None:
+        self.meter.error()
+        self._svc.count(f"receive_error:{self.name}")
 
     def poll(self) -> Message | Split | None:
         """The next decoded message if one is waiting, else None (never blocks)."""
@@ -506,8 +516,9 @@ class Service:
             with contextlib.suppress(Exception):
                 self._health.put(self.health())
             if every and time.monotonic() >= next_heap:  # where a soak's memory goes (memory.py)
-                next_heap += every
-                log.info("%s", heap_line())
+                next_heap = time.monotonic() + every
+                with contextlib.suppress(Exception):  # a probe; it must never end the Health thread
+                    log.info("%s", heap_line())
 
 
 def _parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:

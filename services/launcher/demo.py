@@ -91,9 +91,9 @@ class Demo:
                     stop.wait(0.1)
                 monitor.poll()
         finally:
-            self.sup.stop()  # the sensors last: each service's final Health carries its final counters
-            if monitor is not None:
-                monitor.poll()  # so the summary's counts are all final, not a second apart
+            self.sup.stop()  # each service's final Health ("stopped") carries its final counters
+            if monitor is not None:  # so the summary's counts are all final, not a second apart
+                monitor.wait_stopped([st.spec.name for st in self.sup.states], timeout_s=2.0)
             if svc is not None:
                 svc.close()
         return self._finish(monitor)

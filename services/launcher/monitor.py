@@ -150,3 +150,14 @@ class Monitor:
             self.obs.speed_mps, self.obs.pose = p.speed_mps, (p.x_m, p.y_m, p.yaw_rad)
             for fn in self.listeners:
                 fn(p)
+
+    def wait_stopped(self, names: list[str], timeout_s: float) -> bool:
+        """After the graph was stopped: poll until every one of `names` that has sent Health has sent its
+        final one (status "stopped"), or `timeout_s` passed. True if all of them did."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            waiting = [n for n in names if n in self.obs.health and self.obs.health[n].status != "stopped"]
+            if not waiting or time.monotonic() >= deadline:
+                return not waiting
+            time.sleep(0.02)

@@ -28,14 +28,20 @@ class FileSinkConfig(StrictModel):
     min_free_mb: float = Field(256.0, ge=0)  # refuse to start / stop writing below this free space
     check_period_s: float = Field(1.0, gt=0)  # how often (capture time) size and free space are checked
     # Retention: None keeps every file. A size deletes the series' oldest files (recording.rrd,
-    # recording.NNN.rrd in the folder, by age, never the one being written) whenever a new file starts
-    # and they are larger together, and also makes room on a full disk before the sink pauses.
+    # recording.NNN.rrd in the folder, by index, never the one being written) whenever a new file
+    # starts and they are larger together, and also makes room on a full disk before the sink pauses
+    # (never the newest finished file, and only where that makes the room). Every file of that name
+    # pattern in the folder counts as the series: give the recorder a folder of its own.
     keep_mb: float | None = Field(None, gt=0)
 
     @model_validator(mode="after")
     def _keep_holds_a_file(self) -> FileSinkConfig:
-        if self.keep_mb is not None and self.rotate_mb is not None and self.keep_mb < self.rotate_mb:
-            raise ValueError(f"keep_mb ({self.keep_mb:g}) must be at least rotate_mb ({self.rotate_mb:g})")
+        # a file rotates once it is past rotate_mb: the finished one and the new one must fit together
+        if self.keep_mb is not None and self.rotate_mb is not None and self.keep_mb < 2 * self.rotate_mb:
+            raise ValueError(
+                f"keep_mb ({self.keep_mb:g}) must be at least 2 x rotate_mb ({self.rotate_mb:g}): the file "
+                "that just rotated and the new one are kept together"
+            )
         return self
 
 

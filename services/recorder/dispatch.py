@@ -284,7 +284,9 @@ class MessageLogger:
     def _health(self, msg: m.Health, fields: dict[str, str]) -> None:
         service = msg.service or fields.get("service", "?")
         rr_log.log_health(self.rec, service, msg.stage_p50_ms, msg.stage_p99_ms, msg.ok)
-        if not msg.ok:
+        if msg.status == "stopped":  # its final Health on a normal shutdown
+            self.note(f"{service} stopped", "INFO")
+        elif not msg.ok:
             self.note(f"{service} unhealthy: {msg.status}", "ERROR")
 
     def _truth(self, msg: m.GroundTruth, fields: dict[str, str]) -> None:

@@ -132,6 +132,7 @@ class Sinks:
         self.paths: list[Path] = []
         self.paused = False
         self.notes: list[str] = []  # for recorder/log: the caller drains and logs them
+        self._short_noted = False  # make_room said once that deleting would not be enough
         self._proxy: subprocess.Popen | None = None
         self._file_start_s: float | None = None
         self._last_check_s: float | None = None
@@ -247,17 +248,35 @@ class Sinks:
                 total -= sizes[p]
 
     def make_room(self) -> bool:
-        """On a disk below min_free_mb, with file.keep_mb set: delete the series' oldest files (never the
-        one being written) until there is room. True if there is room now."""
+        """On a disk below min_free_mb, with file.keep_mb set: delete the series' oldest files until there
+        is room. Never the one being written nor the newest finished one, and nothing at all when
+        deleting every other file would not make the room (a disk that something else filled keeps
+        the recordings; the sink pauses). True if there is room now."""
         f = self.file
         if f is None or f.keep_mb is None:
             return False
-        for _, p in series(f.path):
-            if free_mb(f.path.parent) >= f.min_free_mb:
+        folder = f.path.parent
+        free = free_mb(folder)
+        if free >= f.min_free_mb:
+            return True
+        finished = [p for _, p in series(f.path) if p != self.current or self.paused]
+        deletable = finished[:-1]  # the newest finished file is kept
+        sizes = {p: _size(p) for p in deletable}
+        if free + sum(sizes.values()) / MIB < f.min_free_mb:
+            if not self._short_noted:
+                self._short_noted = True
+                self.notes.append(
+                    f"retention: {free:.0f} MiB free, deleting {len(deletable)} older recordings "
+                    f"({sum(sizes.values()) / MIB:.0f} MiB) would not reach min_free_mb={f.min_free_mb:g}: "
+                    "nothing deleted"
+                )
+            return False
+        self._short_noted = False
+        for p in deletable:
+            if free_mb(folder) >= f.min_free_mb:
                 break
-            if p != self.current or self.paused:
-                self._delete(p, f"disk below min_free_mb={f.min_free_mb:g}")
-        return free_mb(f.path.parent) >= f.min_free_mb
+            self._delete(p, f"disk below min_free_mb={f.min_free_mb:g}")
+        return free_mb(folder) >= f.min_free_mb
 
     def _delete(self, path: Path, why: str) -> bool:
         size = _size(path)

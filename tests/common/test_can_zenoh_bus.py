@@ -173,3 +173,21 @@ def test_a_starved_receiver_holds_a_bounded_number_of_frames(free_port):
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_a_sample_that_fails_is_counted_and_receiving_goes_on(pair):
+    a, b = pair
+    on_sample, calls = b._on_sample, []
+
+    def first_fails(sample):
+        calls.append(sample)
+        if len(calls) == 1:
+            raise RuntimeError("a bug in one sample's handling")
+        on_sample(sample)
+
+    b._on_sample = first_fails
+    a.send(can.Message(arbitration_id=0x201, data=b"\x01"))
+    a.send(can.Message(arbitration_id=0x201, data=b"\x02"))
+    got = b.recv(2.0)
+    assert got is not None and bytes(got.data) == b"\x02"  # the feeder thread lived on
+    assert b.malformed == 1

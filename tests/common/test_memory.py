@@ -1,6 +1,7 @@
 """services.common.memory: glibc heap settings applied by every service at start."""
 
 import ctypes.util
+import os
 import subprocess
 import sys
 
@@ -79,6 +80,13 @@ def test_the_arena_cap_bounds_how_many_arenas_threads_get():
     run = lambda mode: int(subprocess.check_output([sys.executable, "-c", ARENA_PROBE, mode], text=True))  # noqa: E731
     capped, default = run("capped"), run("default")
     assert capped <= HeapSettings().arena_max < default, (capped, default)
+
+
+@pytest.mark.skipif(not GLIBC, reason="the arena cap is glibc's")
+def test_an_operators_own_malloc_arena_max_wins():
+    env = {**os.environ, "MALLOC_ARENA_MAX": "4"}
+    out = subprocess.check_output([sys.executable, "-c", ARENA_PROBE, "capped"], text=True, env=env)
+    assert HeapSettings().arena_max < int(out) <= 4, out
 
 
 HEAP_PROBE = """

@@ -252,3 +252,24 @@ def test_a_starved_subscriber_holds_a_bounded_number_of_samples(local_service):
     assert 1 <= Counting.appended <= depth + 1, Counting.appended
     got = [codec.from_tensor(m.input)[0] for m in iter(sub.poll, None)]
     assert got and got[-1] == 40 and len(got) <= depth
+
+
+def test_a_feeder_counts_a_failed_receive_and_goes_on():
+    import zenoh
+
+    from services.common.runtime import _Ring
+
+    class Handler:  # a ring channel's handler: one failure, one sample, then closed
+        def __init__(self):
+            self.script = [RuntimeError("transient"), "sample", zenoh.ZError("closed")]
+
+        def recv(self):
+            item = self.script.pop(0)
+            if isinstance(item, Exception):
+                raise item
+            return item
+
+    ring, errors = _Ring(4), []
+    ring.feed_from(Handler(), "test", lambda: errors.append(1))
+    ring.join(2.0)
+    assert errors == [1] and ring.pop(0.0) == "sample" and ring.pop(0.0) is None

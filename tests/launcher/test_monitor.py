@@ -44,8 +44,8 @@ def test_reasons_and_percentiles():
     assert percentiles([1.0, 2.0, 3.0])["p50"] == 2.0
 
 
-def _health(service: str, outputs=(), inputs=(), counters=None) -> Health:
-    h = Health(service=service, outputs=list(outputs), inputs=list(inputs))
+def _health(service: str, outputs=(), inputs=(), counters=None, status="running") -> Health:
+    h = Health(service=service, outputs=list(outputs), inputs=list(inputs), status=status)
     for k, v in (counters or {}).items():
         h.counters[k] = v
     return h
@@ -122,3 +122,22 @@ def test_the_status_line_says_when_there_has_been_no_perception_yet():
     obs.command(seen, NAMES)
     line = safety_line(obs).plain
     assert "DRIVE" in line and "perception age 812 ms" in line
+
+
+def test_after_stopping_the_monitor_waits_for_each_services_final_health():
+    from services.launcher.monitor import Monitor
+
+    mon = object.__new__(Monitor)  # its logic only: the Health arrives through a scripted poll
+    mon.obs = Observed()
+    arriving = [[], [_health("safety", status="stopped")], [], [_health("inference", status="stopped")]]
+    mon.obs.health = {"safety": _health("safety"), "inference": _health("inference")}
+
+    def poll():
+        for h in arriving.pop(0) if arriving else []:
+            mon.obs.health[h.service] = h
+
+    mon.poll = poll
+    assert mon.wait_stopped(["router_local", "safety", "inference"], timeout_s=5.0) is True
+    assert not arriving  # it polled until the last one came
+    mon.obs.health["safety"] = _health("safety")  # one that never sends its final Health
+    assert mon.wait_stopped(["safety"], timeout_s=0.1) is False

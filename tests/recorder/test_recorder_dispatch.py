@@ -316,3 +316,14 @@ def test_while_shedding_large_streams_are_refused_and_counted_small_ones_still_l
     assert [decode(m.Segmentation, p).header.seq for _, p in segs] == [1, 2, 3, 4]
     assert logger.counters["logged:segmentation"] == 2 and "dropped:segmentation" not in logger.counters
     rec.disconnect()
+
+
+def test_a_service_that_stopped_is_a_note_not_an_error(tmp_path):
+    cfg = RecorderConfig(mounts_file=sample_mounts(tmp_path))
+    logger = MessageLogger(rr.RecordingStream("forksense_test", recording_id="health"), cfg)
+    notes = []
+    logger.note = lambda text, level="WARN": notes.append((level, text))
+    logger._health(m.Health(service="inference", ok=False, status="stopped"), {})
+    logger._health(m.Health(service="safety", ok=False, status="no model: x.onnx"), {})
+    logger._health(m.Health(service="ingest_front", ok=True, status="running"), {})
+    assert notes == [("INFO", "inference stopped"), ("ERROR", "safety unhealthy: no model: x.onnx")]

@@ -227,8 +227,9 @@ def series_mb(folder):
 
 
 def test_keep_mb_must_hold_at_least_one_file():
-    with pytest.raises(ValidationError, match="keep_mb .* at least rotate_mb"):
-        FileSinkConfig(rotate_mb=100, keep_mb=50)
+    with pytest.raises(ValidationError, match=r"keep_mb \(150\) must be at least 2 x rotate_mb"):
+        FileSinkConfig(rotate_mb=100, keep_mb=150)  # the file that just rotated would be deleted
+    assert FileSinkConfig(rotate_mb=100, keep_mb=200).keep_mb == 200
     assert FileSinkConfig(rotate_mb=None, keep_mb=50).keep_mb == 50  # rotation by time only
 
 
@@ -300,3 +301,25 @@ def test_on_a_full_disk_retention_makes_room_before_the_sink_pauses(tmp_path, mo
     sinks.close()
     assert not sinks.paused and sinks.counters["sink_errors"] == 0 and sinks.counters["deleted"] >= 2
     assert sinks.current.exists() and series_mb(tmp_path) <= disk_mb
+
+
+def test_retention_deletes_nothing_where_deleting_cannot_make_the_room(tmp_path, monkeypatch):
+    from services.recorder import sinks as sinks_mod
+
+    earlier = [tmp_path / n for n in ("recording.rrd", "recording.001.rrd", "recording.002.rrd")]
+    for p in earlier:
+        p.write_bytes(b"x" * 2**20)
+    cfg = FileSinkConfig(path=tmp_path / "recording.rrd", rotate_mb=1, keep_mb=100, min_free_mb=0)
+    rec, sinks = make_sinks(cfg)
+    assert sinks.current.name == "recording.003.rrd"
+    cfg.min_free_mb = 10.0
+    monkeypatch.setattr(sinks_mod, "free_mb", lambda folder: 1.0)  # a disk that something else filled
+    assert sinks.make_room() is False and sinks.make_room() is False
+    assert sinks.counters["deleted"] == 0 and all(p.exists() for p in earlier)
+    assert sum("would not reach min_free_mb" in n for n in sinks.notes) == 1  # said once
+    # where it can: the oldest go until there is room, the newest finished file stays
+    monkeypatch.setattr(sinks_mod, "free_mb", lambda folder: 8.5 + sum(not p.exists() for p in earlier))
+    assert sinks.make_room() is True
+    assert [p.exists() for p in earlier] == [False, False, True] and sinks.current.exists()
+    assert sinks.counters["deleted"] == 2
+    sinks.close()

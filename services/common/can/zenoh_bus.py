@@ -128,7 +128,13 @@ class ZenohBus(can.BusABC):
                 sample = handler.recv()  # blocks without the GIL
             except self._zenoh.ZError:  # closed: the subscriber was undeclared
                 return
-            self._on_sample(sample)
+            except Exception:  # never seen; a dead feeder would leave the bus deaf
+                self.malformed += 1
+                continue
+            try:
+                self._on_sample(sample)
+            except Exception:  # one bad sample is a counted drop, not the end of receiving
+                self.malformed += 1
 
     def _on_sample(self, sample: Any) -> None:
         try:
