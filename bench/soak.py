@@ -152,7 +152,7 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     last = {r["process"]: r for r in rows}
-    nan4 = (np.nan,) * 5
+    nans = (np.nan,) * 5
     uss, noshm = growth(rows, warmup_s, "uss_mb"), growth(rows, warmup_s, "rss_noshm_mb")
 
     def cells(a: float, b: float, g: float, trend: float, *_: float) -> str:
@@ -162,7 +162,7 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
     for name, rss in growth(rows, warmup_s).items():
         r = last[name]
         lines.append(
-            f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nan4))} | {cells(*noshm.get(name, nan4))} | "
+            f"| {name} | {cells(*rss)} | {cells(*uss.get(name, nans))} | {cells(*noshm.get(name, nans))} | "
             f"{r['restarts']} | {r['dropped']} | {r['errors']} | {r['counters']} |"
         )
     over = [n for n, g in uss.items() if g[3] > RSS_TARGET_PCT]

@@ -6,9 +6,12 @@ scouting off, explicit listen/connect endpoints, shared memory on with a pool si
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
@@ -79,3 +82,33 @@ def _unspecified_host(endpoint: str) -> bool:
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     return zenoh.open(build_config(settings))
+
+
+def start_feeder(
+    handler: Any, on_sample: Callable[[Any], None], on_error: Callable[[], None], name: str
+) -> threading.Thread:
+    """One daemon thread that moves samples from a subscriber's ring channel (zenoh.handlers.RingChannel)
+    to `on_sample`: it waits in `recv()` without the GIL and ends when the subscriber is undeclared or
+    its session closed (ZError). Any other failure, receiving or handling one sample, is `on_error` (a
+    counted drop) and it goes on: a dead feeder would leave the subscription deaf. Used instead of a
+    zenoh-python callback, whose thread is fed by an unbounded queue (services/common/runtime.py, _Ring)."""
+
+    def run() -> None:
+        while True:
+            try:
+                sample = handler.recv()
+            except zenoh.ZError:
+                return
+            except Exception:  # never seen
+                with contextlib.suppress(Exception):
+                    on_error()
+                continue
+            try:
+                on_sample(sample)
+            except Exception:
+                with contextlib.suppress(Exception):
+                    on_error()
+
+    thread = threading.Thread(target=run, name=name[:60], daemon=True)
+    thread.start()
+    return thread

@@ -59,9 +59,8 @@ def tune_heap(settings: HeapSettings) -> bool:
         if mib and mallopt(param, mib << 20) != 1:
             log.warning("mallopt(%d, %d MiB) was refused: heap settings left as they are", param, mib)
             return False
-    if "MALLOC_ARENA_MAX" in os.environ:  # glibc read the operator's own at start: it wins
-        pass
-    elif settings.arena_max and mallopt(M_ARENA_MAX, settings.arena_max) != 1:
+    own = "MALLOC_ARENA_MAX" in os.environ  # glibc read the operator's own at start: it wins
+    if settings.arena_max and not own and mallopt(M_ARENA_MAX, settings.arena_max) != 1:
         log.warning("mallopt(M_ARENA_MAX, %d) was refused: arenas left as they are", settings.arena_max)
         return False
     _applied = settings

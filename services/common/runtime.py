@@ -47,7 +47,7 @@ import zenoh
 from google.protobuf.message import Message
 
 from services.common import topics
-from services.common.bus import open_session
+from services.common.bus import open_session, start_feeder
 from services.common.codec import PayloadError, Split, decode, encode, message_of
 from services.common.config import ConfigError, ServiceSettings, load
 from services.common.memory import heap_line, tune_heap
@@ -229,25 +229,10 @@ class _Ring:
         self._wake = wake  # shared by several rings: one consumer waits for any of them
         self._feeder: threading.Thread | None = None
 
-    def feed_from(self, handler: Any, name: str, on_error: Callable[[], None] | None = None) -> None:
-        """Start the feeder on a subscriber's ring channel handler; it ends when that is undeclared.
-        A receive that fails otherwise is `on_error` (counted) and the feeder goes on."""
-
-        def run() -> None:
-            while True:
-                try:
-                    sample = handler.recv()  # blocks without the GIL
-                except zenoh.ZError:  # the channel is closed: the subscriber was undeclared
-                    return
-                except Exception:  # never seen; a dead feeder would leave the subscription deaf
-                    if on_error is not None:
-                        with contextlib.suppress(Exception):
-                            on_error()
-                    continue
-                self.push(sample)
-
-        self._feeder = threading.Thread(target=run, name=f"feed {name}"[:60], daemon=True)
-        self._feeder.start()
+    def feed_from(self, handler: Any, name: str, on_error: Callable[[], None] = lambda: None) -> None:
+        """Start the feeder on a subscriber's ring channel handler (bus.start_feeder); it ends when that
+        is undeclared. A receive that fails otherwise is `on_error` (counted) and the feeder goes on."""
+        self._feeder = start_feeder(handler, self.push, on_error, f"feed {name}")
 
     def join(self, timeout_s: float) -> None:
         if self._feeder is not None:

@@ -217,7 +217,7 @@ class Sinks:
     def _due(self, capture_s: float) -> bool:
         f = self.file
         assert f is not None and self.current is not None
-        size_mb = self.current.stat().st_size / MIB if self.current.exists() else 0.0
+        size_mb = _size(self.current) / MIB
         by_size = f.rotate_mb is not None and size_mb >= f.rotate_mb
         by_time = f.rotate_s is not None and capture_s - (self._file_start_s or capture_s) >= f.rotate_s
         return by_size or by_time

@@ -85,7 +85,7 @@ class ZenohBus(can.BusABC):
     ) -> None:
         import zenoh
 
-        from services.common.bus import ZenohSettings, build_config
+        from services.common.bus import ZenohSettings, build_config, start_feeder
 
         self.channel_info = f"zenoh {channel}"
         self.channel = str(channel)
@@ -116,25 +116,16 @@ class ZenohBus(can.BusABC):
         # every frame (services/common/runtime.py, _Ring). Frames zenoh's ring drops are not counted.
         ring = zenoh.handlers.RingChannel(max(queue_depth, 1))
         self._subscriber = self._session.declare_subscriber(f"{self.key}/**", ring)
-        self._feeder = threading.Thread(
-            target=self._feed, args=(self._subscriber.handler,), name=f"can rx {self.channel}", daemon=True
+        self._feeder = start_feeder(
+            self._subscriber.handler,
+            lambda sample: self._on_sample(sample),  # looked up per sample (tests wrap it)
+            self._count_malformed,
+            f"can rx {self.channel}",
         )
-        self._feeder.start()
         super().__init__(channel=channel, **kwargs)
 
-    def _feed(self, handler: Any) -> None:
-        while True:
-            try:
-                sample = handler.recv()  # blocks without the GIL
-            except self._zenoh.ZError:  # closed: the subscriber was undeclared
-                return
-            except Exception:  # never seen; a dead feeder would leave the bus deaf
-                self.malformed += 1
-                continue
-            try:
-                self._on_sample(sample)
-            except Exception:  # one bad sample is a counted drop, not the end of receiving
-                self.malformed += 1
+    def _count_malformed(self) -> None:
+        self.malformed += 1
 
     def _on_sample(self, sample: Any) -> None:
         try:
