@@ -33,11 +33,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.common import codec
-from services.common.bus import ZenohSettings
-from services.common.config import ServiceSettings
-from services.common.messages import Frame, Header
-from services.common.runtime import Service
+from forksense.config import ServiceSettings
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header
+from node.runtime import Service
+from node.session import ZenohSettings
 
 VARIANTS = ("raw", "codec", "runtime", "inline")
 RAW_KEY, CODEC_KEY, INLINE_KEY = "bench/raw", "bench/codec", "bench/inline"

@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256  # noqa: E402
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256  # noqa: E402
 from services.inference.config import SHIPPED_DIR, RuntimeConfig, SessionTuning  # noqa: E402
 from services.inference.runtime import InferenceRuntime  # noqa: E402
 
@@ -110,8 +110,8 @@ def pick_model(tmp: Path, backbone: str, spec: InputSpec, given: Path | None = N
 
 
 def make_frame(sensor: str, stamp_ns: int, spec: InputSpec, rng):
-    from services.common.codec import to_tensor
-    from services.common.messages import Frame, Header
+    from forksense.contracts.codec import to_tensor
+    from forksense.contracts.messages import Frame, Header
 
     h, w = spec.height, spec.width
     f = Frame(header=Header(stamp_ns=stamp_ns, valid=True, frame_id="vehicle"), sensor=sensor)
@@ -151,8 +151,8 @@ def bench_torch(rt: InferenceRuntime, net, runs: int, threads: int, ort_ms: floa
 
 
 def bench_overhead(rt: InferenceRuntime, spec: InputSpec, runs: int, cfg: RuntimeConfig) -> None:
-    from services.common.codec import decode
-    from services.common.messages import Frame
+    from forksense.contracts.codec import decode
+    from forksense.contracts.messages import Frame
     from services.inference.pairing import MS, Pairer, PairingConfig
     from services.inference.postprocess import BatchRunner
     from services.inference.service import segmentation, unpack

@@ -48,8 +48,8 @@ def _time(session, x: np.ndarray) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from forksense.contracts.modelcard import ModelCard, card_path
     from models.evaluate import shipped_model
-    from services.common.modelcard import ModelCard, card_path
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", type=Path, default=None)

@@ -28,9 +28,9 @@ import psutil  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.common.lidar.geometry import SensorGeometry, mount_transform  # noqa: E402
-from services.common.lidar.preprocessing import pack, preprocess_ranges  # noqa: E402
-from services.common.modelcard import InputSpec  # noqa: E402
+from forksense.contracts.modelcard import InputSpec  # noqa: E402
+from forksense.lidar.geometry import SensorGeometry, mount_transform  # noqa: E402
+from forksense.lidar.preprocessing import pack, preprocess_ranges  # noqa: E402
 
 SHARED_META = Path(__file__).resolve().parents[2] / "shared" / "data" / "ouster" / "imu_zm_no_lidar_0.json"
 

@@ -68,7 +68,7 @@ class CommandTap:
     """Monitor listener: keeps the first command of every state change and each command's decide cost."""
 
     def __init__(self) -> None:
-        from services.common.messages import SafetyCommand
+        from forksense.contracts.messages import SafetyCommand
 
         self.kind = SafetyCommand
         self.prev_state: int | None = None
@@ -98,7 +98,7 @@ class CommandTap:
 
 def can_safety_frames(path: Path) -> list[tuple[float, int]]:
     """(candump wall-clock time s, State) of every SafetyCommand frame the safety stage sent."""
-    from services.common.can import dbc
+    from forksense.can import dbc
 
     codec = dbc.CanCodec(dbc.load_database())
     frame_id = codec.safety.frame_id
@@ -116,7 +116,7 @@ def can_safety_frames(path: Path) -> list[tuple[float, int]]:
 
 def stop_events(transitions: list[dict], frames: list[tuple[float, int]]) -> list[dict]:
     """Transitions into STOP by PERSON_STOP / OBSTACLE_STOP, each matched to its first STOP CAN frame."""
-    from services.common.can import dbc
+    from forksense.can import dbc
 
     cause = int(dbc.Reason.PERSON_STOP | dbc.Reason.OBSTACLE_STOP)
     stop = int(dbc.SafetyState.STOP)

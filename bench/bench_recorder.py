@@ -23,9 +23,9 @@ import services.recorder  # noqa: F401 - first: sets rerun's allocator option (s
 # isort: split
 import rerun as rr
 
-from services.common import topics
-from services.common.codec import decode, from_tensor
-from services.common.config import load
+from forksense.config import load
+from forksense.contracts import topics
+from forksense.contracts.codec import decode, from_tensor
 from services.recorder import sample
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger
@@ -145,8 +145,8 @@ def run_service(overrides: list[str], data, seconds: float) -> dict[str, float]:
     import psutil
     import zenoh
 
-    from services.common.bus import ZenohSettings, open_session
-    from services.common.messages import Health
+    from forksense.contracts.messages import Health
+    from node.session import ZenohSettings, open_session
 
     with tempfile.TemporaryDirectory() as tmp:
         proc, port = start_recorder(tmp, overrides)

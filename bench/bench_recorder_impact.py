@@ -45,7 +45,7 @@ class LatencyTap:
     """Monitor listener: (publish time, capture-to-command, stage times) once per perception result."""
 
     def __init__(self) -> None:
-        from services.common.messages import SafetyCommand
+        from forksense.contracts.messages import SafetyCommand
 
         self.kind = SafetyCommand
         self.seen: set[int] = set()

@@ -22,7 +22,7 @@ import numpy as np
 def cloud(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A yard as a roof-mounted OS0-128 sees it: half ground rings (dense near the truck), structures
     at 5-50 m, 10 % clutter within 10 m; no returns from the truck's own body (x -0.7..2.9, |y| < 0.7)."""
-    from services.common.classes import class_id
+    from forksense.contracts.classes import class_id
 
     kind = rng.choice(3, size=n, p=[0.5, 0.4, 0.1])
     r = np.select(
@@ -52,7 +52,7 @@ def main() -> int:
     parser.add_argument("--points", type=int, default=262_144)
     args = parser.parse_args()
 
-    from services.common.can.dbc import Direction
+    from forksense.can.dbc import Direction
     from services.safety import policy
     from services.safety.config import SafetyLimits
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.common.scenario import load_scenario  # noqa: E402
+from forksense.scenario import load_scenario  # noqa: E402
 from services.ingest.sim.simulator import SimConfig, YardSimulator  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "default.yaml"

@@ -133,9 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import rerun as rr
 
-    from services.common import messages as m
-    from services.common import topics
-    from services.common.memory import tune_heap
+    from forksense.contracts import messages as m
+    from forksense.contracts import topics
+    from node.heap import tune_heap
     from services.recorder import sample
     from services.recorder.config import BatcherConfig, RecorderConfig
     from services.recorder.dispatch import MessageLogger
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     # decimation: the default, as deploy/config/recorder.yaml sets it
     cfg = RecorderConfig(mounts_file=None, file=file, batcher=batcher)
-    tune_heap(cfg.heap)  # as the service does (services/common/runtime.py)
+    tune_heap(cfg.heap)  # as the service does (node/runtime.py)
     out = args.out or Path(tempfile.mkdtemp(prefix="fk_rss_repro_"))
     out.mkdir(parents=True, exist_ok=True)
     cfg.file.path = out / "recording.rrd"

@@ -34,8 +34,8 @@ STALE_BIT = 1 << 1  # dbc.Reason.STALE_INPUT (checked against the DBC enum at ru
 
 
 def collect(duration_s: float, out: Path, without: frozenset[str]) -> dict:
-    from services.common.can import dbc
-    from services.common.runtime import Service
+    from forksense.can import dbc
+    from node.runtime import Service
     from services.launcher.demo import LiveGraph
     from services.launcher.run import prepare_demo, shipped_model
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.lidar.preprocessing import Preprocessed
+from forksense.lidar.preprocessing import Preprocessed
 
 PLANES = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
 

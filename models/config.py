@@ -13,8 +13,8 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from forksense.contracts.classes import BY_NAME, NUM_CLASSES
 from models.network import ATTENTION_MODES, BACKBONES, resolve_backbone
-from services.common.classes import BY_NAME, NUM_CLASSES
 
 
 class ConfigError(ValueError):

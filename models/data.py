@@ -1,7 +1,7 @@
 """Training data: SemanticKITTI-layout folders through the service's own preprocessing, cached on disk.
 
-Each frame is read with `services.common.lidar.kitti.KittiDataset`, preprocessed once with
-`services.common.lidar.preprocessing.preprocess_points` (the function the preprocess service runs, so
+Each frame is read with `forksense.lidar.kitti.KittiDataset`, preprocessed once with
+`forksense.lidar.preprocessing.preprocess_points` (the function the preprocess service runs, so
 training and inference cannot drift apart) and cached as one float32 `.npy` of the DESIGN.md section 7
 planes (x, y, z, range, reflectivity, nx, ny, nz, valid) plus a uint8 label image. An epoch then only
 memory-maps the cache, augments the `Preprocessed` planes (models/augment.py) and packs them with
@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from models.augment import AugmentConfig, augment, azimuth_direction
-from services.common.lidar.kitti import KittiDataset, KittiFormatError
-from services.common.lidar.preprocessing import (
+from forksense.contracts.modelcard import InputSpec
+from forksense.lidar.kitti import KittiDataset, KittiFormatError
+from forksense.lidar.preprocessing import (
     NPZ_ARRAYS,
     Preprocessed,
     PreprocessError,
@@ -27,7 +27,7 @@ from services.common.lidar.preprocessing import (
     pack,
     preprocess_points,
 )
-from services.common.modelcard import InputSpec
+from models.augment import AugmentConfig, augment, azimuth_direction
 
 CACHE_VERSION = 1
 

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from forksense.contracts.classes import IGNORE_ID, NUM_CLASSES
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path
+from forksense.lidar.preprocessing import pack, preprocess_points
 from models.data import normals_settings, open_kitti
 from models.metrics import confusion, report
-from services.common.classes import IGNORE_ID, NUM_CLASSES
-from services.common.lidar.preprocessing import pack, preprocess_points
-from services.common.modelcard import InputSpec, ModelCard, card_path
 
 SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
 
@@ -168,7 +168,7 @@ def write_plots(ev: Evaluation, out_dir: Path, title: str) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from services.common.classes import CLASSES
+    from forksense.contracts.classes import CLASSES
 
     out_dir.mkdir(parents=True, exist_ok=True)
     real = [c for c in CLASSES if c.id != IGNORE_ID]

@@ -2,7 +2,7 @@
 
 `forksense export CKPT --out FILE.onnx`: input "input" (B, 8, H, W) float32, output "logits"
 (B, K, H, W), batch dynamic (the inference service runs 1 or 2: one per sensor), H and W fixed to the
-checkpoint's InputSpec unless given. The card (`FILE.card.json`, services/common/modelcard.py) records
+checkpoint's InputSpec unless given. The card (`FILE.card.json`, forksense/contracts/modelcard.py) records
 the backbone, the InputSpec with the training data's mean/std, the class table, the ONNX file's sha256,
 the training data and the metrics. Export checks itself: ONNX Runtime's output must equal PyTorch's
 within `atol` on a random input at batch 1 and 2, or the export fails.
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from forksense.contracts.classes import NUM_CLASSES
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
 from models.train import model_from_checkpoint
-from services.common.classes import NUM_CLASSES
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
 
 OPSET = 17
 INPUT_NAME, OUTPUT_NAME = "input", "logits"

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from services.common.classes import IGNORE_ID
+from forksense.contracts.classes import IGNORE_ID
 
 
 def tversky_loss(

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.classes import CLASSES, IGNORE_ID
+from forksense.contracts.classes import CLASSES, IGNORE_ID
 
 EPS = 1e-15
 

@@ -3,7 +3,7 @@
 `SemanticNetworkWithFPN` in the authors' `src/models/semanticFCN.py` (REFERENCE.md section 1):
 
 - input (B, 8, H, W): range, reflectivity, then the "meta" channels x, y, z, nx, ny, nz (the order of
-  `services.common.modelcard.DEFAULT_CHANNELS`; the last six are the re-injected ones);
+  `forksense.contracts.modelcard.DEFAULT_CHANNELS`; the last six are the re-injected ones);
 - a torchvision backbone whose first conv becomes a stride-1 3x3 conv taking 8 channels;
 - before every strided stage the meta channels, nearest-downsampled to that stage's input resolution,
   overwrite the last 6 channels of the previous stage's output (3D-MiniNet style, keeps weight shapes);

@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from forksense.contracts.classes import BY_NAME, CLASSES, IGNORE_ID
+from forksense.contracts.modelcard import InputSpec
 from models.augment import AugmentConfig
 from models.config import TrainConfig, save_config
 from models.data import SegmentationDataset, build_cache, stats_for
 from models.losses import SegmentationLoss
 from models.metrics import confusion, scores
 from models.network import SegmentationNet
-from services.common.classes import BY_NAME, CLASSES, IGNORE_ID
-from services.common.modelcard import InputSpec
 
 CHECKPOINT_KEYS = ("model", "backbone", "attention", "num_classes", "input_spec")
 

@@ -40,7 +40,7 @@ class SyntheticOuster:
     def scan(self, metadata_json: str, frame_id: int, labels: bool = True, seed: int = 0):
         import numpy as np
 
-        from services.common.lidar.ouster_io import OusterScan
+        from forksense.lidar.ouster_io import OusterScan
 
         info = self.core.SensorInfo(metadata_json)
         rng = np.random.default_rng(seed * 1000 + frame_id)
@@ -65,7 +65,7 @@ class SyntheticOuster:
         import socket
         import time
 
-        from services.common.lidar import ouster_io
+        from forksense.lidar import ouster_io
 
         core = self.core
         info = core.SensorInfo(metadata_json)

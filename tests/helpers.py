@@ -73,14 +73,14 @@ def zenoh_section(listen: Iterable[int] = (), connect: Iterable[int] = ()) -> di
 
 def zenoh_settings(connect: Iterable[int] = (), listen: Iterable[int] = ()):
     """ZenohSettings for a test's session: loopback endpoints only (none: it delivers to itself), no shm."""
-    from services.common.bus import ZenohSettings
+    from node.session import ZenohSettings
 
     return ZenohSettings(**zenoh_section(listen=listen, connect=connect))
 
 
 def open_test_session(connect: Iterable[int] = (), listen: Iterable[int] = ()):
     """The test's own Zenoh session on loopback (shared memory off); the caller closes it."""
-    from services.common.bus import open_session
+    from node.session import open_session
 
     return open_session(zenoh_settings(connect=connect, listen=listen))
 
@@ -133,7 +133,7 @@ def start_router(port: int, log: Path, timeout_s: float = 20.0) -> subprocess.Po
 
 def collect(sub, message_type, count: int, deadline_s: float = 10.0) -> list:
     """Up to `count` messages decoded off a Zenoh FIFO subscriber within `deadline_s`."""
-    from services.common.codec import decode
+    from forksense.contracts.codec import decode
 
     out, end = [], time.monotonic() + deadline_s
     while len(out) < count and time.monotonic() < end:
@@ -152,8 +152,8 @@ def drain(sub, message_type, wait_s: float) -> list:
 
 def latest_health(sub, timeout_s: float = 5.0):
     """The next Health off a (ring channel) subscriber within `timeout_s`, else AssertionError."""
-    from services.common.codec import decode
-    from services.common.messages import Health
+    from forksense.contracts.codec import decode
+    from forksense.contracts.messages import Health
 
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

@@ -1,6 +1,6 @@
 # The one file of sensor mounting poses: sensor -> vehicle (ISO 8855: origin rear-axle centre, x forward,
 # y left, z up). The simulator renders from it, the preprocess service and `forksense preprocess` project
-# with it, the recorder draws it (services/common/mounts.py; tests/deploy/test_deploy_mounts.py checks
+# with it, the recorder draws it (forksense/lidar/mounts.py; tests/deploy/test_deploy_mounts.py checks
 # that all of them agree). Per sensor: xyz_m + rpy_deg (roll, pitch (+ = nose down), yaw; R = Rz Ry Rx),
 # or a full 4 x 4 `matrix` (row-major) instead.
 mounts:

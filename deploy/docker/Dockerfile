@@ -31,7 +31,7 @@ COPY deploy/scenarios ./deploy/scenarios
 COPY deploy/zenoh ./deploy/zenoh
 COPY deploy/graphs ./deploy/graphs
 # Compile the numba preprocessing kernels into the image (the first start would otherwise take ~5 s).
-RUN .venv/bin/python -c "from services.common.lidar import kernels; kernels.warm_up()"
+RUN .venv/bin/python -c "from forksense.lidar import kernels; kernels.warm_up()"
 
 USER forksense
 ENTRYPOINT ["/opt/forksense/.venv/bin/python"]

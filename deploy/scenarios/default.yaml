@@ -1,7 +1,7 @@
 # Default demo (forksense demo): a loop along the main aisle, out on the right-hand lane (y = -2) and back
 # on the other (y = +2), at 1.5 m/s. A person crosses the main aisle ahead of the truck at t = 10 s and a
 # forklift shuttles up and down the cross aisle at x = 0, crossing the truck's path now and then.
-# Schema: services/common/scenario.py.
+# Schema: forksense/scenario.py.
 name: default_demo
 description: loop on the main aisle, a person crossing at t=10 s, a forklift in the middle cross aisle
 duration_s: 60

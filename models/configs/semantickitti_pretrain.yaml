@@ -1,5 +1,5 @@
 # Pre-training on SemanticKITTI (the paper: 50 epochs), mapped to the forksense classes by
-# services/common/lidar/label_maps/semantickitti.yaml. The HDL-64E clouds are unordered: the reader
+# forksense/lidar/label_maps/semantickitti.yaml. The HDL-64E clouds are unordered: the reader
 # projects them to 64 x 2048 images (RangeNet++ field of view). Needs the dataset at data/semantickitti
 # (not on this machine) and a GPU to finish in reasonable time.
 name: kitti_pretrain

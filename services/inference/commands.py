@@ -45,7 +45,7 @@ def register(subparsers) -> None:
 
 
 def _service(args: argparse.Namespace) -> int:
-    from services.common.service_cli import service_argv
+    from node.options import service_argv
     from services.inference.service import main
 
     return main(service_argv(args))
@@ -54,7 +54,7 @@ def _service(args: argparse.Namespace) -> int:
 def _quantize(args: argparse.Namespace) -> int:
     import logging
 
-    from services.common.modelcard import card_path
+    from forksense.contracts.modelcard import card_path
     from services.inference.quantize import QuantizeError, quantize
 
     logging.basicConfig(level=logging.INFO, format="%(levelname).1s %(message)s", stream=sys.stderr)

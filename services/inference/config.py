@@ -11,13 +11,12 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.common.config import ServiceSettings
-from services.common.modelcard import InputSpec
+from forksense.config import ServiceSettings
+from forksense.contracts.modelcard import InputSpec
 from services.inference.pairing import PairingConfig
 
 # Fastest first; a provider this onnxruntime build lacks is skipped (and logged).
 DEFAULT_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
-SHIPPED_DIR = Path(__file__).resolve().parents[2] / "models" / "shipped"
 
 
 class Strict(BaseModel):

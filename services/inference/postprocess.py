@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.classes import IGNORE_ID
+from forksense.contracts.classes import IGNORE_ID
 
 # A model call: float32 B x C x H x W -> (labels uint8 B x H x W, confidence float16 B x H x W)
 RunFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]

@@ -2,7 +2,7 @@
 
 Calibrated on real model inputs: frames of a SemanticKITTI-layout dataset (for instance from
 `forksense sim generate`) or `.npz` files from `forksense preprocess`, both run through the shared
-preprocessing (`services.common.lidar.preprocessing`) and packed by the fp32 model's card, so the
+preprocessing (`forksense.lidar.preprocessing`) and packed by the fp32 model's card, so the
 calibration sees exactly what the service will feed. Frames after the calibration ones are held out:
 fp32 and INT8 are both run on them and compared (argmax agreement over valid pixels, and accuracy
 against the labels where the data has labels). The INT8 model gets its own card beside it, with those
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.classes import IGNORE_ID
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.classes import IGNORE_ID
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
 from services.inference.postprocess import classify
 
 log = logging.getLogger("forksense.inference.quantize")
@@ -49,11 +49,11 @@ def _evenly(n: int, count: int) -> list[int]:
 
 def load_samples(data: Path, spec: InputSpec, count: int) -> list[Sample]:
     """Up to `count` model inputs, evenly spread over a SemanticKITTI-layout folder or `.npz` files."""
-    from services.common.lidar.preprocessing import Preprocessed, PreprocessError, pack, preprocess_points
+    from forksense.lidar.preprocessing import Preprocessed, PreprocessError, pack, preprocess_points
 
     try:
         if (data / "sequences").is_dir():
-            from services.common.lidar.kitti import KittiDataset, KittiFormatError
+            from forksense.lidar.kitti import KittiDataset, KittiFormatError
 
             try:
                 ds = KittiDataset(data, require_labels=False)

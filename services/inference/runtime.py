@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.classes import IGNORE_ID
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.classes import IGNORE_ID
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
 from services.inference.config import SHIPPED_DIR, RuntimeConfig, SessionTuning
 from services.inference.postprocess import classify_batch
 

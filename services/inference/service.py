@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.codec import PayloadError, Split, from_tensor, split
-from services.common.config import ConfigError
-from services.common.messages import Frame, Header, Segmentation
-from services.common.runtime import Publisher, Service, derive_header, now_ns, run_service, stamp
+from forksense.config import ConfigError
+from forksense.contracts.codec import PayloadError, Split, from_tensor, split
+from forksense.contracts.messages import Frame, Header, Segmentation
+from node.runtime import Publisher, Service, derive_header, now_ns, run_service, stamp
 from services.inference.config import InferenceConfig
 from services.inference.pairing import Batch, Pairer
 from services.inference.postprocess import BatchOutcome, BatchRunner, SensorResult

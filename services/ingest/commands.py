@@ -52,9 +52,9 @@ def _service(name: str, args: argparse.Namespace):
     """A runtime Service for a tool (health, liveliness, clean Zenoh shutdown), stopped by SIGINT/TERM."""
     import signal
 
-    from services.common.bus import ZenohSettings
-    from services.common.config import ServiceSettings
-    from services.common.runtime import Service, setup_logging
+    from forksense.config import ServiceSettings
+    from node.runtime import Service, setup_logging
+    from node.session import ZenohSettings
 
     zenoh = ZenohSettings(connect=args.zenoh_connect, listen=args.zenoh_listen)
     settings = ServiceSettings(zenoh=zenoh, **({"vehicle": args.vehicle} if args.vehicle else {}))
@@ -72,7 +72,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from services.common.lidar.ouster_io import RecordingError
+    from forksense.lidar.ouster_io import RecordingError
     from services.ingest.playback import record
 
     sensors = [s for s in args.sensors.split(",") if s]
@@ -89,7 +89,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from services.common.lidar.ouster_io import RecordingError
+    from forksense.lidar.ouster_io import RecordingError
     from services.ingest.playback import replay
 
     _quiet_ouster()
@@ -110,8 +110,8 @@ def _fail(command: str, exc: Exception) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from services.common.lidar.kitti import KittiFormatError
-    from services.common.lidar.ouster_io import RecordingError
+    from forksense.lidar.kitti import KittiFormatError
+    from forksense.lidar.ouster_io import RecordingError
     from services.ingest.inspect import inspect_path
 
     _quiet_ouster()

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from services.common.config import ServiceSettings
-from services.common.mounts import mount_of
+from forksense.config import ServiceSettings
+from forksense.lidar.mounts import mount_of
 from services.ingest.sources import SimSource, SourceSettings
 
 

@@ -1,7 +1,7 @@
 """RawScan <-> LidarScan / GroundTruth messages (DESIGN.md section 3), with checked shapes and dtypes.
 
 Used by the ingest service (publish), `forksense record` (subscribe, write OSF) and `replay`. No Zenoh;
-protobuf only through services/common/messages and codec. Bad payloads raise codec.PayloadError.
+protobuf only through forksense/contracts/messages and codec. Bad payloads raise codec.PayloadError.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import hashlib
 
 import numpy as np
 
-from services.common import codec
-from services.common.lidar.scan import RawScan
-from services.common.messages import GroundTruth, Header, LidarScan
+from forksense.contracts import codec
+from forksense.contracts.messages import GroundTruth, Header, LidarScan
+from forksense.lidar.scan import RawScan
 
 
 def metadata_sha256(metadata_json: str) -> str:

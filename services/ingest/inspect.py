@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.lidar import kitti
+from forksense.lidar import kitti
 
 
 def inspect_path(path: str | Path) -> dict:
@@ -22,7 +22,7 @@ def inspect_path(path: str | Path) -> dict:
 
 
 def _inspect_recording(path: Path) -> dict:
-    from services.common.lidar import ouster_io  # ouster-sdk loads only when a recording is inspected
+    from forksense.lidar import ouster_io  # ouster-sdk loads only when a recording is inspected
 
     with ouster_io.open_recording(path) as rec:
         sensors = [ouster_io.metadata_summary(m) for m in rec.metadata_json]

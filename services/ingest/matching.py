@@ -12,7 +12,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from services.common.lidar.scan import RawScan
+from forksense.lidar.scan import RawScan
 
 Truth = tuple[np.ndarray, np.ndarray | None]  # labels uint8 H x W, instances uint16 H x W
 

@@ -13,9 +13,9 @@ import logging
 import time
 from pathlib import Path
 
-from services.common import topics
-from services.common.lidar import ouster_io
-from services.common.runtime import Service, now_ns, stamp
+from forksense.contracts import topics
+from forksense.lidar import ouster_io
+from node.runtime import Service, now_ns, stamp
 from services.ingest import convert
 from services.ingest.matching import StampShift, TruthMatcher
 from services.ingest.sources import Clock, Pacer

@@ -18,10 +18,10 @@ from __future__ import annotations
 import logging
 import sys
 
-from services.common import topics
-from services.common.config import ConfigError
-from services.common.lidar.kitti import KittiFormatError
-from services.common.runtime import Service, now_ns, run_service, stamp
+from forksense.config import ConfigError
+from forksense.contracts import topics
+from forksense.lidar.kitti import KittiFormatError
+from node.runtime import Service, now_ns, run_service, stamp
 from services.ingest import convert
 from services.ingest.config import IngestSettings
 from services.ingest.sources import Clock, EndOfSource, Pose, ScanSource, SimSource, open_scan_source

@@ -22,9 +22,9 @@ from typing import Annotated, Literal, Protocol
 import numpy as np
 from pydantic import Field
 
-from services.common.config import StrictModel
-from services.common.lidar.scan import RawScan
-from services.common.mounts import DEFAULT_MOUNTS_FILE
+from forksense.config import StrictModel
+from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE
+from forksense.lidar.scan import RawScan
 
 Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the yard
 
@@ -148,7 +148,7 @@ class ScanSource(Protocol):
 
 class _Live:
     def __init__(self, cfg: OusterLiveSource, sensor: str) -> None:
-        from services.common.lidar import ouster_io
+        from forksense.lidar import ouster_io
 
         meta = Path(cfg.metadata_path).read_text()
         self.sensor = sensor
@@ -174,7 +174,7 @@ class _Live:
 
 class _Recording:
     def __init__(self, cfg: RecordingSource, sensor: str, clock: Clock) -> None:
-        from services.common.lidar import ouster_io
+        from forksense.lidar import ouster_io
 
         self._ouster_io = ouster_io
         self.cfg, self.sensor, self.clock = cfg, sensor, clock
@@ -217,7 +217,7 @@ class _Recording:
 
 class _Kitti:
     def __init__(self, cfg: KittiSource, sensor: str, clock: Clock) -> None:
-        from services.common.lidar import kitti
+        from forksense.lidar import kitti
 
         self._kitti = kitti
         self.cfg, self.sensor, self.clock = cfg, sensor, clock
@@ -264,7 +264,7 @@ class _Sim:
 
         scenario = None
         if cfg.scenario_path:
-            from services.common.scenario import load_scenario
+            from forksense.scenario import load_scenario
 
             scenario = load_scenario(cfg.scenario_path)
         sim_cfg = SimConfig(

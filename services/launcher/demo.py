@@ -12,9 +12,9 @@ import threading
 import time
 from pathlib import Path
 
-from services.common.can import dbc
-from services.common.config import ServiceSettings
-from services.common.runtime import Service
+from forksense.can import dbc
+from forksense.config import ServiceSettings
+from node.runtime import Service
 from services.launcher.graph import Graph
 from services.launcher.monitor import Monitor, summarise
 from services.launcher.supervisor import Supervisor

@@ -14,8 +14,8 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from services.common.bus import REPO_ROOT
-from services.common.config import ConfigError, StrictModel, read_yaml, validate
+from forksense.config import ConfigError, StrictModel, read_yaml, validate
+from node.session import REPO_ROOT
 
 
 class RestartPolicy(StrictModel):
@@ -101,7 +101,7 @@ MODEL_USERS = {"services.preprocess.service": False, "services.inference.service
 
 def model_overrides(graph: Graph, model: Path | None = None) -> dict[str, dict[str, Any]]:
     """--set overrides that make preprocessing and inference agree with the model card."""
-    from services.common.modelcard import ModelCard, card_path
+    from forksense.contracts.modelcard import ModelCard, card_path
 
     path = resolve(model or graph.model)
     if path is None:
@@ -135,7 +135,7 @@ def config_model(module_name: str) -> type[StrictModel] | None:
 
 def check_service_configs(graph: Graph, graph_path: str | Path) -> None:
     """Validate every service's config file plus its overrides, before any process starts."""
-    from services.common.config import load
+    from forksense.config import load
 
     for s in graph.services:
         model = config_model(s.module)

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.common import topics
-from services.common.messages import Health, SafetyCommand, SafetyState
-from services.common.runtime import Service
+from forksense.contracts import topics
+from forksense.contracts.messages import Health, SafetyCommand, SafetyState
+from node.runtime import Service
 
 OWN_SESSIONS = ("launcher", "cli")
 # Health counters that name a drop (inference "skip_spec_mismatch:front", safety "bad_segmentation:front")

@@ -11,7 +11,7 @@ import sys
 import threading
 from pathlib import Path
 
-from services.common.bus import ZenohSettings, open_session
+from node.session import ZenohSettings, open_session
 
 
 def main(argv: list[str] | None = None) -> int:

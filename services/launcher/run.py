@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from services.common.bus import REPO_ROOT, ZenohSettings
-from services.common.config import ConfigError, ServiceSettings
+from forksense.config import ConfigError, ServiceSettings
+from node.session import REPO_ROOT, ZenohSettings
 from services.launcher.graph import (
     Graph,
     RestartPolicy,

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from services.common.bus import REPO_ROOT
+from node.session import REPO_ROOT
 from services.launcher.graph import RestartPolicy
 
 RESET_BACKOFF_AFTER_S = 10.0  # a process that ran this long starts over with the initial backoff

@@ -12,7 +12,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from services.common import codec, topics
+from forksense.contracts import codec, topics
 from services.launcher.monitor import OWN_SESSIONS, STATE_NAMES, Observed
 from services.launcher.supervisor import Supervisor
 
@@ -121,16 +121,16 @@ class LiveView:
 
 
 def _session(args: argparse.Namespace):
-    from services.common.bus import ZenohSettings
-    from services.common.config import ServiceSettings
-    from services.common.runtime import Service
+    from forksense.config import ServiceSettings
+    from node.runtime import Service
+    from node.session import ZenohSettings
 
     zs = ZenohSettings(connect=args.connect or ["tcp/127.0.0.1:7447"])
     return Service("cli", ServiceSettings(vehicle=args.vehicle, zenoh=zs)).open()
 
 
 def run_top(args: argparse.Namespace) -> int:
-    from services.common.can import dbc
+    from forksense.can import dbc
     from services.launcher.monitor import Monitor
 
     svc = _session(args)
@@ -158,7 +158,7 @@ def describe(msg, full: bool) -> str:
     """Text format of a message with Tensors shortened to dtype and shape."""
     from google.protobuf import text_format
 
-    from services.common.messages import pb
+    from forksense.contracts.messages import pb
 
     message = codec.message_of(msg)
     if full and not isinstance(msg, codec.Split):

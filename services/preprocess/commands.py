@@ -53,10 +53,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.common.config import ConfigError
-    from services.common.lidar.geometry import PreprocessError
-    from services.common.lidar.kitti import KittiFormatError
-    from services.common.lidar.ouster_io import RecordingError
+    from forksense.config import ConfigError
+    from forksense.lidar.geometry import PreprocessError
+    from forksense.lidar.kitti import KittiFormatError
+    from forksense.lidar.ouster_io import RecordingError
 
     try:
         args.normals_kw = _normals_settings(args.model_card, args.normals)
@@ -78,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _normals_settings(card_path: Path | None, method: str | None) -> dict:
     """preprocess_* normals keywords from the model card's InputSpec (or the defaults), one source."""
-    from services.common.config import ConfigError
-    from services.common.modelcard import InputSpec, ModelCard
+    from forksense.config import ConfigError
+    from forksense.contracts.modelcard import InputSpec, ModelCard
     from services.preprocess.frames import normals_settings
 
     spec = InputSpec()
@@ -96,8 +96,8 @@ def _normals_settings(card_path: Path | None, method: str | None) -> dict:
 
 def _load_mounts(sensors: list[str], path: Path | None) -> list:
     """The 4x4 of each named sensor from the mounts file (ConfigError naming the file otherwise)."""
-    from services.common.config import ConfigError
-    from services.common.mounts import DEFAULT_MOUNTS_FILE, MountsError, mount_of
+    from forksense.config import ConfigError
+    from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, MountsError, mount_of
 
     if path is not None and not sensors:
         raise ConfigError(f"{path}: --mounts needs --sensor ID for each sensor of the recording")
@@ -110,7 +110,7 @@ def _load_mounts(sensors: list[str], path: Path | None) -> list:
 def _mount_for(mounts, index: int, sensors: int, path: Path):
     import numpy as np
 
-    from services.common.config import ConfigError
+    from forksense.config import ConfigError
 
     if not mounts:
         return np.eye(4)
@@ -128,9 +128,9 @@ def _save(out: Path, name: str, p) -> None:
 def _run_recording(args, mounts) -> dict[str, int]:
     from tqdm import tqdm
 
-    from services.common.lidar.geometry import SensorGeometry
-    from services.common.lidar.ouster_io import open_recording
-    from services.common.lidar.preprocessing import preprocess_ranges
+    from forksense.lidar.geometry import SensorGeometry
+    from forksense.lidar.ouster_io import open_recording
+    from forksense.lidar.preprocessing import preprocess_ranges
 
     written: dict[str, int] = {}
     with open_recording(args.path, meta=args.meta) as rec:
@@ -153,9 +153,9 @@ def _run_recording(args, mounts) -> dict[str, int]:
 def _run_kitti(args, mounts) -> dict[str, int]:
     from tqdm import tqdm
 
-    from services.common.config import ConfigError
-    from services.common.lidar.kitti import KittiDataset
-    from services.common.lidar.preprocessing import preprocess_points
+    from forksense.config import ConfigError
+    from forksense.lidar.kitti import KittiDataset
+    from forksense.lidar.preprocessing import preprocess_points
 
     if len(mounts) > 1:
         raise ConfigError(f"{args.path}: a KITTI folder takes one --sensor id (or none), got {len(mounts)}")

@@ -12,9 +12,9 @@ from pathlib import Path
 
 from pydantic import Field, PrivateAttr, model_validator
 
-from services.common.config import ConfigError, ServiceSettings
-from services.common.modelcard import InputSpec, ModelCard
-from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
+from forksense.config import ConfigError, ServiceSettings
+from forksense.contracts.modelcard import InputSpec, ModelCard
+from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
 
 
 class PreprocessConfig(ServiceSettings):

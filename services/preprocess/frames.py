@@ -5,7 +5,7 @@
 and packs the Frame per the configured InputSpec. Point sources (LidarScan.xyz_m) need no metadata.
 A scan that cannot be used gives (None, reason) with a short counter name, never an exception.
 
-Protobuf through services/common/messages and codec only; no Zenoh (service.py is the glue).
+Protobuf through forksense/contracts/messages and codec only; no Zenoh (service.py is the glue).
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from services.common import codec
-from services.common.lidar import kernels
-from services.common.lidar.geometry import PreprocessError, SensorGeometry
-from services.common.lidar.preprocessing import Preprocessed, pack, preprocess_points, preprocess_ranges
-from services.common.messages import Frame, Header, LidarScan
-from services.common.modelcard import InputSpec
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header, LidarScan
+from forksense.contracts.modelcard import InputSpec
+from forksense.lidar import kernels
+from forksense.lidar.geometry import PreprocessError, SensorGeometry
+from forksense.lidar.preprocessing import Preprocessed, pack, preprocess_points, preprocess_ranges
 from services.preprocess.config import PreprocessConfig
 
 VEHICLE_FRAME_ID = "vehicle"

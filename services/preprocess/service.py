@@ -5,7 +5,7 @@ In:  `fk/{vehicle}/lidar/{sensor}/scan`  LidarScan, 10 Hz, ring channel (latest 
 Out: `fk/{vehicle}/lidar/{sensor}/frame` Frame, 10 Hz: model input packed per the config's InputSpec,
      valid mask and vehicle-frame points; its header keeps the scan's stamps plus a "preprocess" stamp.
 
-Zenoh glue only; the work is services/preprocess/frames.py over services/common/lidar/preprocessing.py.
+Zenoh glue only; the work is services/preprocess/frames.py over forksense/lidar/preprocessing.py.
 Run: `python -m services.preprocess.service --config deploy/config/preprocess_front.yaml`.
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import logging
 import sys
 
-from services.common import topics
-from services.common.runtime import Service, run_service, stamp
+from forksense.contracts import topics
+from node.runtime import Service, run_service, stamp
 from services.preprocess.config import PreprocessConfig, check_card
 from services.preprocess.frames import FrameBuilder
 

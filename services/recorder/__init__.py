@@ -14,7 +14,7 @@ default: +32 MB, levelling off at ~+77 MB over the start); the price is page fau
 at the demo's rates.
 `PURGE_DELAY_SET` says whether it came in time (False: rerun was imported before services.recorder).
 Importing rerun also starts threads that take glibc arenas of their own (3 of them), so the default
-heap settings, the arena cap among them (services/common/memory.py), are applied here too, before
+heap settings, the arena cap among them (node/heap.py), are applied here too, before
 that import; the service applies its configured ones again when it opens.
 """
 
@@ -25,7 +25,7 @@ PURGE_DELAY_MS = "0"
 PURGE_DELAY_SET = "rerun_bindings" not in _sys.modules
 _os.environ.setdefault("MIMALLOC_PURGE_DELAY", PURGE_DELAY_MS)
 if PURGE_DELAY_SET:
-    from services.common.config import HeapSettings as _HeapSettings
-    from services.common.memory import tune_heap as _tune_heap
+    from forksense.config import HeapSettings as _HeapSettings
+    from node.heap import tune_heap as _tune_heap
 
     _tune_heap(_HeapSettings())

@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def _run(args: argparse.Namespace) -> int:
-    from services.common.service_cli import service_argv
+    from node.options import service_argv
     from services.recorder.service import main
 
     return main(service_argv(args))

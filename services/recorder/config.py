@@ -13,8 +13,8 @@ from urllib.parse import urlparse
 import numpy as np
 from pydantic import Field, PrivateAttr, field_validator, model_validator
 
-from services.common.config import ServiceSettings, StrictModel
-from services.common.mounts import DEFAULT_MOUNTS_FILE, mount_of
+from forksense.config import ServiceSettings, StrictModel
+from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, mount_of
 
 LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
 

@@ -1,7 +1,7 @@
 """Payload on a key -> decoded message -> arrays -> the rr_log functions. No Zenoh here.
 
 `MessageLogger.handle(key, payload)` is the whole recorder minus the network: it finds the stream by
-the key (services/common/topics.py), decodes it, applies per-stream decimation, puts the data on its own
+the key (forksense/contracts/topics.py), decodes it, applies per-stream decimation, puts the data on its own
 capture time and logs it. An undecodable payload or an unknown key is counted and noted as a TextLog line
 on recorder/log; it never raises.
 """
@@ -11,20 +11,18 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Callable, Mapping
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
 from google.protobuf.message import Message
 
-from services.common import messages as m
-from services.common import topics
-from services.common.codec import PayloadError, decode, from_tensor, is_empty
+from forksense.contracts import messages as m
+from forksense.contracts import topics
+from forksense.contracts.codec import PayloadError, decode, from_tensor, is_empty
+from forksense.paths import DBC_PATH  # noqa: E402
 from services.recorder import rr_log
 from services.recorder.config import RecorderConfig
 from services.recorder.decimate import Decimator
-
-DBC_PATH = Path(__file__).resolve().parents[2] / "proto" / "forksense.dbc"
 
 
 def reason_names() -> dict[int, str]:

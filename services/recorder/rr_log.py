@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 import rerun as rr
 
-from services.common.classes import CLASSES
+from forksense.contracts.classes import CLASSES
 
 STATE_COLORS = {"DRIVE": (0, 200, 0), "SLOW": (255, 200, 0), "STOP": (255, 0, 0), "FAULT": (255, 0, 255)}
 FIELD_COLORS = {"stop": (255, 40, 40), "slow": (255, 200, 0)}
@@ -30,7 +30,7 @@ SEQ_TIMELINE = "seq"
 
 
 def class_annotation() -> rr.AnnotationContext:
-    """The AnnotationContext of the class table (services/common/classes.py), the only class list."""
+    """The AnnotationContext of the class table (forksense/contracts/classes.py), the only class list."""
     return rr.AnnotationContext([rr.AnnotationInfo(id=c.id, label=c.name, color=c.color) for c in CLASSES])
 
 

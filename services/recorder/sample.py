@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common import messages as m
-from services.common import topics
-from services.common.classes import class_id
-from services.common.codec import to_tensor
+from forksense.contracts import messages as m
+from forksense.contracts import topics
+from forksense.contracts.classes import class_id
+from forksense.contracts.codec import to_tensor
 
 T0_NS = 1_765_000_000_000_000_000  # capture time of the first scan
 ROWS, COLS = 128, 2048

@@ -1,6 +1,6 @@
 """The recorder service: taps key expressions on Zenoh and writes them to rerun. Thin glue.
 
-In: any key expressions (default: every stream services/common/topics.py marks as recorded, for this
+In: any key expressions (default: every stream forksense/contracts/topics.py marks as recorded, for this
 vehicle), each through the runtime's tap (its own ring channel, latest wins, decoded by the stream its key
 matches) so the recorder never back-pressures the pipeline; Health `inputs` carry each tap's rate and
 age; what a ring channel or the network skipped is counted from the publishers' sequence numbers, and an
@@ -27,10 +27,10 @@ import rerun as rr
 import zenoh
 
 import services.recorder
-from services.common import topics
-from services.common.codec import PayloadError
-from services.common.config import ConfigError
-from services.common.runtime import Service, Subscriber, run_service
+from forksense.config import ConfigError
+from forksense.contracts import topics
+from forksense.contracts.codec import PayloadError
+from node.runtime import Service, Subscriber, run_service
 from services.recorder import blueprint, priority
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, shifts_from_metadata

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from services.common.classes import CLASSES
+from forksense.contracts.classes import CLASSES
 
 # rerun's ChannelDatatype codes (0.31) -> numpy
 _DTYPES = {6: np.uint8, 7: np.int8, 8: np.uint16, 9: np.int16, 10: np.uint32, 11: np.int32, 12: np.uint64,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from services.common.service_cli import service_argv
+from node.options import service_argv
 
 
 def _safety(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ Rules:
   does. Vehicle state missing, invalid, or older than vehicle_timeout_ms; speed above the last band;
   an upstream service reporting unhealthy.
 - Fields (services/safety/fields.py) of the band the measured speed falls in, on the predicted path.
-  Points count by their class's safety role (services/common/classes.py): obstacle classes and persons
+  Points count by their class's safety role (forksense/contracts/classes.py): obstacle classes and persons
   inside the height band, other_ground when raised, and any point (ground included) whose confidence is
   below min_confidence when it is above obstacle height. min_points_* points in a field trigger it.
 - Escalation is immediate. Release (to a less restrictive state) happens only when the inputs have
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from services.common.can.dbc import Direction, Reason, SafetyState
-from services.common.classes import CLASSES, SafetyRole
+from forksense.can.dbc import Direction, Reason, SafetyState
+from forksense.contracts.classes import CLASSES, SafetyRole
 from services.safety import fields as F
 from services.safety.config import SafetyLimits
 

@@ -19,13 +19,13 @@ from typing import Any
 import can
 from pydantic import Field
 
-from services.common import codec
-from services.common.can import allowlist, dbc, e2e
-from services.common.can.interface import CanBusSettings, open_bus
-from services.common.can.log import FrameLog
-from services.common.config import ConfigError, ServiceSettings, validate
-from services.common.messages import Header, SafetyCommand, Segmentation, VehicleState
-from services.common.runtime import Service, derive_header, now_ns, run_service, stamp
+from forksense.can import allowlist, dbc, e2e
+from forksense.config import ConfigError, ServiceSettings, validate
+from forksense.contracts import codec
+from forksense.contracts.messages import Header, SafetyCommand, Segmentation, VehicleState
+from node.can.interface import CanBusSettings, open_bus
+from node.can.log import FrameLog
+from node.runtime import Service, derive_header, now_ns, run_service, stamp
 from services.safety import policy
 from services.safety.config import SafetyLimits
 

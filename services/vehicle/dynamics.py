@@ -10,7 +10,7 @@ Speed: v_target = min(v_plan, cap) in DRIVE and SLOW, 0 in STOP and FAULT, and 0
 arrived for the E2E timeout (the controller's own safe state: brake to stop). Speed changes are limited
 to accel_mps2 / decel_mps2 (1.0 m/s^2 loaded), steering to steer_rate_radps.
 Route following: pure pursuit of the front axle centre on the route polyline (RouteSpec from
-services/common/scenario.py), slowing to stop at the end of a route that does not loop.
+forksense/scenario.py), slowing to stop at the end of a route that does not loop.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from services.common.can.dbc import SafetyFrame, SafetyState
-from services.common.scenario import RouteSpec
+from forksense.can.dbc import SafetyFrame, SafetyState
+from forksense.scenario import RouteSpec
 
 
 @dataclass(frozen=True)

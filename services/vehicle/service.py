@@ -4,7 +4,7 @@ CAN in: SafetyCommand (every 20 ms) with E2E check (CRC, counter, 100 ms timeout
 check. CAN out: VehicleState at 50 Hz. Zenoh out: `fk/{vehicle}/sim/vehicle/pose` (stream `sim_pose`,
 VehicleState, 50 Hz) with the pose (x_m, y_m, yaw_rad), speed and steering, so the simulated sensors render
 from it (closed loop); `vehicle/state` is the safety service's, read off CAN as on a real truck.
-Drives the scenario's route (services/common/scenario.py) at v = min(v_plan, cap)
+Drives the scenario's route (forksense/scenario.py) at v = min(v_plan, cap)
 (services/vehicle/dynamics.py); with no valid SafetyCommand for the DBC's E2ETimeoutMs (100 ms; checked
 every cycle, so it acts on 100 ms less one cycle) it brakes to a stop on its own and logs "safe state"
 with the time since the last valid frame; its pose stream then carries crc_ok = false.
@@ -20,13 +20,13 @@ from pathlib import Path
 import can
 from pydantic import Field, model_validator
 
-from services.common.can import allowlist, dbc, e2e
-from services.common.can.interface import CanBusSettings, GuardedSender, open_bus
-from services.common.can.log import FrameLog
-from services.common.config import ServiceSettings
-from services.common.messages import VehicleState
-from services.common.runtime import Service, derive_header, now_ns, run_service
-from services.common.scenario import RouteSpec, load_scenario
+from forksense.can import allowlist, dbc, e2e
+from forksense.config import ServiceSettings
+from forksense.contracts.messages import VehicleState
+from forksense.scenario import RouteSpec, load_scenario
+from node.can.interface import CanBusSettings, GuardedSender, open_bus
+from node.can.log import FrameLog
+from node.runtime import Service, derive_header, now_ns, run_service
 from services.vehicle import dynamics as D
 
 log = logging.getLogger("forksense")

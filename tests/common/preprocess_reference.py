@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.common.lidar.geometry import PreprocessError
+from forksense.lidar.geometry import PreprocessError
 
 METHODS = ("forward", "scharr")
 MAX_JUMP_M = 0.5  # range difference always accepted between neighbours of one surface

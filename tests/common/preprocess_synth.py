@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.lidar.geometry import SensorGeometry
+from forksense.lidar.geometry import SensorGeometry
 
 
 def mount(x=0.0, y=0.0, z=0.0, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0) -> np.ndarray:

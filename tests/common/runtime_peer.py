@@ -1,4 +1,4 @@
-"""Helper processes for tests/common/test_runtime_integration.py, built on services.common.runtime.
+"""Helper processes for tests/common/test_runtime_integration.py, built on node.runtime.
 
 `python tests/common/runtime_peer.py source [service args]`: publishes a Frame (a small float32 ramp,
 its first value the frame number) on the frame stream at `rate_hz`, stamping stage "source".
@@ -14,10 +14,10 @@ import sys
 import numpy as np
 from pydantic import Field
 
-from services.common import codec
-from services.common.config import ServiceSettings
-from services.common.messages import Frame, Header, Segmentation
-from services.common.runtime import Service, derive_header, run_service, stamp
+from forksense.config import ServiceSettings
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header, Segmentation
+from node.runtime import Service, derive_header, run_service, stamp
 
 RAMP_SHAPE = (2, 3, 4)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from runtime_peer import PeerSettings, relay  # noqa: E402
 
-from services.common.runtime import run_service  # noqa: E402
+from node.runtime import run_service  # noqa: E402
 
 CONFIG_MODEL = PeerSettings
 

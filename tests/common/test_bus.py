@@ -2,7 +2,7 @@
 
 import pytest
 
-from services.common.bus import ZenohSettings, _unspecified_host, build_config
+from node.session import ZenohSettings, _unspecified_host, build_config
 
 
 @pytest.mark.parametrize(

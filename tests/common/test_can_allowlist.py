@@ -3,7 +3,7 @@
 import can
 import pytest
 
-from services.common.can import allowlist, dbc
+from forksense.can import allowlist, dbc
 
 DB = dbc.load_database()
 SAFETY_SEND = allowlist.send_allowlist(DB, dbc.SAFETY_NODE)

@@ -1,10 +1,10 @@
-"""The DBC and its codec (services/common/can/dbc.py): layout, enums, strict encode, checked decode."""
+"""The DBC and its codec (forksense/can/dbc.py): layout, enums, strict encode, checked decode."""
 
 import cantools
 import pytest
 
-from services.common.can import dbc, e2e
-from services.common.can.dbc import (
+from forksense.can import dbc, e2e
+from forksense.can.dbc import (
     CanCodec,
     Direction,
     FrameError,
@@ -113,7 +113,7 @@ def test_decode_rejects_wrong_length():
 
 
 def test_reason_enum_matches_dbc_value_table_and_proto_state():
-    from services.common.messages import SafetyState as PbState
+    from forksense.contracts.messages import SafetyState as PbState
 
     assert len(Reason) == 14
     for s in SafetyState:

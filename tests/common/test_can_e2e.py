@@ -1,9 +1,9 @@
-"""E2E protection and the receiver state machine (services/common/can/e2e.py)."""
+"""E2E protection and the receiver state machine (forksense/can/e2e.py)."""
 
 import pytest
 
-from services.common.can import e2e
-from services.common.can.e2e import E2EReceiver, E2EStatus
+from forksense.can import e2e
+from forksense.can.e2e import E2EReceiver, E2EStatus
 
 DATA_ID = 0x1101
 MS = 1_000_000

@@ -8,7 +8,7 @@ import os
 import can
 import pytest
 
-from services.common.can.log import FrameLog
+from node.can.log import FrameLog
 
 
 @pytest.fixture

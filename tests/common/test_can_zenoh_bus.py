@@ -5,10 +5,10 @@ import time
 import can
 import pytest
 
-from services.common.can import allowlist, dbc, e2e
-from services.common.can.interface import CanBusSettings, GuardedSender, open_bus
-from services.common.can.log import FrameLog
-from services.common.can.zenoh_bus import decode_frame, encode_frame
+from forksense.can import allowlist, dbc, e2e
+from node.can.interface import CanBusSettings, GuardedSender, open_bus
+from node.can.log import FrameLog
+from node.can.zenoh_bus import decode_frame, encode_frame
 
 DB = dbc.load_database()
 CODEC = dbc.CanCodec(DB)

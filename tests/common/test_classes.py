@@ -1,7 +1,7 @@
-"""services.common.classes: the one class table (DESIGN.md section 5)."""
+"""forksense.contracts.classes: the one class table (DESIGN.md section 5)."""
 
-from services.common import classes
-from services.common.classes import CLASSES, SafetyRole
+from forksense.contracts import classes
+from forksense.contracts.classes import CLASSES, SafetyRole
 
 DESIGN_TABLE = [
     "unlabeled",

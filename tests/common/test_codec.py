@@ -1,10 +1,10 @@
-"""services.common.codec: Tensor <-> numpy and message decoding, with typed errors."""
+"""forksense.contracts.codec: Tensor <-> numpy and message decoding, with typed errors."""
 
 import numpy as np
 import pytest
 
-from services.common import codec
-from services.common.messages import Frame, Header, LidarScan, Tensor, pb
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header, LidarScan, Tensor, pb
 
 DTYPES = ["u1", "u2", "u4", "u8", "i1", "i2", "i4", "i8", "f2", "f4", "f8", "?"]
 SHAPES = [(), (0,), (3, 0, 2), (1,), (7,), (2, 3), (2, 3, 4)]

@@ -1,4 +1,4 @@
-"""services.common.codec split payloads: arrays in the payload's tail, views on receive, checked input."""
+"""forksense.contracts.codec split payloads: arrays in the payload's tail, views on receive, checked input."""
 
 import struct
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.common import codec
-from services.common.messages import Frame, GroundTruth, Header, LidarScan, Segmentation, Tensor
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, GroundTruth, Header, LidarScan, Segmentation, Tensor
 
 DTYPES = ["u1", "u2", "u4", "u8", "i1", "i2", "i4", "i8", "f2", "f4", "f8", "?"]
 PREFIX = struct.Struct("<4sI")

@@ -1,9 +1,9 @@
-"""services.common.config: strict YAML configs with one-line errors naming the file and the key."""
+"""forksense.config: strict YAML configs with one-line errors naming the file and the key."""
 
 import pytest
 from pydantic import Field
 
-from services.common.config import ConfigError, ServiceSettings, StrictModel, load, read_yaml
+from forksense.config import ConfigError, ServiceSettings, StrictModel, load, read_yaml
 
 
 class Inner(StrictModel):

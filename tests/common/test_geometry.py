@@ -7,7 +7,7 @@ import pytest
 from ouster.sdk import core
 from preprocess_synth import geometry, mount
 
-from services.common.lidar.geometry import (
+from forksense.lidar.geometry import (
     PreprocessError,
     SensorGeometry,
     check_extrinsics,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from services.common import classes
-from services.common.lidar import kitti
+from forksense.contracts import classes
+from forksense.lidar import kitti
 
 H, W = 8, 16
 META = json.dumps({"lidar_data_format": {"pixels_per_column": H, "columns_per_frame": W}, "x": 1})

@@ -1,4 +1,4 @@
-"""services.common.memory: glibc heap settings applied by every service at start."""
+"""node.heap: glibc heap settings applied by every service at start."""
 
 import ctypes.util
 import os
@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from services.common.config import ConfigError, HeapSettings, ServiceSettings, validate
-from services.common.memory import tune_heap
+from forksense.config import ConfigError, HeapSettings, ServiceSettings, validate
+from node.heap import tune_heap
 
 GLIBC = ctypes.util.find_library("c") is not None and sys.platform.startswith("linux")
 
@@ -33,8 +33,8 @@ def test_a_freed_4_mb_buffer_stays_mapped_for_the_next_one():
     code = """
 import resource, sys
 import numpy as np, zenoh
-from services.common.config import HeapSettings
-from services.common.memory import tune_heap
+from forksense.config import HeapSettings
+from node.heap import tune_heap
 if sys.argv[1] == "tuned":
     tune_heap(HeapSettings())
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -55,8 +55,8 @@ print(faults() - before)
 
 ARENA_PROBE = """
 import ctypes, ctypes.util, sys, threading
-from services.common.config import HeapSettings
-from services.common.memory import heap_report, tune_heap
+from forksense.config import HeapSettings
+from node.heap import heap_report, tune_heap
 if sys.argv[1] == "capped":
     tune_heap(HeapSettings())
 libc = ctypes.CDLL(ctypes.util.find_library("c"))
@@ -91,8 +91,8 @@ def test_an_operators_own_malloc_arena_max_wins():
 
 HEAP_PROBE = """
 import json, numpy as np
-from services.common.config import HeapSettings
-from services.common.memory import heap_report, tune_heap
+from forksense.config import HeapSettings
+from node.heap import heap_report, tune_heap
 tune_heap(HeapSettings())
 r0 = heap_report()
 held = [np.ones(4 << 20, np.uint8) for _ in range(6)]  # 24 MiB in 4 MiB buffers, under the trim threshold
@@ -120,7 +120,7 @@ def test_heap_report_tells_memory_in_use_from_memory_freed_and_kept():
 def test_heap_line_says_what_it_knows():
     import tracemalloc
 
-    from services.common.memory import heap_line, heap_report
+    from node.heap import heap_line, heap_report
 
     line = heap_line()
     assert line.startswith("heap: ")
@@ -142,7 +142,7 @@ def test_heap_line_says_what_it_knows():
 def test_heap_tools_start_no_process(monkeypatch):
     """A service's heap settings and heap lines come from the C library it already runs on, without a
     child process (ctypes.util.find_library runs `ldconfig -p`: a fork of a 500 MB service per line)."""
-    from services.common import memory
+    from node import heap
 
     spawned = []
 
@@ -151,8 +151,8 @@ def test_heap_tools_start_no_process(monkeypatch):
         raise OSError("no child processes in this test")
 
     monkeypatch.setattr(subprocess, "Popen", no_popen)
-    memory._libc.cache_clear()
-    memory._applied = None
-    assert memory.tune_heap(HeapSettings()) is GLIBC
-    memory.heap_line()
+    heap._libc.cache_clear()
+    heap._applied = None
+    assert heap.tune_heap(HeapSettings()) is GLIBC
+    heap.heap_line()
     assert spawned == []

@@ -1,12 +1,12 @@
-"""services.common.modelcard: the card that travels with an ONNX file."""
+"""forksense.contracts.modelcard: the card that travels with an ONNX file."""
 
 import hashlib
 
 import pytest
 from pydantic import ValidationError
 
-from services.common.classes import CLASSES
-from services.common.modelcard import (
+from forksense.contracts.classes import CLASSES
+from forksense.contracts.modelcard import (
     CHANNEL_NAMES,
     DEFAULT_CHANNELS,
     ClassEntry,
@@ -69,7 +69,7 @@ def test_mismatches_name_each_field():
 def test_mismatched_class_table():
     classes = tuple(ClassEntry(id=c.id, name=c.name) for c in CLASSES[:-1])
     lines = ModelCard(name="m", backbone="b", classes=classes).mismatches(InputSpec())
-    assert lines == ["classes: model card's class table differs from services/common/classes.py"]
+    assert lines == ["classes: model card's class table differs from forksense/contracts/classes.py"]
 
 
 def test_save_load_round_trip(tmp_path):

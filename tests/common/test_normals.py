@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from preprocess_synth import angle_deg, cast, cylinder, geometry, mount, plane, sphere
 
-from services.common.lidar.geometry import PreprocessError
-from services.common.lidar.normals import normals_planar, surface_normals
+from forksense.lidar.geometry import PreprocessError
+from forksense.lidar.normals import normals_planar, surface_normals
 
 ROOF = mount(x=0.8, z=2.3)  # front sensor: roof, forward, 2.3 m up
 

@@ -12,8 +12,8 @@ import pytest
 from helpers import free_ports
 from ouster.sdk import core, open_source
 
-from services.common.lidar import ouster_io
-from services.common.lidar.scan import RawScan
+from forksense.lidar import ouster_io
+from forksense.lidar.scan import RawScan
 
 OSF = "pose_delta_1_128.osf"
 PCAP = "OS-0-128-U1_v2.3.0_1024x10.pcap"

@@ -8,10 +8,10 @@ import preprocess_reference as ref
 import pytest
 from preprocess_synth import cast, cylinder, geometry, mount, plane, sphere
 
-from services.common.lidar.geometry import SensorGeometry
-from services.common.lidar.normals import normals_planar
-from services.common.lidar.preprocessing import pack, preprocess_ranges
-from services.common.modelcard import InputSpec
+from forksense.contracts.modelcard import InputSpec
+from forksense.lidar.geometry import SensorGeometry
+from forksense.lidar.normals import normals_planar
+from forksense.lidar.preprocessing import pack, preprocess_ranges
 
 FIELDS = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
 
@@ -90,7 +90,7 @@ def test_normals_planar_matches_reference(tile_rows):
 
 
 def test_genuine_recording_matches_reference(shared_data):
-    from services.common.lidar.ouster_io import open_recording
+    from forksense.lidar.ouster_io import open_recording
 
     T = mount(x=0.8, z=2.3, pitch_deg=5)
     seen = 0
@@ -110,7 +110,7 @@ def test_genuine_recording_matches_reference(shared_data):
 
 def test_warm_up_compiles_what_a_scan_uses():
     """After kernels.warm_up (FrameBuilder calls it) a uint32/uint8 scan and its packing compile nothing."""
-    from services.common.lidar import kernels
+    from forksense.lidar import kernels
 
     kernels.warm_up(8)
     names = ("scan_kernel", "pack_kernel", "forward_normals")

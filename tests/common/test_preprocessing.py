@@ -7,8 +7,9 @@ import pytest
 from ouster.sdk import core
 from preprocess_synth import angle_deg, cast, cylinder, geometry, mount, plane
 
-from services.common.lidar.geometry import PreprocessError, SensorGeometry, destagger, transform_points
-from services.common.lidar.preprocessing import (
+from forksense.contracts.modelcard import InputSpec
+from forksense.lidar.geometry import PreprocessError, SensorGeometry, destagger, transform_points
+from forksense.lidar.preprocessing import (
     NPZ_ARRAYS,
     Preprocessed,
     input_stats,
@@ -16,7 +17,6 @@ from services.common.lidar.preprocessing import (
     preprocess_points,
     preprocess_ranges,
 )
-from services.common.modelcard import InputSpec
 
 ROOF = mount(x=0.8, z=2.3)
 H, W = 32, 256
@@ -199,7 +199,7 @@ def test_npz_round_trip(tmp_path):
 
 @pytest.mark.parametrize("name", ["pose_delta_1_128.osf", "OS-0-128-U1_v2.3.0_1024x10.pcap"])
 def test_genuine_recordings_full_path(shared_data, name):
-    from services.common.lidar.ouster_io import open_recording
+    from forksense.lidar.ouster_io import open_recording
 
     T = mount(x=0.8, z=2.3, pitch_deg=5)
     seen = 0

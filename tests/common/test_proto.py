@@ -6,7 +6,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 PROTO = "forksense/v1/forksense.proto"
-GENERATED = REPO / "services/common/pb/forksense/v1/forksense_pb2.py"
+GENERATED = REPO / "forksense/contracts/pb/forksense/v1/forksense_pb2.py"
 
 
 def test_generated_python_is_not_stale(tmp_path):
@@ -17,13 +17,13 @@ def test_generated_python_is_not_stale(tmp_path):
     assert rc == 0
     fresh = (tmp_path / "forksense/v1/forksense_pb2.py").read_bytes()
     assert fresh == GENERATED.read_bytes(), (
-        "services/common/pb is stale: run `python -m grpc_tools.protoc -Iproto "
-        f"--python_out=services/common/pb {'proto/' + PROTO}`"
+        "forksense/contracts/pb is stale: run `python -m grpc_tools.protoc -Iproto "
+        f"--python_out=forksense/contracts/pb {'proto/' + PROTO}`"
     )
 
 
 def test_every_message_but_the_parts_starts_with_a_header():
-    from services.common.messages import pb
+    from forksense.contracts.messages import pb
 
     parts = {"Header", "StageStamp", "Tensor", "StreamStats"}
     for name, desc in pb.DESCRIPTOR.message_types_by_name.items():

@@ -1,4 +1,4 @@
-"""services.common.runtime without other processes: headers, meters, command line, one local session."""
+"""node.runtime without other processes: headers, meters, command line, one local session."""
 
 import time
 
@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from helpers import zenoh_settings
 
-from services.common import codec, runtime
-from services.common.config import ServiceSettings
-from services.common.messages import Frame, Header, Health, SafetyCommand, StageStamp
-from services.common.runtime import Service, StreamMeter, derive_header, stamp
+from forksense.config import ServiceSettings
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header, Health, SafetyCommand, StageStamp
+from node import runtime
+from node.runtime import Service, StreamMeter, derive_header, stamp
 
 
 def test_derive_header_keeps_capture_stamp_stages_and_validity():
@@ -257,7 +258,7 @@ def test_a_starved_subscriber_holds_a_bounded_number_of_samples(local_service):
 def test_a_feeder_counts_a_failed_receive_and_goes_on():
     import zenoh
 
-    from services.common.runtime import _Ring
+    from node.runtime import _Ring
 
     class Handler:  # a ring channel's handler: one failure, one sample, then closed
         def __init__(self):

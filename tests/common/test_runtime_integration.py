@@ -1,4 +1,4 @@
-"""services.common.runtime with real processes on 127.0.0.1: a router, a source and a relay service.
+"""node.runtime with real processes on 127.0.0.1: a router, a source and a relay service.
 
 The source (tests/common/runtime_peer.py) publishes Frames through the runtime; the relay subscribes,
 derives a Segmentation and publishes it. The test's own Zenoh session watches the output, the Health
@@ -21,8 +21,8 @@ import pytest
 import zenoh
 from helpers import endpoint, free_port, open_test_session, start_router, stop_all, wait_for
 
-from services.common import codec, topics
-from services.common.messages import Health, Segmentation
+from forksense.contracts import codec, topics
+from forksense.contracts.messages import Health, Segmentation
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]

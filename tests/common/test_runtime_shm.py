@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from helpers import endpoint, free_port
 
-from services.common import codec
-from services.common.bus import ZenohSettings
-from services.common.config import ServiceSettings
-from services.common.messages import Frame, Header
-from services.common.runtime import Service, _ShmOut
+from forksense.config import ServiceSettings
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header
+from node.runtime import Service, _ShmOut
+from node.session import ZenohSettings
 
 
 def service(name: str, shm: bool, pool_mib: int = 64, listen=(), connect=()) -> Service:

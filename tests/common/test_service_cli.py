@@ -1,10 +1,10 @@
-"""services.common.service_cli: the runtime options a `forksense <service>` subcommand hands on."""
+"""node.options: the runtime options a `forksense <service>` subcommand hands on."""
 
 import argparse
 
 import pytest
 
-from services.common.service_cli import service_argv
+from node.options import service_argv
 
 
 def ns(config=None, set=None, connect=None, listen=None) -> argparse.Namespace:
@@ -29,7 +29,7 @@ def test_service_argv(args, expected):
 
 
 def test_the_runtime_parses_the_argv_back_to_the_same_options():
-    from services.common.runtime import _parse_args
+    from node.runtime import _parse_args
 
     args = ns("c.yaml", ["a=1", "b=[2]"], ["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7448"])
     back = _parse_args("x", service_argv(args))

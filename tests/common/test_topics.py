@@ -1,12 +1,12 @@
-"""services.common.topics: the stream table and the rules DESIGN.md section 2 sets for it."""
+"""forksense.contracts.topics: the stream table and the rules DESIGN.md section 2 sets for it."""
 
 import re
 
 import pytest
 from google.protobuf.message import Message
 
-from services.common import topics
-from services.common.topics import STREAMS, Qos
+from forksense.contracts import topics
+from forksense.contracts.topics import STREAMS, Qos
 
 VALUES = {"vehicle": "fk1", "sensor": "front", "service": "preprocess_front"}
 SENSOR_STREAMS = {"scan", "frame"}  # the 4-8 MB streams of DESIGN.md section 2

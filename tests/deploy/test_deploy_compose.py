@@ -10,7 +10,7 @@ import configparser
 import pytest
 import yaml
 
-from services.common.bus import REPO_ROOT
+from node.session import REPO_ROOT
 from services.launcher.graph import Graph, load_graph, service_argv
 
 INSTALL = "/opt/forksense"

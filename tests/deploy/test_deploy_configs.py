@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from services.common.bus import REPO_ROOT
-from services.common.config import load
+from forksense.config import load
+from node.session import REPO_ROOT
 
 CONFIG_DIR = REPO_ROOT / "deploy" / "config"
 MODULES = {  # config file prefix -> service module

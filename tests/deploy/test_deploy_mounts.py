@@ -3,13 +3,16 @@ preprocess service and the recorder, each loaded from its shipped config, use ex
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
 
-from services.common import bus, mounts
-from services.common.config import load
-from services.common.lidar.geometry import mount_transform
+from forksense import paths
+from forksense.config import load
+from forksense.lidar import mounts
+from forksense.lidar.geometry import mount_transform
 from services.ingest.config import IngestSettings
 from services.ingest.sim.simulator import SimConfig, YardSimulator, default_mounts
 from services.preprocess.config import PreprocessConfig
@@ -25,7 +28,7 @@ EXPECTED = {
 
 
 def test_mounts_file_holds_the_simulators_poses():
-    assert mounts.REPO_ROOT == bus.REPO_ROOT
+    assert mounts.REPO_ROOT == paths.REPO_ROOT == Path(__file__).resolve().parents[2]
     got = {s: m.transform() for s, m in mounts.load_mounts().items()}
     assert set(got) == set(SENSORS)
     for s in SENSORS:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
 
 H, W = 16, 64
 

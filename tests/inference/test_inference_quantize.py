@@ -6,8 +6,8 @@ import numpy as np
 import onnx
 import pytest
 
-from services.common.lidar.preprocessing import NPZ_ARRAYS
-from services.common.modelcard import ModelCard, card_path
+from forksense.contracts.modelcard import ModelCard, card_path
+from forksense.lidar.preprocessing import NPZ_ARRAYS
 from services.inference.config import RuntimeConfig
 from services.inference.quantize import QuantizeError, quantize
 from services.inference.runtime import InferenceRuntime
@@ -92,8 +92,8 @@ def test_quantize_cli_on_simulator_frames_and_evaluate_both(tmp_path, capsys, ti
     """The whole path: sim generate -> quantize (SemanticKITTI input) -> forksense evaluate on both models."""
     import json
 
+    from forksense.contracts.modelcard import InputSpec
     from services.cli import main
-    from services.common.modelcard import InputSpec
 
     sim = tmp_path / "sim"
     assert (

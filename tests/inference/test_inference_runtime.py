@@ -9,7 +9,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from services.common.modelcard import InputSpec, ModelCard, card_path
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path
 from services.inference.config import RuntimeConfig
 from services.inference.postprocess import classify_batch
 from services.inference.runtime import InferenceRuntime, ModelError, choose_providers, resolve_model_path
@@ -171,8 +171,8 @@ def test_shipped_model_resolution(tmp_path):
 def test_deploy_configs_validate(name):
     from pathlib import Path
 
-    from services.common.config import load
-    from services.common.modelcard import ModelCard
+    from forksense.config import load
+    from forksense.contracts.modelcard import ModelCard
     from services.inference.config import InferenceConfig
 
     root = Path(__file__).parents[2]
@@ -183,7 +183,7 @@ def test_deploy_configs_validate(name):
 
 
 def test_unknown_config_key_refused():
-    from services.common.config import ConfigError, load
+    from forksense.config import ConfigError, load
     from services.inference.config import InferenceConfig
 
     with pytest.raises(ConfigError, match="runtime.tuning.threads: unknown key"):

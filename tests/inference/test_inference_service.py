@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from helpers import latest_health, open_test_session, start_with_config, stop, zenoh_section
 
-from services.common.codec import decode, from_tensor, to_tensor
-from services.common.messages import Frame, Header, Segmentation
-from services.common.modelcard import file_sha256
-from services.common.runtime import now_ns
+from forksense.contracts.codec import decode, from_tensor, to_tensor
+from forksense.contracts.messages import Frame, Header, Segmentation
+from forksense.contracts.modelcard import file_sha256
+from node.runtime import now_ns
 
 SENSORS = ("front", "rear_down")
 

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from services.common import codec
-from services.common.lidar.scan import RawScan
-from services.common.messages import Header, LidarScan
+from forksense.contracts import codec
+from forksense.contracts.messages import Header, LidarScan
+from forksense.lidar.scan import RawScan
 from services.ingest import convert
 
 

@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
+from forksense.lidar import kitti, ouster_io
 from services import cli
-from services.common.lidar import kitti, ouster_io
 
 
 def _inspect_json(path, capsys) -> dict:

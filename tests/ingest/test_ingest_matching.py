@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.lidar.scan import RawScan
+from forksense.lidar.scan import RawScan
 from services.ingest.matching import StampShift, TruthMatcher
 
 

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from helpers import REPO, collect, endpoint, free_ports, open_test_session, stop, zenoh_section
 
-from services.common.lidar import ouster_io
-from services.common.messages import GroundTruth, LidarScan
+from forksense.contracts.messages import GroundTruth, LidarScan
+from forksense.lidar import ouster_io
 from services.ingest import convert
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import collect, drain, free_ports, open_test_session, start_with_config, stop, zenoh_section
 
-from services.common import topics
-from services.common.messages import GroundTruth, Header, Health, LidarScan, VehicleState
+from forksense.contracts import topics
+from forksense.contracts.messages import GroundTruth, Header, Health, LidarScan, VehicleState
 from services.ingest import convert
 
 

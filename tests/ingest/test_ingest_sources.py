@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.common.lidar import kitti, ouster_io
+from forksense.lidar import kitti, ouster_io
 from services.ingest import sources
 
 REPO = Path(__file__).resolve().parents[2]

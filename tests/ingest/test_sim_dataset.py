@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
+from forksense.lidar.kitti import KittiDataset
 from services.cli import main
-from services.common.lidar.kitti import KittiDataset
 from services.ingest.sim.dataset import plan_runs
 
 SMALL = ["--resolution", "32x512", "--no-progress"]
@@ -121,7 +121,7 @@ def test_bad_arguments_give_exit_code_2(tmp_path, capsys):
 
 
 def test_osf_output_keeps_labels(tmp_path):
-    from services.common.lidar.ouster_io import open_recording
+    from forksense.lidar.ouster_io import open_recording
 
     out = tmp_path / "ds"
     assert (

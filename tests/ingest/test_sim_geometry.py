@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
-from services.common.classes import class_id
-from services.common.scenario import ActorSpec, Place, RouteSpec, Scenario, YardSpec
+from forksense.contracts.classes import class_id
+from forksense.scenario import ActorSpec, Place, RouteSpec, Scenario, YardSpec
 from services.ingest.sim.simulator import SimConfig, YardSimulator
 
 POSE = (-20.0, -2.0, 0.15)  # an externally supplied truck pose, slightly turned

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from services.common.scenario import Place, RouteSpec, ScenarioError, load_scenario
+from forksense.scenario import Place, RouteSpec, ScenarioError, load_scenario
 from services.ingest.sim.yard import build_yard
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "deploy" / "scenarios"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
-from services.common.lidar.geometry import mount_transform
+from forksense.lidar.geometry import mount_transform
 from services.ingest.sim.sensor import nominal_metadata, pose2d_transform, sensor_rays
 
 
@@ -70,7 +70,7 @@ def test_positive_pitch_looks_down_and_yaw_turns_left():
 
 
 def test_simulator_renders_with_a_real_metadata_file(shared_data):
-    from services.common.scenario import Scenario, YardSpec
+    from forksense.scenario import Scenario, YardSpec
     from services.ingest.sim.simulator import SimConfig, YardSimulator
 
     path = shared_data / "OS-0-128-U1_v2.3.0_1024x10.json"

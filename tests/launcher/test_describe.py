@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from services.common import codec
-from services.common.messages import Frame, Header
+from forksense.contracts import codec
+from forksense.contracts.messages import Frame, Header
 from services.launcher.view import describe
 
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-from services.common.bus import REPO_ROOT
-from services.common.config import ConfigError
+from forksense.config import ConfigError
+from node.session import REPO_ROOT
 from services.launcher.graph import check_service_configs, load_graph, resolve, service_argv
 
 GRAPH = """
@@ -123,7 +123,7 @@ def test_service_argv(tmp_path):
 
 
 def test_argv_values_round_trip_through_the_services_parser(tmp_path):
-    from services.common.runtime import _parse_args, overrides_from
+    from node.runtime import _parse_args, overrides_from
 
     g = load_graph(write_graph(tmp_path))
     spec = g.services[0].model_copy(update={"set": {"a.b": [1, "x"], "flag": True, "s": "yes"}})

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from services.common.modelcard import ModelCard, card_path
+from forksense.contracts.modelcard import ModelCard, card_path
 from services.launcher.graph import check_service_configs, load_graph, model_overrides, resolve
 from services.launcher.run import apply_overrides
 
@@ -30,7 +30,7 @@ def test_graph_model_card_reaches_preprocess_and_inference(path):
 
 @pytest.mark.parametrize("name", ["preprocess_front", "preprocess_rear_down", "inference", "inference_cpu"])
 def test_standalone_configs_match_the_shipped_card(name):
-    from services.common.config import load
+    from forksense.config import load
     from services.inference.service import CONFIG_MODEL as INFERENCE
     from services.preprocess.service import CONFIG_MODEL as PREPROCESS
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from services.common.messages import Health, SafetyCommand, StageStamp, StreamStats
+from forksense.contracts.messages import Health, SafetyCommand, StageStamp, StreamStats
 from services.launcher.demo import count_can_frames, judge
 from services.launcher.monitor import Observed, percentiles, reasons, summarise
 

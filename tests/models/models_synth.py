@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 
-from services.common.lidar import kitti
+from forksense.lidar import kitti
 
 H, W = 16, 64
 SENSOR_HEIGHT_M = 1.5

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from models_synth import SENSOR_HEIGHT_M, synthetic_scan
 
+from forksense.lidar.preprocessing import preprocess_points
 from models.augment import azimuth_direction, crop, flip, roll
-from services.common.lidar.preprocessing import preprocess_points
 
 
 def _pre(seed=0):

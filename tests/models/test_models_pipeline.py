@@ -9,13 +9,13 @@ import pytest
 import torch
 import yaml
 
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
 from models import commands
 from models.config import ConfigError, TrainConfig, load_config
 from models.data import DataError, SegmentationDataset, build_cache, stats_for
 from models.evaluate import evaluate, load_model
 from models.export import export
 from models.train import CheckpointError, Trainer, load_checkpoint
-from services.common.modelcard import InputSpec, ModelCard, card_path, file_sha256
 
 SPEC = InputSpec(height=16, width=64)
 

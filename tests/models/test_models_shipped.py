@@ -7,8 +7,8 @@ from pathlib import Path
 import onnxruntime as ort
 import pytest
 
-from services.common.classes import CLASSES
-from services.common.modelcard import DEFAULT_CHANNELS, ModelCard, card_path, file_sha256
+from forksense.contracts.classes import CLASSES
+from forksense.contracts.modelcard import DEFAULT_CHANNELS, ModelCard, card_path, file_sha256
 
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "shipped"
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 from ouster.sdk import core
 
+from forksense.lidar import kitti
+from forksense.lidar.geometry import mount_transform, transform_points
+from forksense.lidar.preprocessing import NPZ_ARRAYS
 from services.cli import main
-from services.common.lidar import kitti
-from services.common.lidar.geometry import mount_transform, transform_points
-from services.common.lidar.preprocessing import NPZ_ARRAYS
 
 
 def _arrays(path: Path) -> dict[str, np.ndarray]:
@@ -75,7 +75,7 @@ def test_unreadable_input_is_one_line_and_exit_2(tmp_path, capsys):
 def test_normal_settings_come_from_the_model_card(tmp_path, capsys):
     import json
 
-    from services.common.modelcard import InputSpec, ModelCard
+    from forksense.contracts.modelcard import InputSpec, ModelCard
 
     h, w = 16, 64
     xyz = np.zeros((h, w, 3), np.float32)

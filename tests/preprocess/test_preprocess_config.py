@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.common.config import ConfigError, load, read_yaml
-from services.common.lidar.geometry import mount_transform
-from services.common.modelcard import InputSpec, ModelCard
-from services.common.mounts import MountsError, mount_of
+from forksense.config import ConfigError, load, read_yaml
+from forksense.contracts.modelcard import InputSpec, ModelCard
+from forksense.lidar.geometry import mount_transform
+from forksense.lidar.mounts import MountsError, mount_of
 from services.preprocess.config import PreprocessConfig, check_card
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "config"

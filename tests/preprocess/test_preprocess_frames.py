@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
-from services.common import codec
-from services.common.lidar.geometry import SensorGeometry, destagger
-from services.common.lidar.preprocessing import pack, preprocess_ranges
-from services.common.messages import Header, LidarScan, StageStamp
-from services.common.modelcard import InputSpec
+from forksense.contracts import codec
+from forksense.contracts.messages import Header, LidarScan, StageStamp
+from forksense.contracts.modelcard import InputSpec
+from forksense.lidar.geometry import SensorGeometry, destagger
+from forksense.lidar.preprocessing import pack, preprocess_ranges
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.frames import FrameBuilder
 

@@ -10,10 +10,10 @@ import pytest
 from helpers import latest_health, open_test_session, start_with_config, stop, zenoh_section
 from ouster.sdk import core
 
-from services.common.codec import decode, from_tensor, to_tensor
-from services.common.messages import Frame, Header, LidarScan
-from services.common.modelcard import InputSpec
-from services.common.runtime import now_ns
+from forksense.contracts.codec import decode, from_tensor, to_tensor
+from forksense.contracts.messages import Frame, Header, LidarScan
+from forksense.contracts.modelcard import InputSpec
+from node.runtime import now_ns
 
 INFO = core.SensorInfo.from_default(core.LidarMode._512x10)
 META = INFO.to_json_string()

@@ -7,9 +7,9 @@ import pytest
 import rerun as rr
 import yaml
 
-from services.common import messages as m
-from services.common import topics
-from services.common.codec import decode, to_tensor
+from forksense.contracts import messages as m
+from forksense.contracts import topics
+from forksense.contracts.codec import decode, to_tensor
 from services.recorder import sample, snapshot
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, reason_names, reason_text

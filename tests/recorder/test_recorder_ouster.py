@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from services.common import messages as m
-from services.common.codec import to_tensor
-from services.common.lidar import ouster_io
+from forksense.contracts import messages as m
+from forksense.contracts.codec import to_tensor
+from forksense.lidar import ouster_io
 from services.recorder import snapshot
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger, shifts_from_metadata

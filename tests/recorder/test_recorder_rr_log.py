@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from services.common.classes import CLASSES
+from forksense.contracts.classes import CLASSES
 from services.recorder import rr_log, snapshot
 from services.recorder.decimate import Decimator
 

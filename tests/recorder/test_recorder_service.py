@@ -15,8 +15,8 @@ import pytest
 from helpers import open_test_session, start_with_config, stop, zenoh_section
 from test_recorder_dispatch import field_changes
 
-from services.common.codec import decode
-from services.common.messages import Health, SafetyCommand, Segmentation
+from forksense.contracts.codec import decode
+from forksense.contracts.messages import Health, SafetyCommand, Segmentation
 from services.recorder import priority, sample, snapshot
 
 RERUN = Path(sys.executable).with_name("rerun")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import rerun as rr
 
+from forksense.config import ConfigError, load
+from forksense.contracts.classes import BY_NAME
 from services.cli import main as cli
-from services.common.classes import BY_NAME
-from services.common.config import ConfigError, load
 from services.recorder import sample
 from services.recorder.config import RecorderConfig
 from services.recorder.dispatch import MessageLogger

@@ -15,8 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.common.can.dbc import Direction, Reason, SafetyState
-from services.common.classes import CLASSES, class_id
+from forksense.can.dbc import Direction, Reason, SafetyState
+from forksense.contracts.classes import CLASSES, class_id
 from services.safety import fields as F
 from services.safety import policy
 from services.safety.config import SafetyLimits

@@ -8,9 +8,9 @@ import can
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from services.common.can import allowlist, dbc, e2e
-from services.common.can.log import FrameLog
-from services.common.runtime import Service, now_ns
+from forksense.can import allowlist, dbc, e2e
+from node.can.log import FrameLog
+from node.runtime import Service, now_ns
 from services.safety import policy
 from services.safety.service import (
     CyclicCommand,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from services.common.can.dbc import Direction, SafetyState
+from forksense.can.dbc import Direction, SafetyState
 from services.safety import policy
 from services.safety.config import SafetyLimits
 

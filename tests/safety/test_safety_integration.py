@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from helpers import endpoint, free_ports, open_test_session, port_open, stop_all, wait_for
 
-from services.common import codec, topics
-from services.common.can import dbc
-from services.common.messages import Header, Segmentation, VehicleState
+from forksense.can import dbc
+from forksense.contracts import codec, topics
+from forksense.contracts.messages import Header, Segmentation, VehicleState
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]

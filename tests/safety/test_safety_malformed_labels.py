@@ -5,7 +5,7 @@ that latched FAULT (INTERNAL_ERROR) until a restart; valid integer labels of any
 import numpy as np
 import pytest
 
-from services.common.can.dbc import Direction, Reason, SafetyState
+from forksense.can.dbc import Direction, Reason, SafetyState
 from services.safety import policy
 from services.safety.config import SafetyLimits
 

@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from safety_table_limits import TABLE_LIMITS
 
-from services.common.can.dbc import Direction, Reason, SafetyState
-from services.common.classes import class_id
+from forksense.can.dbc import Direction, Reason, SafetyState
+from forksense.contracts.classes import class_id
 from services.safety import policy
 from services.safety.config import SafetyLimits
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from services.common.config import load
+from forksense.config import load
 from services.safety import fields
 from services.safety.service import SafetySettings, load_limits
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from safety_table_limits import BACK_FACE_X_M, FRONT_FACE_X_M, TABLE_LIMITS, WHEELBASE_M
 
-from services.common.can.dbc import Direction, Reason, SafetyState
-from services.common.classes import class_id
+from forksense.can.dbc import Direction, Reason, SafetyState
+from forksense.contracts.classes import class_id
 from services.safety import policy
 
 NOW = 50_000_000_000

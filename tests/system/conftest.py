@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.common.can.dbc import Reason
-from services.common.messages import SafetyCommand, SafetyState
+from forksense.can.dbc import Reason
+from forksense.contracts.messages import SafetyCommand, SafetyState
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 INTRUDER = "intruder"  # header.source of messages the tests inject

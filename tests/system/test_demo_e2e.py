@@ -14,7 +14,7 @@ import pytest
 import yaml
 from conftest import REPO_ROOT
 
-from services.common.can import dbc
+from forksense.can import dbc
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

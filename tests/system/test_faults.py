@@ -27,8 +27,8 @@ import time
 import pytest
 from conftest import PERCEPTION_BAD, running_graph, stale_bound_ms, state_name
 
-from services.common.can.dbc import Reason
-from services.common.messages import SafetyState
+from forksense.can.dbc import Reason
+from forksense.contracts.messages import SafetyState
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -12,9 +12,9 @@ import pytest
 import zenoh
 from conftest import INTRUDER, running_graph
 
-from services.common import topics
-from services.common.codec import to_tensor
-from services.common.messages import (
+from forksense.contracts import topics
+from forksense.contracts.codec import to_tensor
+from forksense.contracts.messages import (
     Frame,
     GroundTruth,
     Health,
@@ -24,7 +24,7 @@ from services.common.messages import (
     Tensor,
     VehicleState,
 )
-from services.common.modelcard import ModelCard, card_path
+from forksense.contracts.modelcard import ModelCard, card_path
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

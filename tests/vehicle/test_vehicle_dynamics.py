@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from services.common.can.dbc import Reason, SafetyFrame, SafetyState
-from services.common.scenario import RouteSpec
+from forksense.can.dbc import Reason, SafetyFrame, SafetyState
+from forksense.scenario import RouteSpec
 from services.vehicle import dynamics as D
 
 P = D.VehicleParams()

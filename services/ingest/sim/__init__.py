@@ -10,5 +10,5 @@ Entry points:
 Modules: sensor (OS0 metadata, rays, mounts), prims (boxes/cylinders), actors (shapes, motion),
 yard (procedural layout), raycast (embree / exact numpy), returns (detection, noise, reflectivity),
 simulator (a frame), dataset (SemanticKITTI layout), picture (PNG). Scenario schema:
-services/common/scenario.py.
+forksense/scenario.py.
 """

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.common.classes import class_id
+from forksense.contracts.classes import class_id
 from services.ingest.sim.prims import Material, Prim, box, cyl, pose
 
 VEST_TAPE = 210  # reflectivity of retroreflective vest tape
@@ -208,7 +208,7 @@ class Actor:
 
 
 def make_actor(kind: str, inst: int, path: Path2D, rng: np.random.Generator, next_inst, vest=False) -> Actor:
-    """An actor of a kind of services/common/scenario.py ActorKind."""
+    """An actor of a kind of forksense/scenario.py ActorKind."""
     limbs = None
     if kind == "person":
         parts, limbs = person_parts(inst, rng, vest)

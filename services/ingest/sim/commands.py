@@ -83,7 +83,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _picture(args: argparse.Namespace) -> int:
-    from services.common.scenario import ScenarioError, load_scenario
+    from forksense.scenario import ScenarioError, load_scenario
     from services.ingest.sim.picture import save_picture
 
     try:

@@ -1,6 +1,6 @@
 """`forksense sim generate`: a labelled synthetic dataset in SemanticKITTI layout.
 
-Layout (through services/common/lidar/kitti.py):
+Layout (through forksense/lidar/kitti.py):
 
     OUT/dataset.yaml                      label map (forksense ids) with split {train, valid, test}
     OUT/sequences/SS/velodyne/NNNNNN.bin  H*W points, destaggered image row-major, sensor frame
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.lidar import kitti
-from services.common.scenario import Scenario, YardSpec
+from forksense.lidar import kitti
+from forksense.scenario import Scenario, YardSpec
 from services.ingest.sim.simulator import SimConfig, YardSimulator
 
 TEST_FRACTION = 0.2
@@ -164,7 +164,7 @@ def _write_sequence_files(out, sim: YardSimulator, sid, seq, plan: RunPlan, time
 
 
 def _osf_writer(out: Path, plan: RunPlan, sim: YardSimulator, chosen: list[str]):
-    from services.common.lidar.ouster_io import OsfWriter
+    from forksense.lidar.ouster_io import OsfWriter
 
     return OsfWriter(Path(out) / "osf" / f"run_{plan.run:02d}.osf", [sim.metadata[s] for s in chosen])
 

@@ -1,7 +1,7 @@
 """`forksense sim picture`: one synthetic frame per sensor as a PNG (labels, reflectivity, range).
 
 Each sensor contributes three destaggered panels (azimuth left to right, top beam at the top): class
-colours from services/common/classes.py, reflectivity (0-100 diffuse grey, 101-255 retroreflective in
+colours from forksense/contracts/classes.py, reflectivity (0-100 diffuse grey, 101-255 retroreflective in
 warm colours), range (turbo, 0-40 m; black = no return). A legend of the classes ends the picture.
 """
 
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.classes import CLASSES
-from services.common.scenario import Scenario
+from forksense.contracts.classes import CLASSES
+from forksense.scenario import Scenario
 from services.ingest.sim.simulator import SimConfig, YardSimulator
 
 ROW_SCALE = 2  # beams are drawn 2 pixels tall so 128 rows stay readable at 2048 columns

@@ -1,6 +1,6 @@
 """A nominal Ouster OS0-128 built from datasheet figures, its metadata JSON, rays and the truck pose.
 
-Mounting poses (sensor -> vehicle) are services.common.lidar.geometry.mount_transform, shared with
+Mounting poses (sensor -> vehicle) are forksense.lidar.geometry.mount_transform, shared with
 preprocessing, so the simulator and the pipeline use one convention.
 
 The beam table follows REFERENCE.md section 3: about +45.75 to -46.26 deg elevation with uneven spacing,

@@ -19,9 +19,9 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.common.lidar.scan import RawScan
-from services.common.mounts import DEFAULT_MOUNTS_FILE, Mount, load_mounts
-from services.common.scenario import Scenario, YardSpec
+from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, Mount, load_mounts
+from forksense.lidar.scan import RawScan
+from forksense.scenario import Scenario, YardSpec
 from services.ingest.sim.prims import Prim, box
 from services.ingest.sim.raycast import (
     Hits,

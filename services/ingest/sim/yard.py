@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.classes import class_id
-from services.common.scenario import ActorSpec, Place, RouteSpec, Scenario
+from forksense.contracts.classes import class_id
+from forksense.scenario import ActorSpec, Place, RouteSpec, Scenario
 from services.ingest.sim.actors import Actor, Path2D, make_actor, rack_parts
 from services.ingest.sim.prims import Material, Prim, box, cyl
 

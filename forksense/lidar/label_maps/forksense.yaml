@@ -1,4 +1,4 @@
-# The forksense label map: raw ids ARE the class ids of services/common/classes.py (identity
+# The forksense label map: raw ids ARE the class ids of forksense/contracts/classes.py (identity
 # learning map), so datasets written by forksense (simulator, recordings) are SemanticKITTI-format
 # folders that need no translation. tests/common/test_kitti.py checks it against the class table.
 labels:

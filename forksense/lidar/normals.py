@@ -19,8 +19,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.common.lidar import kernels
-from services.common.lidar.geometry import PreprocessError
+from forksense.lidar import kernels
+from forksense.lidar.geometry import PreprocessError
 
 METHODS = ("forward", "scharr")
 MAX_JUMP_M = 0.5  # range difference always accepted between neighbours of one surface

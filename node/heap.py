@@ -23,7 +23,7 @@ import functools
 import logging
 import os
 
-from services.common.config import HeapSettings
+from forksense.config import HeapSettings
 
 log = logging.getLogger("forksense.memory")
 

@@ -8,7 +8,7 @@ Key expressions: one key per frame id under the channel prefix, `<prefix>/<id in
 access-control rule can restrict who may put which id. `channel` is either a full key prefix
 ("fk/fk1/can/vcan0") or a bare name prefixed with `key_prefix` (default "fk/fk1/can"). Frames are put
 with congestion control BLOCK, real-time priority, express. Session: multicast scouting off, explicit
-endpoints (services/common/bus.py rules), no shared memory (frames are 16-80 bytes); `session=` reuses a
+endpoints (node/session.py rules), no shared memory (frames are 16-80 bytes); `session=` reuses a
 service's open session instead (the bus then leaves it open).
 
 Wire format (little endian): u64 sender id, f64 send time (s), u32 arbitration id, u8 flags, u8 dlc, data.
@@ -85,7 +85,7 @@ class ZenohBus(can.BusABC):
     ) -> None:
         import zenoh
 
-        from services.common.bus import ZenohSettings, build_config, start_feeder
+        from node.session import ZenohSettings, build_config, start_feeder
 
         self.channel_info = f"zenoh {channel}"
         self.channel = str(channel)
@@ -113,7 +113,7 @@ class ZenohBus(can.BusABC):
         self.malformed = 0  # payloads that were not frames
         # Zenoh's own ring channel (bounded, drops the oldest) and a feeder thread, not a Python callback:
         # zenoh-python feeds a callback's thread from an unbounded queue, so a starved process queued
-        # every frame (services/common/runtime.py, _Ring). Frames zenoh's ring drops are not counted.
+        # every frame (node/runtime.py, _Ring). Frames zenoh's ring drops are not counted.
         ring = zenoh.handlers.RingChannel(max(queue_depth, 1))
         self._subscriber = self._session.declare_subscriber(f"{self.key}/**", ring)
         self._feeder = start_feeder(

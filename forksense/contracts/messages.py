@@ -1,6 +1,6 @@
 """The protobuf messages (generated from proto/forksense/v1/forksense.proto; never edit pb/ by hand)."""
 
-from services.common.pb.forksense.v1 import forksense_pb2 as pb
+from forksense.contracts.pb.forksense.v1 import forksense_pb2 as pb
 
 Header = pb.Header
 StageStamp = pb.StageStamp

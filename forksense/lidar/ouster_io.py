@@ -20,9 +20,9 @@ import numpy as np
 from ouster.sdk import core, open_source, osf, pcap
 from ouster.sdk import sensor as ouster_sensor
 
-from services.common.lidar.scan import RawScan
+from forksense.lidar.scan import RawScan
 
-LABEL_FIELD = "FORKSENSE_LABEL"  # uint8 class ids (services/common/classes.py), survives OSF only
+LABEL_FIELD = "FORKSENSE_LABEL"  # uint8 class ids (forksense/contracts/classes.py), survives OSF only
 INSTANCE_FIELD = "FORKSENSE_INSTANCE"  # uint16 instance ids
 SENSOR_NAME_KEY = "forksense_sensor"  # in SensorInfo.user_data of what forksense records
 

@@ -10,33 +10,15 @@ import contextlib
 import json
 import threading
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_PEER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "peer.json5"
-DEFAULT_ROUTER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "router.json5"
+from forksense.config import ZenohSettings
+from forksense.paths import ZENOH_CONFIG_DIR
 
-
-class ZenohSettings(BaseModel):
-    """How a service joins the Zenoh network. Endpoints given here override those of the file."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    config_file: Path | None = None
-    mode: Literal["peer", "client", "router"] = "peer"
-    connect: list[str] | None = None
-    listen: list[str] | None = None
-    # zenoh's transport pool: payloads over 3 KiB that are not shared memory already are copied into it
-    # (the large ones go through the publishing pool below). Readers map it too: RSS counts its pages.
-    shm_pool_mib: int = Field(32, ge=16)
-    shm_enabled: bool = True
-    # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
-    # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
-    shm_publish_pool_mib: int = Field(48, ge=0)  # 0: publish as bytes
+DEFAULT_PEER_CONFIG = ZENOH_CONFIG_DIR / "peer.json5"
+DEFAULT_ROUTER_CONFIG = ZENOH_CONFIG_DIR / "router.json5"
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
@@ -91,7 +73,7 @@ def start_feeder(
     to `on_sample`: it waits in `recv()` without the GIL and ends when the subscriber is undeclared or
     its session closed (ZError). Any other failure, receiving or handling one sample, is `on_error` (a
     counted drop) and it goes on: a dead feeder would leave the subscription deaf. Used instead of a
-    zenoh-python callback, whose thread is fed by an unbounded queue (services/common/runtime.py, _Ring)."""
+    zenoh-python callback, whose thread is fed by an unbounded queue (node/runtime.py, _Ring)."""
 
     def run() -> None:
         while True:

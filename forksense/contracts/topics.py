@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from google.protobuf.message import Message
 
-from services.common import messages as m
+from forksense.contracts import messages as m
 
 
 class Qos(enum.Enum):
@@ -140,7 +140,7 @@ def readme_with_table(text: str) -> str:
     return f"{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}"
 
 
-if __name__ == "__main__":  # python -m services.common.topics README.md: refresh the README's table
+if __name__ == "__main__":  # python -m forksense.contracts.topics README.md: refresh the README's table
     import sys
     from pathlib import Path
 

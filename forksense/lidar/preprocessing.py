@@ -23,14 +23,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.common.lidar import kernels
-from services.common.lidar.geometry import (
+from forksense.contracts.modelcard import DEFAULT_CHANNELS, InputSpec
+from forksense.lidar import kernels
+from forksense.lidar.geometry import (
     PreprocessError,
     SensorGeometry,
     check_extrinsics,
 )
-from services.common.lidar.normals import MAX_JUMP_M, METHODS, REL_JUMP, normals_planar
-from services.common.modelcard import DEFAULT_CHANNELS, InputSpec
+from forksense.lidar.normals import MAX_JUMP_M, METHODS, REL_JUMP, normals_planar
 
 __all__ = [
     "NPZ_ARRAYS",

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from services.common.classes import CLASSES
+from forksense.contracts.classes import CLASSES
 
 CHANNEL_NAMES = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz")
 # The paper's 8 channels: range and reflectivity, then "meta" x, y, z, nx, ny, nz. The last six are the
@@ -91,7 +91,7 @@ class ModelCard(Strict):
                 out.append(f"{field}: model card has {mine!r}, preprocessing has {theirs!r}")
         ours = tuple(ClassEntry(id=c.id, name=c.name) for c in CLASSES)
         if self.classes != ours:
-            out.append("classes: model card's class table differs from services/common/classes.py")
+            out.append("classes: model card's class table differs from forksense/contracts/classes.py")
         return out
 
 

@@ -1,7 +1,7 @@
 """CLI glue shared by the `forksense <service>` subcommands: the runtime's options handed on unchanged.
 
 A subcommand takes --config, --set, --zenoh-connect and --zenoh-listen (the options of
-services.common.runtime) and calls its service's main() with them as an argv list.
+node.runtime) and calls its service's main() with them as an argv list.
 """
 
 from __future__ import annotations

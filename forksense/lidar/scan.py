@@ -16,7 +16,7 @@ class RawScan:
 
     Ouster-style sources fill `range_mm` (staggered unless `destaggered`), point sources such as
     SemanticKITTI folders fill `xyz_m` (H x W x 3, sensor frame, destaggered) instead.
-    `labels` are class ids of services/common/classes.py (already mapped), same layout as the images.
+    `labels` are class ids of forksense/contracts/classes.py (already mapped), same layout as the images.
     """
 
     sensor: str

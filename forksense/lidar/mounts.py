@@ -17,10 +17,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from services.common.lidar.geometry import PreprocessError, check_extrinsics, mount_transform
+from forksense.lidar.geometry import PreprocessError, check_extrinsics, mount_transform
+from forksense.paths import REPO_ROOT  # noqa: E402
 
-# The same root as services.common.bus.REPO_ROOT (a test checks it); bus itself would pull in Zenoh.
-REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MOUNTS_FILE = Path("deploy/config/mounts.yaml")
 
 

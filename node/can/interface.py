@@ -12,8 +12,8 @@ from typing import Any, Literal
 import can
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.common.can.allowlist import Allowlist, check_send
-from services.common.can.log import FrameLog
+from forksense.can.allowlist import Allowlist, check_send
+from node.can.log import FrameLog
 
 
 class CanBusSettings(BaseModel):

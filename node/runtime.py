@@ -46,12 +46,12 @@ import psutil
 import zenoh
 from google.protobuf.message import Message
 
-from services.common import topics
-from services.common.bus import open_session, start_feeder
-from services.common.codec import PayloadError, Split, decode, encode, message_of
-from services.common.config import ConfigError, ServiceSettings, load
-from services.common.memory import heap_line, tune_heap
-from services.common.messages import Header, Health, StageStamp, StreamStats
+from forksense.config import ConfigError, ServiceSettings, load
+from forksense.contracts import topics
+from forksense.contracts.codec import PayloadError, Split, decode, encode, message_of
+from forksense.contracts.messages import Header, Health, StageStamp, StreamStats
+from node.heap import heap_line, tune_heap
+from node.session import open_session, start_feeder
 
 S = TypeVar("S", bound=ServiceSettings)
 log = logging.getLogger("forksense")
@@ -356,7 +356,7 @@ class Service:
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def open(self) -> Service:
-        tune_heap(self.settings.heap)  # before the first multi-megabyte buffer (services/common/memory.py)
+        tune_heap(self.settings.heap)  # before the first multi-megabyte buffer (node/heap.py)
         self.session = open_session(self.settings.zenoh)
         key = topics.stream("health").format(vehicle=self.vehicle, service=self.service_id)
         self._token = self.session.liveliness().declare_token(key)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from services.common.lidar.scan import RawScan
+from forksense.lidar.scan import RawScan
 
 LABEL_MAP_DIR = Path(__file__).parent / "label_maps"
 DATASET_YAML = "dataset.yaml"

@@ -28,7 +28,7 @@ from functools import cache
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from services.common.messages import Tensor, pb
+from forksense.contracts.messages import Tensor, pb
 
 TAIL_MAGIC = b"FKS1"  # 'F' would be protobuf field 8 with wire type 6, which does not exist
 _PREFIX = struct.Struct("<4sI")  # magic, length of the serialised message

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from services.common.can import e2e
+from forksense.can import e2e
+from forksense.paths import DBC_PATH  # noqa: E402  (re-exported: the DBC of this repository)
 
-DBC_PATH = Path(__file__).resolve().parents[3] / "proto" / "forksense.dbc"
 SAFETY_NODE = "forksense_safety"
 VEHICLE_NODE = "vehicle_controller"
 SAFETY_COMMAND = "SafetyCommand"

@@ -6,12 +6,10 @@ Every service config derives from ServiceSettings (vehicle id, Zenoh settings, h
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
-
-from services.common.bus import ZenohSettings
 
 T = TypeVar("T", bound=BaseModel)
 
@@ -24,8 +22,24 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class ZenohSettings(StrictModel):
+    """How a service joins the Zenoh network. Endpoints given here override those of the file."""
+
+    config_file: Path | None = None
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    # zenoh's transport pool: payloads over 3 KiB that are not shared memory already are copied into it
+    # (the large ones go through the publishing pool below). Readers map it too: RSS counts its pages.
+    shm_pool_mib: int = Field(32, ge=16)
+    shm_enabled: bool = True
+    # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
+    # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
+    shm_publish_pool_mib: int = Field(48, ge=0)  # 0: publish as bytes
+
+
 class HeapSettings(StrictModel):
-    """glibc heap settings (services/common/memory.py); 0 keeps glibc's default. 32 MiB is glibc's limit."""
+    """glibc heap settings (node/heap.py); 0 keeps glibc's default. 32 MiB is glibc's limit."""
 
     mmap_threshold_mib: int = Field(32, ge=0, le=32)
     trim_threshold_mib: int = Field(32, ge=0)  # keeps a few 4-8 MB buffers; more only grows RSS

@@ -1,0 +1,1 @@
+"""The contracts between services: classes, streams, messages and header helpers, codec, model card."""
