@@ -28,7 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256  # noqa: E402
-from services.inference.config import SHIPPED_DIR, RuntimeConfig, SessionTuning  # noqa: E402
+from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
+from services.inference.config import RuntimeConfig, SessionTuning  # noqa: E402
 from services.inference.runtime import InferenceRuntime  # noqa: E402
 
 

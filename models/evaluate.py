@@ -23,10 +23,9 @@ import numpy as np
 from forksense.contracts.classes import IGNORE_ID, NUM_CLASSES
 from forksense.contracts.modelcard import InputSpec, ModelCard, card_path
 from forksense.lidar.preprocessing import pack, preprocess_points
+from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
 from models.data import normals_settings, open_kitti
 from models.metrics import confusion, report
-
-SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
 
 
 class ModelLoadError(ValueError):

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from forksense.can import e2e
-from forksense.paths import DBC_PATH  # noqa: E402  (re-exported: the DBC of this repository)
+from forksense.paths import DBC_PATH
 
 SAFETY_NODE = "forksense_safety"
 VEHICLE_NODE = "vehicle_controller"

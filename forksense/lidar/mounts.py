@@ -18,7 +18,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from forksense.lidar.geometry import PreprocessError, check_extrinsics, mount_transform
-from forksense.paths import REPO_ROOT  # noqa: E402
+from forksense.paths import REPO_ROOT
 
 DEFAULT_MOUNTS_FILE = Path("deploy/config/mounts.yaml")
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from forksense.contracts.classes import IGNORE_ID
 from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
-from services.inference.config import SHIPPED_DIR, RuntimeConfig, SessionTuning
+from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
+from services.inference.config import RuntimeConfig, SessionTuning
 from services.inference.postprocess import classify_batch
 
 log = logging.getLogger("forksense.inference.runtime")

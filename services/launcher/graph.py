@@ -15,7 +15,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from forksense.config import ConfigError, StrictModel, read_yaml, validate
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 
 
 class RestartPolicy(StrictModel):

@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from forksense.config import ConfigError, ServiceSettings
-from node.session import REPO_ROOT, ZenohSettings
+from forksense.config import ConfigError, ServiceSettings, ZenohSettings
+from forksense.paths import REPO_ROOT
 from services.launcher.graph import (
     Graph,
     RestartPolicy,

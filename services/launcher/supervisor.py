@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 from services.launcher.graph import RestartPolicy
 
 RESET_BACKOFF_AFTER_S = 10.0  # a process that ran this long starts over with the initial backoff

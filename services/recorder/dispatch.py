@@ -19,7 +19,7 @@ from google.protobuf.message import Message
 from forksense.contracts import messages as m
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError, decode, from_tensor, is_empty
-from forksense.paths import DBC_PATH  # noqa: E402
+from forksense.paths import DBC_PATH
 from services.recorder import rr_log
 from services.recorder.config import RecorderConfig
 from services.recorder.decimate import Decimator

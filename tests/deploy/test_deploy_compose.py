@@ -10,7 +10,7 @@ import configparser
 import pytest
 import yaml
 
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 from services.launcher.graph import Graph, load_graph, service_argv
 
 INSTALL = "/opt/forksense"

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from forksense.config import load
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 
 CONFIG_DIR = REPO_ROOT / "deploy" / "config"
 MODULES = {  # config file prefix -> service module

@@ -12,7 +12,7 @@ import pytest
 import zenoh
 from deploy_support import UNITS, make_certs
 
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 from services.launcher.graph import check_service_configs, load_graph
 
 GRAPHS = sorted((REPO_ROOT / "deploy" / "graphs").glob("*.yaml"))

@@ -3,7 +3,7 @@
 import pytest
 
 from forksense.config import ConfigError
-from node.session import REPO_ROOT
+from forksense.paths import REPO_ROOT
 from services.launcher.graph import check_service_configs, load_graph, resolve, service_argv
 
 GRAPH = """
