@@ -97,7 +97,7 @@ services:
     <<: *service
     depends_on: [router_sensor]
     working_dir: /var/lib/forksense   # recording.rrd, recording.001.rrd, ... land in the volume
-    cpu_shares: 16                    # lowest CPU share (default 1024): nice 19's weight, issue 8
+    cpu_shares: 16                    # lowest CPU share (default 1024): nice 19's weight
     volumes:
       - /etc/forksense:/etc/forksense:ro
       - recordings:/var/lib/forksense

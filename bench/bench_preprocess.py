@@ -7,7 +7,7 @@ median and p99, next to the baseline measured in the same run on the same scan; 
 by the wall clock and by the thread's CPU time (which leaves out preemption by other jobs on a shared
 machine: the fair cost comparison there).
 Then runs --frames scans through the whole path and prints the RSS at the start and the end.
-Targets (issue #4): median <= 3 ms, ratio <= 2, RSS steady.
+Targets: median <= 3 ms, ratio <= 2, RSS steady.
 """
 
 from __future__ import annotations

@@ -16,8 +16,8 @@ each arrival and at each timeout it returns, whether a batch is ready. Rules:
   even though its stamp is of another instant (reason "unaligned", `overdue_<sensor>` counters). Without
   this rule, sensors whose capture phases differ by more than `tolerance_ms` never pair, and while the
   model is slower than the scan period the sensor whose latest frame is the newer one at the end of each
-  batch loses to the other every time: its waiting frame is superseded before it runs (issue #9: one
-  sensor's segmentation 7 s old in the CPU demo while the other's came every 0.5 s);
+  batch loses to the other every time: its waiting frame is superseded before it runs (in the CPU demo
+  one sensor's segmentation would go 7 s old while the other's came every 0.5 s);
 - stamps: an equal stamp is a duplicate, an older one out of order (both skipped), unless it is older
   by more than `clock_jump_ms`: then the sensor's clock jumped back (PTP re-sync, sensor restart) and
   its history is reset instead of rejecting every later frame.

@@ -4,14 +4,12 @@ Pure modules: rr_log (numpy in, rerun calls out), blueprint (viewer layout), dec
 an .rrd to PNG). sinks owns the file/gRPC sinks and their rotation; decode turns messages into arrays;
 priority lowers the recorder's CPU priority; service.py is the thin Zenoh glue.
 
-rerun-sdk 0.31.4 allocates with a built-in mimalloc 3.1.5 (purge delay 1 s): while rerun's threads
-were busy it kept the pages they freed, and the recorder's RSS grew with every MB written until the
-file was closed (issue 8, bench/repro_recorder_rss.py). mimalloc reads its options
-when rerun is first imported, so the recorder sets a purge delay of 0 here, before any of its modules
-imports rerun; an operator's own MIMALLOC_PURGE_DELAY wins. With the periodic flushes (config
-`batcher.flush_every_s`) RSS then grew +14 MB in the 9 minutes after the first (flushes with the 1 s
-default: +32 MB, levelling off at ~+77 MB over the start); the price is page faults, ~2 % of a core
-at the demo's rates.
+rerun-sdk 0.31.4 allocates with a built-in mimalloc 3.1.5 whose default purge delay (1 s) keeps the
+pages rerun's busy threads free, so the RSS would grow with every MB written until the file is closed.
+mimalloc reads its options when rerun is first imported, so the recorder sets a purge delay of 0 here,
+before any of its modules imports rerun; an operator's own MIMALLOC_PURGE_DELAY wins. Together with the
+periodic flushes (config `batcher.flush_every_s`) the RSS stays level while a file grows; the price is
+page faults, ~2 % of a core at the demo's rates.
 `PURGE_DELAY_SET` says whether it came in time (False: rerun was imported before services.recorder).
 Importing rerun also starts threads that take glibc arenas of their own (3 of them), so the default
 heap settings, the arena cap among them (node/heap.py), are applied here too, before

@@ -106,17 +106,16 @@ class PriorityConfig(StrictModel):
 class BatcherConfig(StrictModel):
     """rerun's chunk batcher (rr.ChunkBatcherConfig) and periodic flushes of the recording stream.
 
-    What rerun-sdk 0.31.4 holds per open .rrd file (bench/repro_recorder_rss.py, issue 8):
+    What rerun-sdk 0.31.4 holds per open .rrd file:
     - one footer index row per chunk written (~2.5-3.5 kB a chunk with this recorder's timelines and
-      components), until the file is closed. rerun cuts a chunk per entity per flush tick: at its
-      default 200 ms that was ~80 chunks/s, ~100 MB per 40,000 chunks; 2 s cuts ~10x fewer.
-    - the pages its threads freed: its allocator (mimalloc 3.1.5) kept them while rerun's batcher and
-      file writer stayed busy (+0.15-0.2 MB RSS per MB written, until the file was closed). A flush
-      every `flush_every_s` and the purge delay services/recorder/__init__.py sets (0) give them back:
-      RSS levels off after the warm-up (either one alone did not) at the demo's 2 x 2.5 Hz. At 2 x 10 Hz
-      on a saturated box the two together still grew ~0.12 MB per MB written (+65 MB over a 512 MB
-      file, 11,579 chunks), all of it given back when the file rotated (bench/soak.py): the file
-      sink's rotate_mb / rotate_s bounds it.
+      components), until the file is closed. rerun cuts a chunk per entity per flush tick: its default
+      200 ms cuts ~80 chunks/s, ~100 MB per 40,000 chunks; 2 s cuts ~10x fewer.
+    - the pages its threads freed: its allocator (mimalloc 3.1.5) keeps them while rerun's batcher and
+      file writer stay busy. A flush every `flush_every_s` and the purge delay
+      services/recorder/__init__.py sets (0) give them back; either one alone does not. At the demo's
+      2 x 2.5 Hz the RSS levels off after the warm-up; at 2 x 10 Hz on a saturated box it grows ~0.12 MB
+      per MB written (+65 MB over a 512 MB file), all of it given back when the file rotates
+      (bench/soak.py): the file sink's rotate_mb / rotate_s bounds it.
     A live viewer sees data up to a tick later; a flush blocks the recorder's loop for a few ms.
     """
 

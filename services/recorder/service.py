@@ -9,7 +9,7 @@ Out: rotated .rrd files and/or a live viewer on 127.0.0.1 (sinks.py), Health at 
 It runs at the lowest CPU priority (priority.py: its scheduling autogroup and its threads at nice 19), so
 on a loaded machine the recorder waits and drops, not the pipeline. rerun's batcher cuts chunks every
 2 s and the recording is flushed every 10 s (config `batcher`), which with the allocator option set in
-__init__.py keeps the RSS level while a file grows (issue 8).
+__init__.py keeps the RSS level while a file grows.
 The decoding, decimation and logging are in dispatch.py / rr_log.py and are tested without Zenoh.
 """
 

@@ -305,7 +305,7 @@ class Sinks:
     def flush_due(self, now_s: float, every_s: float | None) -> bool:
         """Flush rerun's pipeline (batcher, file writer, viewer) every `every_s` seconds of `now_s`
         (monotonic). Between flushes rerun's threads never idle, and its allocator keeps what they
-        freed; with the flushes the recorder's RSS stays flat (bench/repro_recorder_rss.py)."""
+        freed; with the flushes the recorder's RSS stays flat."""
         if every_s is None:
             return False
         if self._last_flush_s is None or now_s < self._last_flush_s:

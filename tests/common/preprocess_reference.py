@@ -1,5 +1,5 @@
-"""The preprocessing as it was before the compiled kernels (commit 213abfe6), kept verbatim as the
-reference that tests/common/test_preprocess_regression.py compares the hot path against.
+"""A plain numpy + OpenCV implementation of the preprocessing, the reference that
+tests/common/test_preprocess_regression.py compares the compiled hot path against.
 
 Only the numeric steps: normals (forward and Scharr, tiled numpy + OpenCV), points and sensor range
 (OpenCV accumulate), preprocess_ranges' order of operations and pack. Not used outside the tests.
@@ -220,7 +220,7 @@ def sensor_range(geo, range_m, valid):
 def preprocess_ranges(
     range_mm, reflectivity, geo, normals="forward", max_jump_m=MAX_JUMP_M, rel_jump=REL_JUMP, staggered=True
 ):
-    """Returns a dict of the Preprocessed fields, computed the old way."""
+    """Returns a dict of the Preprocessed fields, computed by this reference."""
     from ouster.sdk import core
 
     def order(img):

@@ -85,7 +85,7 @@ def denied_keys(path: Path) -> dict[str, set[str]]:
     return out
 
 
-# Written out by hand from the issue: who may publish what, seen from every router.
+# Written out by hand from the access rules (docs/design.md): who may publish what, seen from every router.
 PUBLISHERS = {"fk/*/safety/**": {"safety"}, "fk/*/can/**": {"safety"}, "fk/*/lidar/*/scan": {"sensor"}}
 
 

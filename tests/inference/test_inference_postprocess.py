@@ -142,7 +142,7 @@ def test_finish_copies_and_masks(sample):
 
 
 def test_non_binary_valid_mask_is_a_mask_not_a_factor():
-    # a mask value of 2 used to multiply the labels (person 3 -> other_ground 6) and the confidence bits
+    # a mask value of 2 must not multiply the labels (person 3 -> other_ground 6) nor the confidence bits
     labels = np.full((2, 3), 3, np.uint8)
     confidence = np.full((2, 3), 0.75, np.float16)
     mask = np.array([[2, 0, 1], [255, 1, 0]], np.uint8)

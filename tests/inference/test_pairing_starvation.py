@@ -1,4 +1,4 @@
-"""Issue #9: no sensor starves in the pairer when the sensors' capture phases differ and the model is slower
+"""No sensor starves in the pairer when the sensors' capture phases differ and the model is slower
 than the scan period (the CPU demo: two simulated sensors 158 ms apart in phase, 400 ms period, a batch
 takes longer than the period). Pure: the inference loop is simulated on a virtual clock."""
 
@@ -69,9 +69,8 @@ def jittered(single_ms: float, seed: int):
 @pytest.mark.parametrize("single_ms", [300.0, 400.0, 600.0, 800.0])
 def test_out_of_phase_sensors_never_starve_under_load(offset_ms, single_ms):
     """Stamps never within tolerance, the model slower than the scan period: every batch is partial.
-    Before the fix the pairer took the older pending frame each time and the other sensor's waiting frame
-    was superseded unused, batch after batch (front 117 to rear_down 34 in 60 s, rear_down 18 s stale
-    at 60 ms offset and 400 ms per frame). Now a sensor with a frame waiting sits out one batch at most."""
+    A pairer that took the older pending frame each time would let the other sensor's waiting frame be
+    superseded unused, batch after batch; a sensor with a frame waiting sits out one batch at most."""
     pairer, served, worst_skipped = simulate({F: 37.7, R: 37.7 + offset_ms}, jittered(single_ms, seed=1))
     assert max(worst_skipped.values()) <= 1, worst_skipped
     # out of one batch at most: age <= transit + period + the longest 3 batches (left out, own, its wait)
@@ -84,15 +83,15 @@ def test_out_of_phase_sensors_never_starve_under_load(offset_ms, single_ms):
 
 
 def test_the_issues_phase_offset_stays_within_the_cpu_profiles_accepted_age():
-    """Issue #9's demo: the simulated sensors 158 ms apart in phase, here 400 ms +-20 % per frame through
-    the model. Before the fix rear_down went 15.8 s without a segmentation; the CPU profile accepts 5 s."""
+    """The CPU demo's case: the simulated sensors 158 ms apart in phase, here 400 ms +-20 % per frame
+    through the model; the CPU profile accepts 5 s without a segmentation."""
     _, served, _ = simulate({F: 37.7, R: 196.1}, jittered(400.0, seed=1))
     for sensor in (F, R):
         assert worst_age_ms(served[sensor]) < 5000.0, (sensor, worst_age_ms(served[sensor]))
 
 
 def test_in_phase_sensors_still_pair():
-    """Stamps 10 ms apart: (almost) every batch is a pair, as before; the new rule does not get in the way."""
+    """Stamps 10 ms apart: (almost) every batch is a pair; the overdue rule does not get in the way."""
     pairer, served, worst_skipped = simulate({F: 37.7, R: 47.7}, jittered(500.0, seed=2))
     assert pairer.counters["batches"] > 50
     assert pairer.counters["paired"] >= pairer.counters["batches"] - 1

@@ -1,19 +1,17 @@
-"""The recorder's memory per open .rrd file stays bounded (issue 8; bench/repro_recorder_rss.py).
+"""The recorder's memory per open .rrd file stays bounded.
 
 What rerun-sdk 0.31.4 keeps per open file: a footer index row per chunk (so the batcher's flush tick
 matters) and the pages its busy threads freed (so the periodic flush and mimalloc's purge delay matter).
-Checked here: each of the three settings reaches rerun, and after a few thousand logged messages the
-open file holds little memory (what closing it gives back), in a process of its own.
+Checked here: each of the three settings reaches rerun. The memory over a long run is measured by
+bench/soak.py.
 """
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from datetime import timedelta
 
-import pytest
 from helpers import REPO
 
 from services.recorder import service
@@ -95,23 +93,6 @@ def test_rerun_allocator_starts_with_the_recorders_purge_delay():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "True"
     assert "option 'purge_delay': 0 " in out.stderr  # what rerun's mimalloc actually runs with
-
-
-@pytest.mark.slow
-def test_an_open_file_holds_little_memory(tmp_path):
-    """~6,000 messages, ~95 MB into one .rrd at 3x the demo's rates, in a fresh process (the recorder's
-    code path and default config, bench/repro_recorder_rss.py). What closing the file gives back is what
-    the open file held: as it was at issue 8 that was ~39 MB here (~200 MB after 10 minutes at 1x), now
-    ~4 MB (~20 MB after 10 minutes, most of it rerun's footer index). The bound is generous."""
-    out = tmp_path / "rss.json"
-    cmd = [sys.executable, "bench/repro_recorder_rss.py", "--minutes", "1", "--speed", "3"]
-    cmd += ["--every-s", "2", "--json", str(out), "--out", str(tmp_path / "rrd")]
-    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    summary = json.loads(out.read_text())
-    assert summary["flushes"] >= 4
-    held_mb = summary["end_mb"] - summary["closed_mb"]
-    assert held_mb < 20, (held_mb, summary["samples"])
 
 
 def test_a_timed_out_flush_sheds_until_one_goes_through_again(tmp_path):

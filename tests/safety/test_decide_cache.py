@@ -35,7 +35,7 @@ STATES = [
 
 @contextlib.contextmanager
 def uncached():
-    """decide() as it was before the memo: validity and the full clouds, every call."""
+    """decide() without the memo: validity and the full clouds, every call."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(policy, "_cached_well_formed", policy._well_formed)
         mp.setattr(policy, "_reduced", lambda sensor, limits: sensor)
@@ -446,7 +446,7 @@ def test_malformed_message_fails_to_stop_on_every_cycle_and_exceptions_are_not_m
         )
         assert d.state is SafetyState.FAULT and d.reason == Reason.INTERNAL_ERROR
     assert calls["well_formed"].count(id(broken)) == 3
-    # an invalid or future message is never checked or prefiltered at all, as before
+    # an invalid or future message is never checked or prefiltered at all
     invalid = dataclasses.replace(broken, valid=False)
     future = dataclasses.replace(broken, stamp_ns=NOW + 100 * MS)
     d, _ = policy.decide(

@@ -39,7 +39,7 @@ def test_non_finite_speed_band_is_a_config_error():
 
 
 def test_an_obstacle_in_the_stop_field_stops_with_the_default_limits():
-    # the outcome a NaN ground height used to turn into DRIVE
+    # a NaN ground height must not turn this into DRIVE
     pts = np.tile(np.array([[3.5, 0.0, 0.5]], np.float32), (5, 1))
     scan = policy.SensorInput(pts, np.full(5, 2, np.uint8), np.ones(5, np.float32), NOW_NS, True)
     vehicle = policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, NOW_NS, True)
