@@ -2,7 +2,7 @@
 
 Each frame is read with `forksense.lidar.kitti.KittiDataset`, preprocessed once with
 `forksense.lidar.preprocessing.preprocess_points` (the function the preprocess service runs, so
-training and inference cannot drift apart) and cached as one float32 `.npy` of the DESIGN.md section 7
+training and inference cannot drift apart) and cached as one float32 `.npy` of the `forksense preprocess`
 planes (x, y, z, range, reflectivity, nx, ny, nz, valid) plus a uint8 label image. An epoch then only
 memory-maps the cache, augments the `Preprocessed` planes (models/augment.py) and packs them with
 `preprocessing.pack` under the model's InputSpec. Both sensors' frames sit in one list, so batches mix

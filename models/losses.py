@@ -1,7 +1,7 @@
 """Training losses: cross-entropy plus a per-class (macro) Tversky loss, both ignoring unlabeled pixels.
 
 The paper trains on a weighted sum of cross-entropy and Tversky loss. The authors' code has two defects
-this module avoids (REFERENCE.md section 1): its cross-entropy has no ignore index (unlabeled and empty
+this module avoids: its cross-entropy has no ignore index (unlabeled and empty
 pixels were trained as a class), and its Tversky loss sums TP/FP/FN over all classes at once, so FP equals
 FN and alpha/beta change nothing. Here TP/FP/FN are soft counts per class over the labelled pixels of the
 batch, TI_c = TP_c / (TP_c + alpha FP_c + beta FN_c), and the loss is 1 - TI averaged over the classes

@@ -1,6 +1,6 @@
 """Point-wise segmentation metrics, exactly as the official SemanticKITTI evaluator computes them.
 
-semantic-kitti-api `np_ioueval.py` (REFERENCE.md section 2), reproduced on purpose:
+semantic-kitti-api `np_ioueval.py` (docs/external.md, SemanticKITTI), reproduced on purpose:
 
 - one confusion matrix over all points of all scans, `conf[pred, gt]`;
 - points whose ground truth is an ignored class (here only IGNORE_ID = 0, "unlabeled") are dropped,

@@ -1,6 +1,6 @@
 """The paper's segmentation network, built the way the authors' public code builds it.
 
-`SemanticNetworkWithFPN` in the authors' `src/models/semanticFCN.py` (REFERENCE.md section 1):
+`SemanticNetworkWithFPN` in the authors' `src/models/semanticFCN.py` (their public SemanticLiDAR code):
 
 - input (B, 8, H, W): range, reflectivity, then the "meta" channels x, y, z, nx, ny, nz (the order of
   `forksense.contracts.modelcard.DEFAULT_CHANNELS`; the last six are the re-injected ones);
@@ -104,7 +104,7 @@ BACKBONES: dict[str, BackboneSpec] = {
         skip_conv5=True,
     ),
 }
-# The authors' class's counts (REFERENCE.md section 1), 20-class head, all parameters counted.
+# The authors' class's counts, 20-class head, all parameters counted.
 AUTHORS_PARAMS_M = {
     "resnet18": 14.17,
     "resnet34": 24.28,

@@ -11,7 +11,7 @@ runtime:
   providers: [TensorrtExecutionProvider, CUDAExecutionProvider, CPUExecutionProvider]
   provider_options:
     TensorrtExecutionProvider:
-      # fp16 is off: the paper-form attention scales features to ~1e-6 (REFERENCE.md section 1)
+      # fp16 is off: the paper-form attention scales features to ~1e-6 (models/README.md)
       trt_fp16_enable: "False"
       trt_engine_cache_enable: "True"
       trt_engine_cache_path: /tmp/forksense_trt_cache

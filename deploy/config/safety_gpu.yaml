@@ -1,7 +1,7 @@
 # Safety service, GPU unit: both sensors segmented at 10 Hz (~100 ms inference). The watchdog accepts
 # segmentations up to 250 ms old (capture to decision), so the reaction budget covers that whole age:
-# scan age 150 ms + inference 100 ms = 250 ms, T = 0.25 s + 20 + 10 + 50 + 200 ms = 0.53 s (REFERENCE
-# section 7's worked 0.48 s assumed 200 ms). Fields at 2 m/s: stop 3.72 m, slowdown 6.72 m (persons +0.8 m
+# scan age 150 ms + inference 100 ms = 250 ms, T = 0.25 s + 20 + 10 + 50 + 200 ms = 0.53 s (the
+# defaults' 0.48 s assume 200 ms). Fields at 2 m/s: stop 3.72 m, slowdown 6.72 m (persons +0.8 m
 # long, +0.8 m each side).
 vehicle: fk1
 can:

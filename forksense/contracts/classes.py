@@ -1,4 +1,4 @@
-"""The class table (DESIGN.md section 5): one list of records, never parallel lists.
+"""The class table (docs/design.md, Classes): one list of records, never parallel lists.
 
 Everything that needs class names, colours or safety roles (training, evaluation, the recorder's
 AnnotationContext, the safety policy, model cards) reads this table.

@@ -1,4 +1,4 @@
-"""The stream table (DESIGN.md section 2): every key expression, its message, rate and QoS, in one place.
+"""The stream table (docs/design.md, Streams): every key expression, its message, rate and QoS, in one place.
 
 Health checks, the recorder, `forksense top`, the budget tests and the README's table all read STREAMS;
 nothing else spells a key template.

@@ -2,7 +2,7 @@
 
 `SensorGeometry` is built once per sensor (and again only when its metadata changes) from ouster-sdk's
 own `XYZLut`, so the intrinsics are the SDK's, not a re-implementation. The mounting pose (sensor frame
-to ISO 8855 vehicle frame, DESIGN.md section 4) is folded into the lookup, so a scan costs one multiply-add
+to ISO 8855 vehicle frame, docs/external.md) is folded into the lookup, so a scan costs one multiply-add
 per coordinate: p_v = (R d) r + (R o + t). The lookup is stored destaggered and planar (3 x H x W), so that
 only the range and reflectivity images need destaggering and each coordinate is a contiguous image.
 

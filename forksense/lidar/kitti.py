@@ -1,6 +1,6 @@
 """SemanticKITTI-layout datasets: the writer the simulator and recorder use, the reader training uses.
 
-Layout (REFERENCE.md section 2): `ROOT/sequences/XX/velodyne/NNNNNN.bin` (float32 N x 4: x, y, z,
+Layout (docs/external.md, SemanticKITTI): `ROOT/sequences/XX/velodyne/NNNNNN.bin` (float32 N x 4: x, y, z,
 remission), `ROOT/sequences/XX/labels/NNNNNN.label` (uint32: semantic id low 16 bits, instance high 16)
 and a label map YAML (`labels`, `color_map` BGR, `learning_map`, `learning_map_inv`, `learning_ignore`,
 `split`). forksense adds two files that plain SemanticKITTI readers ignore:

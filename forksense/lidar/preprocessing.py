@@ -42,7 +42,7 @@ __all__ = [
     "preprocess_ranges",
 ]
 
-NPZ_ARRAYS = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz", "valid")  # DESIGN.md section 7
+NPZ_ARRAYS = ("x", "y", "z", "range", "reflectivity", "nx", "ny", "nz", "valid")  # `forksense preprocess`
 
 
 @dataclass(eq=False)
@@ -81,7 +81,7 @@ class Preprocessed:
         return np.stack([self.x, self.y, self.z])
 
     def as_npz_dict(self) -> dict[str, np.ndarray]:
-        """Exactly the arrays of DESIGN.md section 7, for np.savez."""
+        """Exactly the arrays of the `forksense preprocess` contract, for np.savez."""
         return {name: getattr(self, name) for name in NPZ_ARRAYS}
 
     @classmethod

@@ -6,8 +6,8 @@ the same label and confidence, so points and label image always agree (SemanticK
 
 The argmax and confidence are normally computed inside the ONNX graph (runtime.py appends them, so the
 21 MB logits of a batch never leave the session); `classify` is the numpy reference of that step and the
-path for a model run without it. The ignore class (0, "unlabeled") is never trained (DESIGN.md section
-5), so its logit carries no meaning: by default a valid return cannot be labelled 0, which would make
+path for a model run without it. The ignore class (0, "unlabeled") is never trained (docs/design.md,
+Classes), so its logit carries no meaning: by default a valid return cannot be labelled 0, which would make
 safety ignore the point.
 
 `BatchRunner` stacks the paired inputs, runs the model and finishes each sensor; an exception in any of

@@ -26,7 +26,7 @@ log = logging.getLogger("forksense.inference.quantize")
 
 METHODS = ("minmax", "percentile", "entropy")
 # Only the convolutions: they carry nearly all the compute. The attention's softmax over all H*W
-# positions gives weights of ~1/(H*W) (REFERENCE.md section 1) that an 8-bit activation range
+# positions gives weights of ~1/(H*W) (models/README.md, attention) that an 8-bit activation range
 # flattens to zero; quantising every op type took a model from 85 % to 8 % accuracy (measured).
 QUANTIZED_OPS = ("Conv", "ConvTranspose")
 

@@ -1,4 +1,4 @@
-"""RawScan <-> LidarScan / GroundTruth messages (DESIGN.md section 3), with checked shapes and dtypes.
+"""RawScan <-> LidarScan / GroundTruth messages (docs/design.md, Messages), with checked shapes and dtypes.
 
 Used by the ingest service (publish), `forksense record` (subscribe, write OSF) and `replay`. No Zenoh;
 protobuf only through forksense/contracts/messages and codec. Bad payloads raise codec.PayloadError.

@@ -1,4 +1,4 @@
-"""`forksense preprocess PATH --out DIR`: offline preprocessing of a recording (DESIGN.md section 7).
+"""`forksense preprocess PATH --out DIR`: offline preprocessing of a recording (docs/design.md).
 
 PATH is a .pcap (metadata JSON beside it) or .osf recording, or a SemanticKITTI-layout folder. Every
 complete frame of every sensor becomes `DIR/<sensor>_<NNNNNN>.npz` (KITTI: `DIR/<SS>_<sensor>_<NNNNNN>.npz`)

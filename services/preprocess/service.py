@@ -1,4 +1,4 @@
-"""The preprocess service, one process per sensor (DESIGN.md sections 1-2).
+"""The preprocess service, one process per sensor (docs/design.md, the graph and streams).
 
 In:  `fk/{vehicle}/lidar/{sensor}/scan`  LidarScan, 10 Hz, ring channel (latest wins)
      `fk/{vehicle}/lidar/{sensor}/info`  sensor metadata JSON (queried when the scan's hash changes)

@@ -30,7 +30,7 @@ class TruckGeometry(_Strict):
 
 
 class ReactionBudget(_Strict):
-    """Detection-to-braking budget (REFERENCE section 7); T of the field lengths is its sum."""
+    """Detection-to-braking budget (docs/design.md, safety stage); T of the field lengths is its sum."""
 
     scan_age_ms: float = Field(100, ge=0)
     inference_ms: float = Field(100, ge=0)

@@ -1,7 +1,7 @@
 """Protective fields like a safety laser scanner's, swept along the path the steering angle predicts.
 
-Pure numpy, no I/O. Lengths (REFERENCE section 7), for the upper speed v of the band the measured speed
-falls in, with T the reaction time and a the deceleration:
+Pure numpy, no I/O. Lengths (docs/design.md, safety stage), for the upper speed v of the band the
+measured speed falls in, with T the reaction time and a the deceleration:
 
     stop   = tolerance x (v T + v^2 / (2 a)) + length_margin
     slow   = stop + slowdown_time x v

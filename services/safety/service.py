@@ -39,7 +39,7 @@ class SafetySettings(ServiceSettings):
     # the sender goes FAULT if no decision for this long (finite: an infinite bound repeats an old DRIVE)
     decision_stale_ms: float = Field(60.0, gt=0, allow_inf_nan=False)
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
-    publish_vehicle_state: bool = True  # the single producer of vehicle/state (DESIGN.md section 2)
+    publish_vehicle_state: bool = True  # the single producer of vehicle/state (docs/design.md, Streams)
 
 
 def sensor_input(msg: Segmentation) -> policy.SensorInput:

@@ -1,4 +1,4 @@
-"""forksense.contracts.classes: the one class table (DESIGN.md section 5)."""
+"""forksense.contracts.classes: the one class table (docs/design.md, Classes)."""
 
 from forksense.contracts import classes
 from forksense.contracts.classes import CLASSES, SafetyRole

@@ -1,4 +1,4 @@
-"""forksense.contracts.topics: the stream table and the rules DESIGN.md section 2 sets for it."""
+"""forksense.contracts.topics: the stream table and the rules docs/design.md sets for it."""
 
 import re
 
@@ -9,7 +9,7 @@ from forksense.contracts import topics
 from forksense.contracts.topics import STREAMS, Qos
 
 VALUES = {"vehicle": "fk1", "sensor": "front", "service": "preprocess_front"}
-SENSOR_STREAMS = {"scan", "frame"}  # the 4-8 MB streams of DESIGN.md section 2
+SENSOR_STREAMS = {"scan", "frame"}  # the 4-8 MB streams (docs/design.md, Streams)
 
 
 def test_names_and_key_templates_are_unique():

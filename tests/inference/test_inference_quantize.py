@@ -14,7 +14,7 @@ from services.inference.runtime import InferenceRuntime
 
 
 def write_npz_frames(folder, spec, n, seed=0):
-    """Preprocessed-layout .npz frames (DESIGN.md section 7 arrays) of a ground plane with boxes."""
+    """Preprocessed-layout .npz frames (the `forksense preprocess` arrays) of a ground plane with boxes."""
     rng = np.random.default_rng(seed)
     folder.mkdir()
     h, w = spec.height, spec.width

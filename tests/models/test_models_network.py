@@ -15,7 +15,7 @@ from models.network import (
     used_parameter_count,
 )
 
-# The seven rows that the authors' class reproduces (REFERENCE.md section 1), 20-class head.
+# The seven rows that the authors' class reproduces (the authors' SemanticNetworkWithFPN), 20-class head.
 REPRODUCED = (
     "resnet34",
     "resnet50",
@@ -53,7 +53,7 @@ def test_rows_the_paper_misreports_match_authors_class_not_paper(name):
 def test_efficientnet_uses_a_small_part_of_its_parameters():
     model = SegmentationNet("efficientnet_s", num_classes=20)
     used = used_parameter_count(model) / 1e6
-    assert 2.5 < used < 3.6  # REFERENCE: about 3.0 M used of 22.7 M counted
+    assert 2.5 < used < 3.6  # the authors' class: about 3.0 M used of 22.7 M counted
     assert parameter_count(model) / 1e6 > 20
 
 

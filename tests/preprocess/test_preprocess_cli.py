@@ -1,4 +1,4 @@
-"""`forksense preprocess`: recordings and KITTI folders to .npz files with the DESIGN section 7 arrays."""
+"""`forksense preprocess`: recordings and KITTI folders to .npz files with the contract's arrays."""
 
 from __future__ import annotations
 

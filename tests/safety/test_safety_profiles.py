@@ -1,6 +1,6 @@
 """The shipped safety profiles: their reaction time covers every input age the watchdog accepts.
 
-DESIGN.md section 6: T and the staleness bound both follow from the perception the unit achieves. A
+docs/design.md, safety stage: T and the staleness bound both follow from the perception the unit achieves. A
 segmentation up to the stale bound old (capture to decision) is acted on, so scan age + inference in
 the budget must be at least that bound, or the fields are shorter than the data's real age needs.
 """

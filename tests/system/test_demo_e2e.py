@@ -1,6 +1,6 @@
 """`forksense demo` end to end: the real command, every process, a model; then its outputs are checked
-against DESIGN.md section 7 (summary.json keys and plausible values, a readable rerun recording, a
-candump-format CAN log with the 50 Hz SafetyCommand)."""
+against the output contracts of docs/design.md (summary.json keys and plausible values, a readable
+rerun recording, a candump-format CAN log with the 50 Hz SafetyCommand)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 # SemanticKITTI raw label ids (the format SemanticKITTI and SemanticTHAB use) mapped to the forksense
-# classes of forksense/contracts/classes.py (DESIGN.md section 5). `labels` and `color_map` (BGR) are the
+# classes of forksense/contracts/classes.py (docs/design.md, Classes). `labels` and `color_map` (BGR) are the
 # standard semantic-kitti.yaml ones; `learning_map` is ours: raw id -> forksense class id.
 #
 # Choices, following the paper's class definitions (seed paper, "Class Definitions" table):

@@ -3,7 +3,7 @@
 Each shape is a list of primitives in the actor's own frame (origin on the ground, x along its heading);
 `Actor.prims_at(t_s)` places it in the yard at time t. Persons swing their legs and arms while walking.
 Sizes: persons about 0.5 m wide and 1.6-1.9 m tall; ISO 3691-4 test pieces 200 mm x 600 mm and
-70 mm x 400 mm (REFERENCE.md section 7).
+70 mm x 400 mm (docs/external.md, safety standards).
 """
 
 from __future__ import annotations

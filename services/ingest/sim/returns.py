@@ -1,6 +1,6 @@
 """The OS0 return model: which rays give a return, with what range noise, reflectivity and signal.
 
-REFERENCE.md section 8: signal ~ albedo cos(incidence) / r^2 against a detection threshold set so that a
+The sensor model: signal ~ albedo cos(incidence) / r^2 against a detection threshold set so that a
 10 % target fades out around 35 m; no return under 0.5 m; range noise 1.5 cm at high SNR growing to
 10 cm near the threshold; random dropouts; reflectivity about 100 x albedo for diffuse surfaces and
 101-255 for retroreflective paint and tape (which also return far more signal). Foliage returns from

@@ -3,10 +3,11 @@
 Mounting poses (sensor -> vehicle) are forksense.lidar.geometry.mount_transform, shared with
 preprocessing, so the simulator and the pipeline use one convention.
 
-The beam table follows REFERENCE.md section 3: about +45.75 to -46.26 deg elevation with uneven spacing,
-beam azimuth offsets of about +-11 deg in groups of four (hence pixel_shift_by_row), 27.1 mm from lidar
-origin to beam origin, lidar-to-sensor transform diag(-1, -1, 1) with 36.18 mm in z. The JSON it writes is
-parsed by `ouster.sdk.core.SensorInfo`; a real metadata JSON can be used instead.
+The beam table follows an OS0-128's (docs/external.md, ouster-sdk): about +45.75 to -46.26 deg
+elevation with uneven spacing, beam azimuth offsets of about +-11 deg in groups of four (hence
+pixel_shift_by_row), 27.1 mm from lidar origin to beam origin, lidar-to-sensor transform
+diag(-1, -1, 1) with 36.18 mm in z. The JSON it writes is parsed by `ouster.sdk.core.SensorInfo`; a real
+metadata JSON can be used instead.
 
 Rays come from `XYZLut` itself (xyz = direction * range + offset), in the staggered layout, so a RANGE
 image holding the cast distance in mm reproduces the hit points exactly through the SDK.
