@@ -11,38 +11,48 @@ import argparse
 import importlib
 import sys
 
-# Modules that add subcommands. One line each; a module that is not there yet is skipped.
+# Modules that add subcommands, one line each. Every one must import: a module that does not is an
+# error of the installation (a missing dependency, a broken edit), never a command quietly missing.
 COMMAND_MODULES = (
     "services.launcher.commands",  # demo, up, top, echo
-    "services.ingest.commands",  # ingest, inspect, record
+    "services.ingest.commands",  # ingest, inspect, record, replay
     "services.ingest.sim.commands",  # sim generate, sim picture
     "services.preprocess.commands",  # preprocess
-    "services.inference.commands",  # quantize
-    "services.safety.commands",  # vehicle-sim
-    "services.recorder.commands",  # replay
+    "services.inference.commands",  # inference, quantize
+    "services.safety.commands",  # safety
+    "services.vehicle.commands",  # vehicle-sim
+    "services.recorder.commands",  # recorder run, recorder snapshot
     "models.commands",  # train, evaluate, export, models
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+class CommandModuleError(RuntimeError):
+    """A command module that does not import (or has no `register`): one line naming it and why."""
+
+
+def build_parser(modules: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="forksense",
         description="LiDAR semantic perception for autonomous forklifts: services, tools, training.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for name in COMMAND_MODULES if modules is None else modules:
         try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):
-                continue  # that area has no commands yet
-            raise
-        module.register(sub)
+            register = importlib.import_module(name).register
+        except Exception as exc:  # any failure to import is reported, whatever its kind
+            raise CommandModuleError(
+                f"command module {name} does not import: {type(exc).__name__}: {exc}"
+            ) from exc
+        register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except CommandModuleError as exc:
+        print(f"forksense: {exc}", file=sys.stderr)
+        return 1
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -1,14 +1,14 @@
-"""CLI: `forksense safety` (the safety service) and `forksense vehicle-sim` (the simulated truck controller).
+"""CLI: `forksense safety`, the safety service.
 
-Both take the service runtime's options (--config, --set, --zenoh-connect, --zenoh-listen) and hand them
-on to the service's main(). Heavy imports happen in the handlers.
+It takes the service runtime's options (node/options.py) and hands them on to the service's main().
+Heavy imports happen in the handler.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from node.options import service_argv
+from node.options import add_service_options, service_argv
 
 
 def _safety(args: argparse.Namespace) -> int:
@@ -17,30 +17,8 @@ def _safety(args: argparse.Namespace) -> int:
     return main(service_argv(args))
 
 
-def _vehicle_sim(args: argparse.Namespace) -> int:
-    from services.vehicle.service import main
-
-    return main(service_argv(args))
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
-    for name, func, text, example in (
-        (
-            "safety",
-            _safety,
-            "the safety service: segmentation + vehicle state -> cyclic CAN SafetyCommand",
-            "deploy/config/safety_gpu.yaml",
-        ),
-        (
-            "vehicle-sim",
-            _vehicle_sim,
-            "simulated truck controller on the CAN bus (closed loop with the sim)",
-            "deploy/config/vehicle_sim.yaml",
-        ),
-    ):
-        p = subparsers.add_parser(name, help=text, description=f"{text}.")
-        p.add_argument("--config", help=f"YAML config (e.g. {example})")
-        p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (dotted)")
-        p.add_argument("--zenoh-connect", action="append", metavar="EP", help="Zenoh endpoint to connect to")
-        p.add_argument("--zenoh-listen", action="append", metavar="EP", help="Zenoh endpoint to listen on")
-        p.set_defaults(func=func)
+    text = "the safety service: segmentation + vehicle state -> cyclic CAN SafetyCommand"
+    p = subparsers.add_parser("safety", help=text, description=f"{text}.")
+    add_service_options(p, "deploy/config/safety_gpu.yaml")
+    p.set_defaults(func=_safety)

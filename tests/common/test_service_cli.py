@@ -39,3 +39,31 @@ def test_the_runtime_parses_the_argv_back_to_the_same_options():
         ["tcp/127.0.0.1:7447"],
         ["tcp/127.0.0.1:7448"],
     )
+
+
+def test_every_command_module_imports_and_registers():
+    from services import cli
+
+    commands = set(cli.build_parser()._subparsers._group_actions[0].choices)
+    assert {
+        "demo",
+        "up",
+        "ingest",
+        "preprocess",
+        "inference",
+        "safety",
+        "vehicle-sim",
+        "recorder",
+    } <= commands
+
+
+def test_a_command_module_that_does_not_import_stops_the_cli_with_one_line(tmp_path, monkeypatch, capsys):
+    from services import cli
+
+    (tmp_path / "broken_commands.py").write_text("import no_such_dependency_of_forksense\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "broken_commands"))
+    assert cli.main(["--help"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "broken_commands" in err[0] and "no_such_dependency_of_forksense" in err[0]
