@@ -84,13 +84,44 @@ def validate(model: type[T], data: dict[str, Any], source: str) -> T:
         raise ConfigError(format_validation_error(source, exc)) from None
 
 
+def parse_override(item: str) -> tuple[str, Any]:
+    """ "grpc.mode=serve" -> ("grpc.mode", "serve"): a dotted key and its value read as YAML."""
+    key, eq, text = item.partition("=")
+    if not eq or not key.strip():
+        raise ConfigError(f"--set {item!r}: expected KEY=VALUE (a dotted key, the value as YAML)")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {item!r}: value is not YAML: {str(exc).splitlines()[0]}") from None
+    return key.strip(), value
+
+
+def set_dotted(data: dict[str, Any], dotted: str, value: Any, source: str) -> None:
+    """data[a][b][c] = value for "a.b.c". A parent that is absent or null in the file becomes a mapping
+    (`grpc: null` + `grpc.mode=serve` gives `grpc: {mode: serve}`, the rest from the model's defaults);
+    a parent that holds a value (a number, a list, a string) cannot take a key: ConfigError."""
+    *parents, leaf = dotted.split(".")
+    if not leaf or not all(parents):
+        raise ConfigError(f"{source}: --set {dotted!r}: empty part in the dotted key")
+    node, path = data, []
+    for key in parents:
+        path.append(key)
+        if node.get(key) is None:
+            node[key] = {}
+        elif not isinstance(node[key], dict):
+            where = ".".join(path)
+            raise ConfigError(
+                f"{source}: --set {dotted}: {where} is a {type(node[key]).__name__}, not a mapping"
+            )
+        node = node[key]
+    node[leaf] = value
+
+
 def load(model: type[T], path: str | Path | None, overrides: dict[str, Any] | None = None) -> T:
-    """Read `path` (or start empty), apply dotted-key overrides, validate strictly."""
+    """Read `path` (or start empty), apply dotted-key overrides, validate strictly (an override of a key
+    the model does not have is the same one-line `unknown key` error as one in the file)."""
     data = read_yaml(path) if path else {}
+    source = str(path) if path else "<defaults>"
     for dotted, value in (overrides or {}).items():
-        node = data
-        *parents, leaf = dotted.split(".")
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[leaf] = value
-    return validate(model, data, str(path) if path else "<defaults>")
+        set_dotted(data, dotted, value, source)
+    return validate(model, data, source)

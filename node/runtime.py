@@ -46,7 +46,7 @@ import psutil
 import zenoh
 from google.protobuf.message import Message
 
-from forksense.config import ConfigError, ServiceSettings, load
+from forksense.config import ConfigError, ServiceSettings, load, parse_override
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError, Split, decode, encode, message_of
 from forksense.contracts.messages import Header, Health, StageStamp, StreamStats
@@ -522,12 +522,8 @@ def _parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:
 
 
 def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        out[key] = yaml.safe_load(value)
+    """--set KEY=VALUE items (a malformed one is a one-line ConfigError) and the --zenoh-* endpoints."""
+    out: dict[str, Any] = dict(parse_override(item) for item in args.set)
     if args.zenoh_connect:
         out["zenoh.connect"] = args.zenoh_connect
     if args.zenoh_listen:

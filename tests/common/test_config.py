@@ -3,7 +3,7 @@
 import pytest
 from pydantic import Field
 
-from forksense.config import ConfigError, ServiceSettings, StrictModel, load, read_yaml
+from forksense.config import ConfigError, ServiceSettings, StrictModel, load, parse_override, read_yaml
 
 
 class Inner(StrictModel):
@@ -104,3 +104,63 @@ def test_override_of_unknown_key_is_rejected():
     with pytest.raises(ConfigError) as exc:
         load(Settings, None, {"inner.nope": 1})
     assert one_line(exc) == "<defaults>: inner.nope: unknown key"
+
+
+class Sink(StrictModel):
+    mode: str = "connect"
+    port: int = 9876
+
+
+class WithOptional(ServiceSettings):
+    grpc: Sink | None = None
+    names: list[str] = ["a"]
+
+
+def test_override_under_a_mapping_that_is_null_in_the_file(tmp_path):
+    """`grpc: null` in the file (the shipped recorder.yaml) and --set grpc.mode=serve: a mapping with the
+    model's defaults for the rest, not a TypeError from assigning into None."""
+    p = write(tmp_path, "grpc: null\n")
+    cfg = load(WithOptional, p, {"grpc.mode": "serve"})
+    assert cfg.grpc == Sink(mode="serve", port=9876)
+    assert load(WithOptional, p).grpc is None
+
+
+def test_override_of_an_unknown_key_under_a_null_mapping_is_one_line(tmp_path):
+    p = write(tmp_path, "grpc: null\n")
+    with pytest.raises(ConfigError) as exc:
+        load(WithOptional, p, {"grpc.colour": "blue"})
+    assert one_line(exc) == f"{p}: grpc.colour: unknown key"
+
+
+@pytest.mark.parametrize(
+    ("dotted", "says"),
+    [
+        ("names.x", "names is a list, not a mapping"),
+        ("sensor.x", "sensor is a str"),
+        ("grpc..mode", "empty part"),
+    ],
+)
+def test_override_through_a_value_or_an_empty_part_is_one_line(tmp_path, dotted, says):
+    p = write(tmp_path, "names: [a]\nsensor: front\n")
+
+    class M(WithOptional):
+        sensor: str = "front"
+
+    with pytest.raises(ConfigError) as exc:
+        load(M, p, {dotted: 1})
+    assert str(p) in one_line(exc) and says in one_line(exc)
+
+
+@pytest.mark.parametrize(
+    ("item", "expected"),
+    [("grpc.mode=serve", ("grpc.mode", "serve")), ("a=[1, 2]", ("a", [1, 2])), ("k=", ("k", None))],
+)
+def test_parse_override_reads_the_value_as_yaml(item, expected):
+    assert parse_override(item) == expected
+
+
+@pytest.mark.parametrize("item", ["no-equals", "=5", "k=[1, 2"])
+def test_parse_override_rejects_a_malformed_item_in_one_line(item):
+    with pytest.raises(ConfigError) as exc:
+        parse_override(item)
+    assert item in one_line(exc)

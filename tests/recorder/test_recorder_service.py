@@ -138,3 +138,27 @@ def test_unwritable_recording_path_stops_at_start_with_one_line(tmp_path, free_p
     lines = [line for line in err.splitlines() if "cannot write recordings" in line]
     assert len(lines) == 1 and str(blocker) in lines[0]
     assert "Traceback" not in err
+
+
+def test_set_under_the_shipped_null_grpc_section_is_applied():
+    """deploy/config/recorder.yaml has `grpc: null`; --set grpc.mode=serve fills in the section."""
+    from forksense.config import load
+    from forksense.paths import REPO_ROOT
+    from services.recorder.config import RecorderConfig
+
+    cfg = load(RecorderConfig, REPO_ROOT / "deploy/config/recorder.yaml", {"grpc.mode": "serve"})
+    assert cfg.grpc is not None and cfg.grpc.mode == "serve" and cfg.grpc.port == 9876
+
+
+@pytest.mark.parametrize(
+    ("item", "says"), [("grpc.colour=blue", "grpc.colour: unknown key"), ("grpc.mode", "expected KEY=VALUE")]
+)
+def test_a_bad_set_on_the_command_line_is_one_line_and_exit_2(item, says):
+    """Through `forksense recorder run`, before any Zenoh session or sink is opened."""
+    from forksense.paths import REPO_ROOT
+
+    cmd = [sys.executable, "-m", "services.cli", "recorder", "run"]
+    cmd += ["--config", str(REPO_ROOT / "deploy/config/recorder.yaml"), "--set", item]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=REPO_ROOT)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr
