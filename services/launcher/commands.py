@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--graph", default=DEFAULT_DEMO_GRAPH, help="graph file (default: %(default)s)")
     p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
     p.add_argument("--no-live", action="store_true", help="no live status table, plain progress lines")
+    _viewer_args(p)
     p.set_defaults(func=_demo)
 
     p = subparsers.add_parser(
@@ -36,7 +37,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--unit", action="append", help="run only this compute unit (repeatable; default all)")
     p.add_argument("--logs", type=Path, help="also write each process's log to DIR/<name>.log")
     p.add_argument("--duration", type=float, help="stop after S seconds (default: run until stopped)")
+    _viewer_args(p)
     p.set_defaults(func=_up)
+
+    p = subparsers.add_parser(
+        "view",
+        help="open recordings (.rrd) in rerun's web viewer on 127.0.0.1",
+        description="Serve the .rrd files over HTTP on 127.0.0.1 and rerun's web viewer beside them, print "
+        "the URL to open (and the ssh tunnel for another machine), until Ctrl-C. Both idle while you look.",
+    )
+    p.add_argument("recordings", nargs="+", type=Path, help="recording.rrd [recording.001.rrd ...]")
+    p.add_argument("--duration", type=float, help="stop after S seconds (default: run until stopped)")
+    p.set_defaults(func=_view)
 
     p = subparsers.add_parser(
         "top", help="live table of services and streams (from Health)", description="Live view of Health."
@@ -56,6 +68,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_echo)
 
 
+def _viewer_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--viewer",
+        choices=("web", "native", "none"),
+        default="none",
+        help="watch it live in rerun: web (a URL on 127.0.0.1 to open, here or through an ssh tunnel), "
+        "native (rerun's viewer on this machine's display) or none (default)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE:KEY=VALUE",
+        help="a config override for one service of the graph, e.g. recorder:decimation.points_every_nth=2 "
+        "(VALUE read as YAML; repeatable)",
+    )
+
+
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--vehicle", default="fk1")
@@ -71,6 +101,12 @@ def _up(args: argparse.Namespace) -> int:
     from services.launcher.run import run_up
 
     return run_up(args)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from services.launcher.run import run_view
+
+    return run_view(args)
 
 
 def _top(args: argparse.Namespace) -> int:

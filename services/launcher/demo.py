@@ -65,6 +65,7 @@ class Demo:
     def __init__(self, graph: Graph, sup: Supervisor, settings: ServiceSettings, out: Path, model: str):
         self.graph, self.sup, self.settings, self.out, self.model = graph, sup, settings, out, model
         self.summary: dict = {}
+        self.title_extra = ""  # e.g. the live viewer's URL, shown in the status table's title
         self.sensors = [
             s.set.get("sensor") or s.name.removeprefix("ingest_")
             for s in graph.services
@@ -74,7 +75,7 @@ class Demo:
     def run(self, duration_s: float, live: bool, stop: threading.Event) -> int:
         from services.launcher.view import LiveView
 
-        view = LiveView(live, title=f"forksense demo ({duration_s:.0f} s) -> {self.out}")
+        view = LiveView(live, title=f"forksense demo ({duration_s:.0f} s) -> {self.out}{self.title_extra}")
         svc: Service | None = None
         monitor: Monitor | None = None
         try:

@@ -161,3 +161,24 @@ def service_argv(graph: Graph, spec: ServiceSpec, extra_set: dict[str, Any] | No
     for endpoint in graph.unit(spec.unit).connect_endpoints():
         argv += ["--zenoh-connect", endpoint]
     return argv
+
+
+def service_sets(items: list[str], graph: Graph) -> dict[str, dict[str, Any]]:
+    """`--set SERVICE:KEY=VALUE` items -> {service: {dotted key: value}}; the value is read as YAML. A
+    service the graph does not have, or a malformed item, is a one-line ConfigError (a key the service's
+    config does not have is caught by check_service_configs, also in one line)."""
+    from forksense.config import parse_override
+
+    names = [s.name for s in graph.services]
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        service, sep, rest = item.partition(":")
+        if not sep or not service:
+            raise ConfigError(f"--set {item!r}: expected SERVICE:KEY=VALUE, e.g. recorder:grpc.mode=serve")
+        if service not in names:
+            raise ConfigError(
+                f"--set {item!r}: no service {service!r} in graph {graph.name} ({', '.join(names)})"
+            )
+        key, value = parse_override(rest)
+        out.setdefault(service, {})[key] = value
+    return out

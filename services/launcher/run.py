@@ -22,6 +22,7 @@ from services.launcher.graph import (
     model_overrides,
     resolve,
     service_argv,
+    service_sets,
 )
 from services.launcher.supervisor import ProcessSpec, Supervisor
 
@@ -69,30 +70,66 @@ def apply_overrides(graph: Graph, extra: dict[str, dict[str, Any]]) -> None:
 
 
 def run_up(args: argparse.Namespace) -> int:
+    from services.launcher.viewer import Viewer
+
     try:
         graph = load_graph(args.graph)
-        apply_overrides(graph, model_overrides(graph))
-        check_service_configs(graph, args.graph)
         unknown = sorted(set(args.unit or []) - {u.name for u in graph.units})
         if unknown:
             raise ConfigError(f"{args.graph}: no unit named {unknown[0]}")
+        apply_overrides(graph, model_overrides(graph))
+        apply_overrides(graph, service_sets(getattr(args, "set", []), graph))
+        viewer = Viewer.plan(getattr(args, "viewer", "none"))
+        apply_overrides(graph, viewer.overrides(graph_on(graph, args.unit)))
+        check_service_configs(graph, args.graph)
     except ConfigError as exc:
         print(f"forksense up: {exc}", file=sys.stderr)
         return 2
     stop = StopSignal()
     sup = Supervisor(process_specs(graph, args.unit), log_dir=args.logs)
-    print(f"forksense up: {graph.name}: starting {len(sup.states)} processes", file=sys.stderr)
     deadline = time.monotonic() + args.duration if args.duration else None
     try:
-        sup.start()
-        while not stop.event.wait(0.2):
-            for line in sup.poll():
+        with viewer:  # started before the graph, stopped after it
+            for line in viewer.lines():
                 print(f"forksense up: {line}", file=sys.stderr)
-            if deadline and time.monotonic() > deadline:
-                break
-    finally:
-        sup.stop()
+            print(f"forksense up: {graph.name}: starting {len(sup.states)} processes", file=sys.stderr)
+            try:
+                sup.start()
+                while not stop.event.wait(0.2):
+                    for line in sup.poll():
+                        print(f"forksense up: {line}", file=sys.stderr)
+                    if deadline and time.monotonic() > deadline:
+                        break
+            finally:
+                sup.stop()
+    except ConfigError as exc:  # the viewer could not start: nothing of the graph was started
+        print(f"forksense up: {exc}", file=sys.stderr)
+        return 2
     print("forksense up: all processes stopped", file=sys.stderr)
+    return 0
+
+
+def graph_on(graph: Graph, units: list[str] | None) -> Graph:
+    """The part of `graph` whose services run on `units` (all when None): a viewer started here can
+    only serve the recorders started here."""
+    if not units:
+        return graph
+    return graph.model_copy(update={"services": [s for s in graph.services if s.unit in units]})
+
+
+def run_view(args: argparse.Namespace) -> int:
+    """`forksense view FILE.rrd...`: the web viewer on the recordings until Ctrl-C (or --duration)."""
+    from services.launcher.viewer import RecordingServer
+
+    stop = StopSignal()
+    try:
+        with RecordingServer(list(args.recordings)) as server:
+            for line in server.lines():
+                print(f"forksense view: {line}", file=sys.stderr)
+            stop.event.wait(args.duration)
+    except ConfigError as exc:
+        print(f"forksense view: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -161,6 +198,18 @@ def prepare_demo(
     return DemoSetup(graph, sup, ServiceSettings(vehicle=graph.vehicle, zenoh=zenoh), out, Path(model))
 
 
+def demo_viewer(args: argparse.Namespace):
+    """The demo's --viewer and --set: the planned viewer and the per-service overrides they make."""
+    from services.launcher.viewer import Viewer
+
+    graph = load_graph(args.graph)
+    extra = service_sets(getattr(args, "set", []), graph)
+    viewer = Viewer.plan(getattr(args, "viewer", "none"))
+    for name, keys in viewer.overrides(graph).items():
+        extra.setdefault(name, {}).update(keys)
+    return viewer, extra
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from services.launcher.demo import Demo
 
@@ -172,11 +221,16 @@ def run_demo(args: argparse.Namespace) -> int:
         )
         return 2
     try:
-        d = prepare_demo(args.out, Path(model), args.scenario, args.graph)
+        viewer, extra = demo_viewer(args)
+        d = prepare_demo(args.out, Path(model), args.scenario, args.graph, extra=extra)
+        demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
+        with viewer:  # started before the graph (the recorder connects to it), stopped after it
+            for line in viewer.lines():
+                print(f"forksense demo: {line}", file=sys.stderr)
+            demo.title_extra = f"   viewer: {viewer.url}" if viewer.kind != "none" else ""
+            code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
     except ConfigError as exc:
         print(f"forksense demo: {exc}", file=sys.stderr)
         return 2
-    demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
-    code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
     print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {d.out / 'summary.json'}")
     return code

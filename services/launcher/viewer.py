@@ -1,0 +1,340 @@
+"""Live debugging with rerun: the viewer that `forksense demo` and `forksense up` start beside the graph,
+and `forksense view` for recordings. Everything listens on 127.0.0.1 only.
+
+--viewer web     a gRPC proxy (`rerun --serve-grpc --bind 127.0.0.1`) that the graph's recorder streams to
+                 (grpc.mode connect) and rerun's web viewer served over HTTP (`rerun --serve-web --bind
+                 127.0.0.1 ... URL`: the viewer's files only; the browser connects to the proxy itself).
+--viewer native  the same proxy and rerun's native viewer connected to it, where a display exists.
+--viewer none    neither (the recorder writes its files as configured).
+
+The rerun processes are the launcher's own, started from rerun-sdk's binary (never its Python wrapper,
+which leaves the binary running when it alone is signalled), each in a process group of its own at the
+lowest CPU priority. They start before the graph (the recorder finds its proxy listening) and stop after
+it (the recorder's last flush still reaches the proxy): SIGTERM to the group, a grace period, SIGKILL. The
+proxy outlives a recorder restart, so a viewer keeps its connection and what it has seen.
+
+rerun 0.31.4 spins a core in `rerun --serve-web FILE.rrd` and `rerun --serve-grpc FILE.rrd` (a thread
+polls LogReceiverSet::is_empty), viewer or not. A recording is therefore served as a file over HTTP on
+127.0.0.1 (a thread of this process) to the web viewer, which loads it in the browser; both idle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import http.server
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+from forksense.config import ConfigError
+from forksense.paths import rerun_cli
+
+VIEWERS = ("web", "native", "none")
+RECORDER_MODULE = "services.recorder.service"
+GRPC_PORT, WEB_PORT = 9876, 9090  # rerun's own defaults, where free: the tunnel command stays short
+START_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 3.0
+LOOPBACK = "127.0.0.1"
+
+
+def port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return False
+    return True
+
+
+def pick_port(preferred: int, taken: frozenset[int] | set[int] = frozenset()) -> int:
+    """`preferred` where nothing listens on it, else a free port the kernel picks."""
+    if preferred not in taken and port_free(preferred):
+        return preferred
+    with socket.socket() as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((LOOPBACK, port)) == 0
+
+
+def grpc_url(port: int) -> str:
+    return f"rerun+http://{LOOPBACK}:{port}/proxy"
+
+
+def web_url(web_port: int, sources: list[str]) -> str:
+    """The web viewer's address with the data sources it opens (`?url=` once per source, encoded)."""
+    query = "&".join(f"url={quote(s, safe='')}" for s in sources)
+    return f"http://{LOOPBACK}:{web_port}/?{query}"
+
+
+def tunnel_command(ports: list[int]) -> str:
+    """The ssh line a laptop runs: the same ports on its own 127.0.0.1, so the same URL works there."""
+    forwards = " ".join(f"-L {p}:{LOOPBACK}:{p}" for p in ports)
+    return f"ssh -N {forwards} USER@TRUCK"
+
+
+def has_display() -> bool:
+    """An X11 or Wayland display this process can reach (what rerun's native viewer needs)."""
+    wayland = os.environ.get("WAYLAND_DISPLAY")
+    runtime = os.environ.get("XDG_RUNTIME_DIR", "")
+    if wayland and (Path(wayland).is_absolute() or (Path(runtime) / wayland).exists()):
+        return True
+    display = os.environ.get("DISPLAY", "")
+    if not display:
+        return False
+    if display.startswith(":"):  # a local server: its socket must be there
+        number = display[1:].split(".")[0]
+        return Path(f"/tmp/.X11-unix/X{number}").exists()
+    return True  # a remote display (ssh -X): let the viewer try
+
+
+def rerun_binary() -> str:
+    found = rerun_cli()
+    if found is None:
+        raise ConfigError(
+            "--viewer: rerun's executable not found (is rerun-sdk installed in this environment?)"
+        )
+    return str(found)
+
+
+def lower_priority(pid: int) -> None:
+    """Nice 19 for the process's autogroup (its own session's scheduling group), where the kernel has
+    them: the viewer's work waits for the pipeline's, as the recorder's does. Refused: left as it is."""
+    with contextlib.suppress(OSError):
+        Path(f"/proc/{pid}/autogroup").write_text("19")
+
+
+def start_group(argv: list[str]) -> subprocess.Popen:
+    """A rerun process in a session and process group of its own, nice 19 from its first instruction."""
+    proc = subprocess.Popen(
+        ["nice", "-n", "19", *argv],  # nice execs rerun: the same pid, and every thread inherits it
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        errors="replace",
+        start_new_session=True,
+    )
+    lower_priority(proc.pid)
+    return proc
+
+
+def last_line(proc: subprocess.Popen) -> str:
+    """The last line the process wrote to stderr (it has exited), for a one-line error."""
+    err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+    return err[-1] if err else f"exit code {proc.returncode}"
+
+
+def wait_listening(proc: subprocess.Popen, port: int, what: str, timeout_s: float = START_TIMEOUT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ConfigError(f"{what} exited at start: {last_line(proc)}")
+        if listening(port):
+            return
+        time.sleep(0.05)
+    raise ConfigError(f"{what} did not listen on {LOOPBACK}:{port} within {timeout_s:g} s")
+
+
+def stop_group(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """SIGTERM to the process's group, SIGKILL to what is left of it after `timeout_s`."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        pass
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # the group, whatever the first process left behind
+    proc.wait()
+    if proc.stderr:
+        proc.stderr.close()
+
+
+def recorder_names(graph: Any) -> list[str]:
+    """The graph's recorder services (by module, whatever they are named)."""
+    return [s.name for s in graph.services if s.module == RECORDER_MODULE]
+
+
+@dataclass
+class Viewer:
+    """The live viewer of one run: plan it (ports, the recorder's overrides), start it, print where to
+    look, stop it. `kind` "none" starts nothing."""
+
+    kind: str = "none"
+    grpc_port: int = 0
+    web_port: int = 0
+    procs: list[subprocess.Popen] = field(default_factory=list)
+
+    @classmethod
+    def plan(cls, kind: str) -> Viewer:
+        if kind not in VIEWERS:
+            raise ConfigError(f"--viewer {kind!r}: expected one of {', '.join(VIEWERS)}")
+        if kind == "native" and not has_display():
+            raise ConfigError(
+                "--viewer native: no display here (DISPLAY / WAYLAND_DISPLAY unset or not reachable): use "
+                "--viewer web and open the printed URL, or `rerun --connect` from a machine with a screen"
+            )
+        if kind == "none":
+            return cls(kind)
+        grpc_port = pick_port(GRPC_PORT)
+        return cls(kind, grpc_port, pick_port(WEB_PORT, {grpc_port}) if kind == "web" else 0)
+
+    @property
+    def url(self) -> str:
+        """What to open: the web viewer's address, or the gRPC address for `rerun --connect`."""
+        return (
+            web_url(self.web_port, [grpc_url(self.grpc_port)])
+            if self.kind == "web"
+            else grpc_url(self.grpc_port)
+        )
+
+    def overrides(self, graph: Any) -> dict[str, dict[str, Any]]:
+        """--set overrides that point every recorder of `graph` at the proxy (none for --viewer none)."""
+        if self.kind == "none":
+            return {}
+        names = recorder_names(graph)
+        if not names:
+            raise ConfigError(
+                f"--viewer {self.kind}: the graph has no recorder ({RECORDER_MODULE}) to stream from"
+            )
+        return {n: {"grpc.mode": "connect", "grpc.url": grpc_url(self.grpc_port)} for n in names}
+
+    def __enter__(self) -> Viewer:
+        if self.kind == "none":
+            return self
+        try:
+            self._start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _start(self) -> None:
+        rerun = rerun_binary()
+        proxy = start_group([rerun, "--serve-grpc", "--bind", LOOPBACK, "--port", str(self.grpc_port)])
+        self.procs.append(proxy)
+        wait_listening(proxy, self.grpc_port, "rerun --serve-grpc")
+        if self.kind == "web":
+            web = [rerun, "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(self.web_port)]
+            self.procs.append(start_group([*web, grpc_url(self.grpc_port)]))
+            wait_listening(self.procs[-1], self.web_port, "rerun --serve-web")
+        else:
+            self.procs.append(start_group([rerun, "--connect", grpc_url(self.grpc_port)]))
+            check_started(self.procs[-1], "rerun native viewer")
+
+    def stop(self) -> None:
+        for proc in reversed(self.procs):
+            stop_group(proc)
+        self.procs.clear()
+
+    def lines(self) -> list[str]:
+        """What the command prints: where to look, here and from another machine."""
+        if self.kind == "none":
+            return []
+        if self.kind == "native":
+            return [f"viewer: rerun's native viewer, connected to {self.url}"]
+        ports = [self.web_port, self.grpc_port]
+        return [
+            f"viewer: open {self.url}",
+            f"viewer: from another machine: {tunnel_command(ports)}, then open the same URL there "
+            "(a browser on this machine takes CPU from the pipeline)",
+        ]
+
+
+def check_started(proc: subprocess.Popen, what: str, settle_s: float = 2.0) -> None:
+    """A viewer that exits at once (no usable display or GPU) is a one-line error, not a silent gap."""
+    deadline = time.monotonic() + settle_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ConfigError(f"{what} exited at start: {last_line(proc)}")
+        time.sleep(0.1)
+
+
+class _Files(http.server.SimpleHTTPRequestHandler):
+    """Only the listed files, read-only; nothing else of the folder is served."""
+
+    def __init__(self, *args: Any, files: dict[str, Path], origin: str, **kwargs: Any) -> None:
+        self.files, self.origin = files, origin
+        super().__init__(*args, directory="/nonexistent", **kwargs)
+
+    def translate_path(self, path: str) -> str:
+        found = self.files.get(path.split("?", 1)[0].lstrip("/"))
+        return str(found) if found is not None else "/nonexistent"
+
+    def end_headers(self) -> None:
+        self.send_header("Access-Control-Allow-Origin", self.origin)  # the web viewer's page only
+        super().end_headers()
+
+    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
+        pass
+
+
+@dataclass
+class RecordingServer:
+    """Recordings (.rrd files) over HTTP on 127.0.0.1 to rerun's web viewer, which loads them itself.
+    A thread of this process serves the files; `rerun --serve-web URL...` serves the viewer."""
+
+    paths: list[Path]
+    web_port: int = 0
+    file_port: int = 0
+    procs: list[subprocess.Popen] = field(default_factory=list)
+    _server: http.server.ThreadingHTTPServer | None = None
+
+    def sources(self) -> list[str]:
+        return [f"http://{LOOPBACK}:{self.file_port}/{i}/{p.name}" for i, p in enumerate(self.paths)]
+
+    @property
+    def url(self) -> str:
+        return web_url(self.web_port, self.sources())
+
+    def __enter__(self) -> RecordingServer:
+        missing = [p for p in self.paths if not p.is_file()]
+        if missing:
+            raise ConfigError(f"{missing[0]}: no such recording")
+        self.web_port = self.web_port or pick_port(WEB_PORT)
+        files = {f"{i}/{p.name}": p.resolve() for i, p in enumerate(self.paths)}
+        handler = functools.partial(_Files, files=files, origin=f"http://{LOOPBACK}:{self.web_port}")
+        port = self.file_port or pick_port(WEB_PORT + 1, {self.web_port})
+        self._server = http.server.ThreadingHTTPServer((LOOPBACK, port), handler)
+        self.file_port = int(self._server.server_address[1])
+        threading.Thread(target=self._server.serve_forever, name="rrd-files", daemon=True).start()
+        try:
+            web = [rerun_binary(), "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(self.web_port)]
+            self.procs.append(start_group([*web, *self.sources()]))
+            wait_listening(self.procs[-1], self.web_port, "rerun --serve-web")
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for proc in self.procs:
+            stop_group(proc)
+        self.procs.clear()
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+
+    def lines(self) -> list[str]:
+        return [
+            f"viewer: open {self.url}",
+            f"viewer: from another machine: {tunnel_command([self.web_port, self.file_port])}, then open the "
+            "same URL there",
+        ]
