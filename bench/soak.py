@@ -173,10 +173,10 @@ def report(rows: list[dict], e2e_ms: list[float], warmup_s: float, minutes: floa
         ]
         for name in over:
             cells_ = []
-            for k in PARTS:
+            for k in PARTS:  # round first: a flat fitted trend prints +0, never -0
                 g = growth(rows, warmup_s, f"{k}_mb").get(name)
                 if g:
-                    cells_.append(f"{k} {g[0]:.0f} -> {g[1]:.0f} ({round(g[4]) + 0:+d})")  # no "-0" from a flat fit
+                    cells_.append(f"{k} {g[0]:.0f} -> {g[1]:.0f} ({round(g[4]) + 0:+d})")
             lines.append(f"- {name}: " + ", ".join(cells_))
     if e2e_ms:
         p50, p99 = np.percentile(e2e_ms, [50, 99])
