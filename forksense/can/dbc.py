@@ -88,7 +88,7 @@ class VehicleFrame:
 
 def _check_choices(message: Any, signal: str, enum_type: type[enum.Enum]) -> None:
     choices = {int(k): str(v) for k, v in (message.get_signal_by_name(signal).choices or {}).items()}
-    expected = {int(m.value): m.name for m in enum_type}  # type: ignore[attr-defined]
+    expected = {int(m.value): m.name for m in enum_type}
     if choices != expected:
         raise DbcError(f"{message.name}.{signal} value table {choices} != {enum_type.__name__} {expected}")
 
@@ -106,7 +106,7 @@ def load_database(path: str | Path = DBC_PATH) -> Any:
     """Load the DBC and check the layout and enums the code relies on."""
     import cantools
 
-    db = cantools.database.load_file(str(path))
+    db: Any = cantools.database.load_file(str(path))  # a DBC file: a cantools.database.can.Database
     safety = db.get_message_by_name(SAFETY_COMMAND)
     vehicle = db.get_message_by_name(VEHICLE_STATE)
     for message in (safety, vehicle):
@@ -172,7 +172,7 @@ class CanCodec:
     def _decode_checked(self, message: Any, payload: bytes) -> dict[str, float]:
         if len(payload) != message.length:
             raise FrameError(f"{message.name}: length {len(payload)} != {message.length}")
-        values = message.decode(bytes(payload), decode_choices=False, scaling=True)
+        values: dict[str, float] = message.decode(bytes(payload), decode_choices=False, scaling=True)
         for signal in message.signals:
             value = values[signal.name]
             lo, hi = signal.minimum, signal.maximum

@@ -24,6 +24,7 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import numpy as np
 from google.protobuf.message import DecodeError, Message
@@ -40,7 +41,7 @@ class PayloadError(ValueError):
     """A message or Tensor that cannot be decoded or does not have the expected dtype/shape."""
 
 
-_TO_NP = {
+_TO_NP: dict[int, np.dtype[Any]] = {
     pb.DTYPE_UINT8: np.dtype("<u1"),
     pb.DTYPE_UINT16: np.dtype("<u2"),
     pb.DTYPE_UINT32: np.dtype("<u4"),
@@ -102,7 +103,7 @@ class Split:
     def __init__(self, message: Message, tail: dict[str, TensorView]) -> None:
         self.message, self.tail = message, tail
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> Any:
         view = self.tail.get(name)
         return view if view is not None else getattr(self.message, name)
 
@@ -121,7 +122,7 @@ def split(msg: Message, arrays: Mapping[str, np.ndarray]) -> Split:
     data). The arrays are not copied here (only made contiguous little-endian where they are not):
     they must not change until the message is encoded.
     """
-    fields = _tensor_fields(type(msg))
+    fields = _tensor_fields(type(msg))  # type: ignore[arg-type]  # (HASHABLE_TYPE)
     tail: dict[str, TensorView] = {}
     offset = 0
     for field, array in arrays.items():
@@ -135,7 +136,8 @@ def split(msg: Message, arrays: Mapping[str, np.ndarray]) -> Split:
         del t.shape[:]
         t.shape.extend(arr.shape)
         t.data, t.in_tail, t.tail_offset = b"", True, offset
-        tail[field] = TensorView(t.dtype, arr.shape, memoryview(arr.reshape(-1).view(np.uint8)), offset)
+        data = memoryview(arr.reshape(-1).view(np.uint8))  # type: ignore[arg-type]  # (NDARRAY_BUFFER)
+        tail[field] = TensorView(t.dtype, arr.shape, data, offset)
         offset = _aligned(offset + arr.nbytes)
     return Split(msg, tail)
 
@@ -172,6 +174,9 @@ def is_empty(t: Tensor | TensorView) -> bool:
     return len(t.shape) == 0 and len(t.data) == 0
 
 
+# HASHABLE_TYPE: a class is hashable, but protobuf's stubs declare Message unhashable, which mypy carries
+# over to type[Message] at the cached call. NDARRAY_BUFFER: an ndarray is a buffer; numpy's stubs say so
+# only from Python 3.12 on.
 @cache
 def _tensor_fields(message_type: type[Message]) -> tuple[str, ...]:
     return tuple(
@@ -184,7 +189,7 @@ def _tensor_fields(message_type: type[Message]) -> tuple[str, ...]:
 def _parse(message_type: type[Message], head: bytes | memoryview) -> Message:
     msg = message_type()
     try:
-        msg.ParseFromString(head)
+        msg.ParseFromString(head)  # type: ignore[arg-type]  # protobuf parses any buffer, memoryview too
     except (DecodeError, RuntimeError, ValueError, TypeError) as exc:
         raise PayloadError(f"cannot decode {message_type.DESCRIPTOR.name}: {exc}") from None
     if not msg.HasField("header"):
@@ -198,7 +203,7 @@ def decode(message_type: type[Message], payload: bytes | bytearray | memoryview)
         payload = bytes(payload)  # the views of a Split must not see a buffer that changes
     if not payload.startswith(TAIL_MAGIC):
         msg = _parse(message_type, payload)
-        for name in _tensor_fields(message_type):
+        for name in _tensor_fields(message_type):  # type: ignore[arg-type]  # (HASHABLE_TYPE)
             if getattr(msg, name).in_tail:
                 raise PayloadError(f"{name} claims a payload tail that a plain message does not have")
         return msg
@@ -212,7 +217,7 @@ def decode(message_type: type[Message], payload: bytes | bytearray | memoryview)
     msg = _parse(message_type, view[_PREFIX.size : _PREFIX.size + n])
     tail_start = _aligned(_PREFIX.size + n)
     tail: dict[str, TensorView] = {}
-    for field in _tensor_fields(message_type):
+    for field in _tensor_fields(message_type):  # type: ignore[arg-type]  # (HASHABLE_TYPE)
         t = getattr(msg, field)
         if not t.in_tail:
             continue
@@ -242,7 +247,7 @@ def encode(msg: Message | Split) -> bytes:
     if not isinstance(msg, Split):
         return msg.SerializeToString()
     head = msg.message.SerializeToString()
-    parts = [_PREFIX.pack(TAIL_MAGIC, len(head)), head]
+    parts: list[bytes | memoryview] = [_PREFIX.pack(TAIL_MAGIC, len(head)), head]
     end = _PREFIX.size + len(head)
     tail_start = _aligned(end)
     for view in sorted(msg.tail.values(), key=lambda v: v.tail_offset):

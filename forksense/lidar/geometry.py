@@ -14,9 +14,14 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:  # the SDK is imported where it is used: point sources do not need it
+    from ouster.sdk import core
 
 _SDK_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.float32))
 
@@ -40,7 +45,9 @@ def check_extrinsics(extrinsics: np.ndarray) -> np.ndarray:
     return T
 
 
-def mount_transform(xyz_m=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+def mount_transform(
+    xyz_m: npt.ArrayLike = (0.0, 0.0, 0.0), rpy_deg: npt.ArrayLike = (0.0, 0.0, 0.0)
+) -> np.ndarray:
     """Sensor -> vehicle 4x4 from a mounting position and roll/pitch/yaw: R = Rz(yaw) Ry(pitch) Rx(roll).
 
     A positive pitch tilts the sensor's x axis down (ISO 8855, y left). Same convention as the simulator.
@@ -58,10 +65,11 @@ def mount_transform(xyz_m=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0)) -> np.ndarra
 def transform_points(xyz: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to points (..., 3); keeps float32 input float32."""
     T = np.asarray(T, dtype=np.float64)
-    dtype = xyz.dtype if xyz.dtype in (np.float32, np.float64) else np.float64
+    dtype: npt.DTypeLike = xyz.dtype if xyz.dtype in (np.float32, np.float64) else np.float64
     R = T[:3, :3].astype(dtype)
     t = T[:3, 3].astype(dtype)
-    return (xyz.astype(dtype, copy=False) @ R.T + t).astype(dtype, copy=False)
+    out: np.ndarray = (xyz.astype(dtype, copy=False) @ R.T + t).astype(dtype, copy=False)
+    return out
 
 
 @lru_cache(maxsize=16)
@@ -74,7 +82,7 @@ def _destagger_index(shifts: tuple[int, ...], width: int, inverse: bool) -> np.n
     return (rows + src).astype(np.intp)
 
 
-def destagger(img: np.ndarray, shifts, inverse: bool = False) -> np.ndarray:
+def destagger(img: np.ndarray, shifts: npt.ArrayLike, inverse: bool = False) -> np.ndarray:
     """Roll row i of an (H, W) or (H, W, C) image by shifts[i]; equals ouster.sdk.core.destagger."""
     shifts = tuple(int(s) for s in np.asarray(shifts).ravel())
     if img.ndim < 2 or img.shape[0] != len(shifts):
@@ -102,9 +110,12 @@ class SensorGeometry:
     ray_dot_offset: np.ndarray
     offset_sq: np.ndarray
     metadata_sha256: str = ""
-    _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    _sdk_info: object = field(default=None, repr=False)  # ouster SensorInfo: its destagger is ~3x faster
+    # set by from_rays, which every constructor goes through
+    _index: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
+    _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
+    _sdk_info: core.SensorInfo | None = field(
+        default=None, repr=False
+    )  # ouster SensorInfo: its destagger is ~3x faster
 
     @property
     def height(self) -> int:
@@ -124,7 +135,7 @@ class SensorGeometry:
         cls,
         direction_hw3: np.ndarray,
         offset_hw3: np.ndarray,
-        pixel_shift_by_row,
+        pixel_shift_by_row: npt.ArrayLike,
         extrinsics: np.ndarray,
         metadata_sha256: str = "",
     ) -> SensorGeometry:

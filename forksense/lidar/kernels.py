@@ -14,16 +14,22 @@ cache=True keeps the compiled code under __pycache__, so only the first start af
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from numba import njit
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy", "boundscheck": False}
+# Arrays of whatever dtype the caller passes: numba compiles one version per dtype combination.
+_A = npt.NDArray[Any]
+_Float = float | np.floating[Any]  # numba passes float32 scalars between kernels
+_Count = int | np.int64
+_JIT = njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
 _F0 = np.float32(0.0)
 
 
-@njit(**_JIT)
-def _edges_u(r, valid, i, rel, jump, fu):
+@_JIT
+def _edges_u(r: _A, valid: _A, i: int, rel: _Float, jump: _Float, fu: _A) -> None:
     """fu[i, j]: pixel j and its right neighbour (the azimuth wraps) are one surface.
 
     Branch-free (& not `and`): the masks are noisy, a branch per pixel costs more than the test.
@@ -35,8 +41,8 @@ def _edges_u(r, valid, i, rel, jump, fu):
         fu[i, j] = valid[i, j] & valid[i, jn] & near
 
 
-@njit(**_JIT)
-def _edges_v(r, valid, i, rel, jump, fv):
+@_JIT
+def _edges_v(r: _A, valid: _A, i: int, rel: _Float, jump: _Float, fv: _A) -> None:
     """fv[i, j]: pixel (i, j) and the one below are one surface; the last row has none below."""
     h, w = valid.shape
     if i + 1 >= h:
@@ -48,8 +54,10 @@ def _edges_v(r, valid, i, rel, jump, fv):
         fv[i, j] = valid[i, j] & valid[i + 1, j] & near
 
 
-@njit(**_JIT)
-def _normal_at(p, rays, i, j, ju, jn, iv, ivn, good, n, ok):
+@_JIT
+def _normal_at(
+    p: _A, rays: _A, i: int, j: int, ju: int, jn: int, iv: int, ivn: int, good: bool, n: _A, ok: _A
+) -> None:
     """n[:, i, j] = unit (P(i, jn) - P(i, ju)) x (P(ivn, j) - P(iv, j)), facing the ray; 0 if not good."""
     a0 = p[0, i, jn] - p[0, i, ju]
     a1 = p[1, i, jn] - p[1, i, ju]
@@ -72,8 +80,8 @@ def _normal_at(p, rays, i, j, ju, jn, iv, ivn, good, n, ok):
     n[2, i, j] = c2 * s
 
 
-@njit(**_JIT)
-def _normals_row(p, rays, fu, fv, i, n, ok):
+@_JIT
+def _normals_row(p: _A, rays: _A, fu: _A, fv: _A, i: int, n: _A, ok: _A) -> None:
     """Forward normals of row i, unit length, facing the rays; no-normal pixels get 0.
 
     First every pixel with its forward neighbours (no branches: the loop vectorises), then the few
@@ -93,8 +101,8 @@ def _normals_row(p, rays, fu, fv, i, n, ok):
             _normal_at(p, rays, i, j, ju, ju + 1 if ju + 1 < w else 0, iv, iv + 1, True, n, ok)
 
 
-@njit(**_JIT)
-def forward_normals(p, valid, r, rays, rel, jump, n, ok):
+@_JIT
+def forward_normals(p: _A, valid: _A, r: _A, rays: _A, rel: _Float, jump: _Float, n: _A, ok: _A) -> None:
     """Forward normals of a whole (3, H, W) point image into n (3, H, W) and ok (H, W)."""
     rel32, jump32 = np.float32(rel), np.float32(jump)
     fu = np.empty(valid.shape, np.bool_)
@@ -106,14 +114,17 @@ def forward_normals(p, valid, r, rays, rel, jump, n, ok):
         _normals_row(p, rays, fu, fv, i, n, ok)
 
 
-@njit(**_JIT)
-def _points_run(src_r, src_refl, k0, d, o, t, i, j0, j1, xyz, rng, refl, valid):
+@_JIT
+def _points_run(
+    src_r: _A, src_refl: _A, k0: int, d: _A, o: _A, t: _A, i: int, j0: int, j1: int,
+    xyz: _A, rng: _A, refl: _A, valid: _A,
+) -> _Count:  # fmt: skip
     """Pixels j0..j1-1 of row i from the contiguous source run starting at flat index k0.
 
     mm -> m, non-finite/negative masked, points, sensor range, reflectivity. Branch-free (selects
     and 0/1 factors: the no-return pattern is noisy) and contiguous, so the loop vectorises.
     """
-    bad = 0
+    bad: _Count = 0
     mm = np.float32(0.001)
     t0, t1, t2 = t[0], t[1], t[2]
     for j in range(j0, j1):
@@ -136,8 +147,10 @@ def _points_run(src_r, src_refl, k0, d, o, t, i, j0, j1, xyz, rng, refl, valid):
     return bad
 
 
-@njit(**_JIT)
-def _points_row(src_r, src_refl, shifts, d, o, t, i, xyz, rng, refl, valid):
+@_JIT
+def _points_row(
+    src_r: _A, src_refl: _A, shifts: _A, d: _A, o: _A, t: _A, i: int, xyz: _A, rng: _A, refl: _A, valid: _A
+) -> _Count:
     """Row i destaggered: out[i, j] = src[i, (j - shift) mod W], i.e. two contiguous runs."""
     w = valid.shape[1]
     s = shifts[i] % w
@@ -146,8 +159,11 @@ def _points_row(src_r, src_refl, shifts, d, o, t, i, xyz, rng, refl, valid):
     return bad + _points_run(src_r, src_refl, base, d, o, t, i, s, w, xyz, rng, refl, valid)
 
 
-@njit(**_JIT)
-def scan_kernel(src_r, src_refl, shifts, d, o, t, normals, rel, jump, xyz, rng, refl, valid, n, ok):
+@_JIT
+def scan_kernel(
+    src_r: _A, src_refl: _A, shifts: _A, d: _A, o: _A, t: _A, normals: bool, rel: _Float, jump: _Float,
+    xyz: _A, rng: _A, refl: _A, valid: _A, n: _A, ok: _A,
+) -> _Count:  # fmt: skip
     """The whole range-image path in one sweep; returns the count of non-finite/negative ranges.
 
     src_r / src_refl: flat images (H*W) in sensor order; shifts (H,): each row's destagger shift
@@ -159,7 +175,7 @@ def scan_kernel(src_r, src_refl, shifts, d, o, t, normals, rel, jump, xyz, rng, 
     rel32, jump32 = np.float32(rel), np.float32(jump)
     fu = np.empty(valid.shape, np.bool_)
     fv = np.empty(valid.shape, np.bool_)
-    bad = 0
+    bad: _Count = 0
     for i in range(h + 1):
         if i < h:
             bad += _points_row(src_r, src_refl, shifts, d, o, t, i, xyz, rng, refl, valid)
@@ -171,8 +187,8 @@ def scan_kernel(src_r, src_refl, shifts, d, o, t, normals, rel, jump, xyz, rng, 
     return bad
 
 
-@njit(**_JIT)
-def pack_kernel(planes, valid, scale, offset, out):
+@_JIT
+def pack_kernel(planes: tuple[_A, ...], valid: _A, scale: _A, offset: _A, out: _A) -> None:
     """out[c] = planes[c] * scale[c] + offset[c] * valid (planes are 0 where not valid, so 0 there)."""
     h, w = valid.shape
     for c in range(len(planes)):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -47,7 +48,7 @@ class LabelMap:
 
     name: str
     labels: dict[int, str]
-    color_map: dict[int, tuple[int, int, int]]  # BGR
+    color_map: dict[int, tuple[int, ...]]  # BGR
     learning_map: dict[int, int]  # raw id -> forksense class id
     learning_map_inv: dict[int, int]  # forksense class id -> raw id
     learning_ignore: dict[int, bool]
@@ -62,7 +63,7 @@ class LabelMap:
             known[raw] = True
         return table, known
 
-    def to_yaml_dict(self) -> dict:
+    def to_yaml_dict(self) -> dict[str, Any]:
         return {
             "labels": dict(self.labels),
             "color_map": {k: list(v) for k, v in self.color_map.items()},
@@ -265,12 +266,12 @@ class _FrameRef:
     points: int
 
 
-def read_sequence_meta(seq_dir: Path) -> dict | None:
+def read_sequence_meta(seq_dir: Path) -> dict[str, Any] | None:
     path = seq_dir / SEQUENCE_META
     if not path.exists():
         return None
     try:
-        meta = json.loads(path.read_text())
+        meta: dict[str, Any] = json.loads(path.read_text())
         meta["height"], meta["width"] = int(meta["height"]), int(meta["width"])
         meta["extrinsics"] = np.asarray(meta.get("extrinsics", DEFAULT_EXTRINSICS), np.float64).reshape(4, 4)
         return meta
@@ -304,7 +305,7 @@ class KittiDataset:
         self.projection = projection or SphericalProjection()
         self.require_labels = (split != "test") if require_labels is None else require_labels
         self.sequences = self._sequences(split)
-        self.meta: dict[int, dict | None] = {}
+        self.meta: dict[int, dict[str, Any] | None] = {}
         self.frames: list[_FrameRef] = []
         for seq in self.sequences:
             self._scan_sequence(seq, check_label_ids)
@@ -354,7 +355,7 @@ class KittiDataset:
             if not label_path.exists():
                 if self.require_labels:
                     raise KittiFormatError(f"{label_path}: label file missing")
-                label_path = None
+                label_path = None  # type: ignore[assignment]  # _FrameRef takes None: no labels
             else:
                 self._check_label_file(label_path, n, check_label_ids)
             self.frames.append(_FrameRef(seq, int(bin_path.stem), bin_path, label_path, n))
@@ -405,7 +406,8 @@ class KittiDataset:
 
     def _project(self, points: np.ndarray) -> np.ndarray:
         v, u = self.projection.pixels(points[:, :3].astype(np.float64))
-        return v * self.projection.width + u
+        index: np.ndarray = v * self.projection.width + u
+        return index
 
     def _stamp_ns(self, ref: _FrameRef) -> int:
         times = sequence_dir(self.root, ref.sequence) / "times.txt"
@@ -415,11 +417,19 @@ class KittiDataset:
                 return int(round(float(lines[ref.index]) * 1e9))
         return ref.index * NOMINAL_PERIOD_NS
 
-    def sequence_meta(self, sequence: int) -> dict | None:
+    def sequence_meta(self, sequence: int) -> dict[str, Any] | None:
         return self.meta.get(sequence)
 
 
-def _scatter(points, point_labels, point_inst, pixel_index, h, w, ordered) -> dict:
+def _scatter(
+    points: np.ndarray,
+    point_labels: np.ndarray | None,
+    point_inst: np.ndarray | None,
+    pixel_index: np.ndarray,
+    h: int,
+    w: int,
+    ordered: bool,
+) -> dict[str, Any]:
     """Images from points; where several points share a pixel the nearest wins (drawn last)."""
     reflectivity_all = np.clip(np.rint(points[:, 3] * 255.0), 0, 255).astype(np.uint8)
     if ordered:  # the file is the image: no scatter needed
@@ -435,12 +445,14 @@ def _scatter(points, point_labels, point_inst, pixel_index, h, w, ordered) -> di
     xyz[idx] = points[order, :3]
     refl = np.zeros(h * w, np.uint8)
     refl[idx] = reflectivity_all[order]
+    labels: np.ndarray | None
+    instances: np.ndarray | None
     labels = instances = None
     if point_labels is not None:
         labels = np.zeros(h * w, np.uint8)
         labels[idx] = point_labels[order]
         instances = np.zeros(h * w, np.uint16)
-        instances[idx] = point_inst[order]
+        instances[idx] = point_inst[order]  # type: ignore[index]  # given whenever point_labels is
         labels, instances = labels.reshape(h, w), instances.reshape(h, w)
     return {
         "xyz_m": xyz.reshape(h, w, 3),

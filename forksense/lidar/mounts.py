@@ -38,7 +38,9 @@ class Mount(BaseModel):
 
     @field_validator("matrix")
     @classmethod
-    def _rigid(cls, m):
+    def _rigid(
+        cls, m: tuple[tuple[float, float, float, float], ...] | None
+    ) -> tuple[tuple[float, float, float, float], ...] | None:
         if m is not None:
             try:
                 check_extrinsics(np.asarray(m))

@@ -16,8 +16,11 @@ this runs on every scan.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from forksense.lidar import kernels
 from forksense.lidar.geometry import PreprocessError
@@ -34,7 +37,7 @@ def surface_normals(
     max_jump_m: float = MAX_JUMP_M,
     rel_jump: float = REL_JUMP,
     range_m: np.ndarray | None = None,
-    viewpoint=(0.0, 0.0, 0.0),
+    viewpoint: npt.ArrayLike = (0.0, 0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Normals (H, W, 3) float32 and their validity (H, W) bool for points xyz (H, W, 3).
 
@@ -65,7 +68,7 @@ def normals_planar(
     method: str = "forward",
     max_jump_m: float = MAX_JUMP_M,
     rel_jump: float = REL_JUMP,
-    viewpoint=(0.0, 0.0, 0.0),
+    viewpoint: npt.ArrayLike = (0.0, 0.0, 0.0),
     rays: np.ndarray | None = None,
     tile_rows: int = TILE_ROWS,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +90,7 @@ def normals_planar(
         ok = np.empty(p.shape[1:], bool)
         args = (p, valid, range_m, rays)
         c = [np.ascontiguousarray(a, dtype=bool if a is valid else np.float32) for a in args]
-        kernels.forward_normals(*c, rel_jump, max_jump_m, n, ok)
+        kernels.forward_normals(*c, rel_jump, max_jump_m, n, ok)  # type: ignore[call-arg, arg-type]  # *c: 4 arrays
         return n, ok
     h = p.shape[1]
     n = np.empty(p.shape, np.float32)
@@ -102,7 +105,15 @@ def normals_planar(
     return n, ok
 
 
-def _normals_block(p, valid, range_m, rays, method, max_jump_m, rel_jump):
+def _normals_block(
+    p: np.ndarray,
+    valid: np.ndarray,
+    range_m: np.ndarray,
+    rays: np.ndarray,
+    method: str,
+    max_jump_m: float,
+    rel_jump: float,
+) -> tuple[np.ndarray, np.ndarray]:
     if method == "forward":
         n, ok = _forward_normals(p, valid, range_m, max_jump_m, rel_jump)
     else:
@@ -113,10 +124,13 @@ def _normals_block(p, valid, range_m, rays, method, max_jump_m, rel_jump):
 
 def _edge_ok(r: np.ndarray, rn: np.ndarray, thr: np.ndarray, both: np.ndarray) -> np.ndarray:
     """Whether pixels and their neighbours (ranges r, rn) lie on one surface: |rn - r| <= thr."""
-    return (cv2.absdiff(r, rn) <= thr) & both
+    ok: np.ndarray = (cv2.absdiff(r, rn) <= thr) & both
+    return ok
 
 
-def _forward_normals(p, valid, r, max_jump_m, rel_jump):
+def _forward_normals(
+    p: np.ndarray, valid: np.ndarray, r: np.ndarray, max_jump_m: float, rel_jump: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Un-normalised forward-difference normals; where a forward neighbour is unusable, the backward
     one in the same direction stands in (done sparsely: such pixels are the few on surface edges)."""
     _, h, w = p.shape
@@ -165,13 +179,15 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.nd
     return out
 
 
-def _wrap_filter(img: np.ndarray, fn) -> np.ndarray:
+def _wrap_filter(img: np.ndarray, fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Apply a 3x3 cv2 filter with the azimuth wrapping (columns) and replicated rows."""
     padded = cv2.copyMakeBorder(img, 0, 0, 1, 1, cv2.BORDER_WRAP)
     return fn(padded)[:, 1:-1]
 
 
-def _scharr_normals(p, valid, r, max_jump_m, rel_jump):
+def _scharr_normals(
+    p: np.ndarray, valid: np.ndarray, r: np.ndarray, max_jump_m: float, rel_jump: float
+) -> tuple[np.ndarray, np.ndarray]:
     """-(dP/du x dP/dv) with Scharr derivatives; valid where the 3x3 patch is one surface."""
     du = np.stack([_wrap_filter(p[k], lambda a: cv2.Scharr(a, cv2.CV_32F, 1, 0)) for k in range(3)])
     dv = np.stack([_wrap_filter(p[k], lambda a: cv2.Scharr(a, cv2.CV_32F, 0, 1)) for k in range(3)])

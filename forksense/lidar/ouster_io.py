@@ -15,8 +15,11 @@ import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from ouster.sdk import core, open_source, osf, pcap
 from ouster.sdk import sensor as ouster_sensor
 
@@ -73,7 +76,7 @@ def _first_valid_stamp(timestamps: np.ndarray, status: np.ndarray) -> int:
 def frame_to_scan(frame: core.LidarFrame, sensor: str) -> OusterScan:
     """Copy the first-return fields of a LidarFrame into an OusterScan (staggered)."""
 
-    def field(name: str, dtype) -> np.ndarray | None:
+    def field(name: str, dtype: npt.DTypeLike) -> np.ndarray | None:
         return np.array(frame.field(name), dtype) if frame.has_field(name) else None
 
     timestamps = np.array(frame.timestamp, np.uint64)
@@ -119,7 +122,7 @@ def scan_to_frame(
     with_signal = scan.signal is not None if with_signal is None else with_signal
     with_labels = scan.labels is not None if with_labels is None else with_labels
 
-    def staggered(image: np.ndarray | None, dtype) -> np.ndarray:
+    def staggered(image: np.ndarray | None, dtype: npt.DTypeLike) -> np.ndarray:
         if image is None:
             return np.zeros((info.h, info.w), dtype)
         image = np.ascontiguousarray(image, dtype)
@@ -181,7 +184,7 @@ class Recording:
     that yields no complete frame at all raises RecordingError at the end of the iteration.
     """
 
-    def __init__(self, path: Path, source, sensor_names: list[str] | None) -> None:
+    def __init__(self, path: Path, source: core.FrameSetSource, sensor_names: list[str] | None) -> None:
         self.path = path
         self._source = source
         self.sensor_info: list[core.SensorInfo] = list(source.sensor_info)
@@ -226,7 +229,9 @@ class Recording:
     def __enter__(self) -> Recording:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -247,7 +252,7 @@ def open_recording(
     kind = path.suffix.lower()
     if kind not in (".pcap", ".osf"):
         raise RecordingError(f"{path}: not a recording (expected .pcap or .osf)")
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if kind == ".pcap":
         metas = (
             [Path(m) for m in (meta if isinstance(meta, list) else [meta])] if meta else [_find_json(path)]
@@ -276,7 +281,9 @@ class LiveSensor:
     come back; incomplete frames are counted and skipped (never published half-filled).
     """
 
-    def __init__(self, source, info: core.SensorInfo, sensor: str, timeout_s: float) -> None:
+    def __init__(
+        self, source: core.FrameSetSource, info: core.SensorInfo, sensor: str, timeout_s: float
+    ) -> None:
         self._source = source
         self._iter = iter(source)
         self.info = info
@@ -375,7 +382,9 @@ class OsfWriter:
     def __enter__(self) -> OsfWriter:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -396,7 +405,7 @@ def write_pcap(path: str | Path, metadata_json: str, scans: Iterable[RawScan]) -
     return pcap.record(packets, str(path), lidar_port=port, imu_port=info.config.udp_port_imu or port + 1)
 
 
-def metadata_summary(metadata_json: str) -> dict:
+def metadata_summary(metadata_json: str) -> dict[str, Any]:
     """product, serial, columns, rows, fps, mode and profile of one sensor (inspect's 'sensors' entries)."""
     info = parse_sensor_info(metadata_json)
     return {

@@ -18,10 +18,12 @@ numpy + the compiled kernels of kernels.py (numba); no Zenoh, no protobuf.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from forksense.contracts.modelcard import DEFAULT_CHANNELS, InputSpec
 from forksense.lidar import kernels
@@ -63,7 +65,7 @@ class Preprocessed:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.valid.shape)  # type: ignore[return-value]
+        return tuple(self.valid.shape)
 
     @property
     def valid_count(self) -> int:
@@ -85,12 +87,14 @@ class Preprocessed:
         return {name: getattr(self, name) for name in NPZ_ARRAYS}
 
     @classmethod
-    def from_npz_dict(cls, arrays) -> Preprocessed:
+    def from_npz_dict(cls, arrays: Mapping[str, npt.ArrayLike]) -> Preprocessed:
         """Back from `as_npz_dict` (or an opened .npz file)."""
         missing = [n for n in NPZ_ARRAYS if n not in arrays]
         if missing:
             raise PreprocessError(f"preprocessed arrays missing: {missing}")
-        kw = {n: np.asarray(arrays[n], dtype=bool if n == "valid" else np.float32) for n in NPZ_ARRAYS}
+        kw: dict[str, Any] = {
+            n: np.asarray(arrays[n], dtype=bool if n == "valid" else np.float32) for n in NPZ_ARRAYS
+        }
         nv = (kw["nx"] != 0) | (kw["ny"] != 0) | (kw["nz"] != 0)
         return cls(**kw, normal_valid=nv)
 
@@ -102,7 +106,16 @@ def _check_image(name: str, img: np.ndarray, shape: tuple[int, int]) -> None:
 
 
 def _assemble(
-    xyz, rng, refl, valid, bad, normals, max_jump_m, rel_jump, viewpoint, rays=None
+    xyz: np.ndarray,
+    rng: np.ndarray,
+    refl: np.ndarray,
+    valid: np.ndarray,
+    bad: int,
+    normals: str,
+    max_jump_m: float,
+    rel_jump: float,
+    viewpoint: npt.ArrayLike,
+    rays: np.ndarray | None = None,
 ) -> Preprocessed:
     n, nvalid = normals_planar(xyz, valid, rng, normals, max_jump_m, rel_jump, viewpoint, rays)
     return Preprocessed(
@@ -190,7 +203,8 @@ def preprocess_points(
 
 
 def _channel(p: Preprocessed, name: str) -> np.ndarray:
-    return getattr(p, name)
+    plane: np.ndarray = getattr(p, name)
+    return plane
 
 
 def pack(p: Preprocessed, spec: InputSpec, out: np.ndarray | None = None) -> np.ndarray:

@@ -34,4 +34,4 @@ class RawScan:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.reflectivity.shape)  # type: ignore[return-value]
+        return tuple(self.reflectivity.shape)
