@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256  # noqa: E402
+from forksense.contracts.modelcard import InputSpec, ModelCard, card_path  # noqa: E402
 from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
 from services.inference.config import RuntimeConfig, SessionTuning  # noqa: E402
 from services.inference.runtime import InferenceRuntime  # noqa: E402
@@ -65,25 +65,9 @@ def show(name: str, ms: np.ndarray) -> float:
 
 
 def export_torch(net, spec: InputSpec, path: Path, name: str) -> Path:
-    import warnings
+    from models.export import export_with_card
 
-    import torch
-
-    x = torch.zeros(1, len(spec.channels), spec.height, spec.width)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            net,
-            (x,),
-            str(path),
-            input_names=["input"],
-            output_names=["logits"],
-            opset_version=17,
-            dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
-            dynamo=False,
-        )
-    ModelCard(name=path.stem, backbone=name, onnx_sha256=file_sha256(path), input=spec).save(card_path(path))
-    return path
+    return export_with_card(net, path, spec, name)
 
 
 def pick_model(tmp: Path, backbone: str, spec: InputSpec, given: Path | None = None):

@@ -1,5 +1,11 @@
 """Config loading: YAML file -> strict pydantic model, with one-line errors naming the file and the key.
 
+`load` is the one loader of every YAML file the project reads into a model (service configs, graphs,
+mounts, scenarios, training configs); each caller may name its own error class (a ConfigError) and what
+the file is. Errors are one line: `<file>: no such file (<what>)`, `<file>: cannot read
+YAML at line L, column C: <problem>`, `<file>: <what> must be a mapping of keys`, or
+`<file>: <key.path>: <problem>; ...` (an unexpected key is `unknown key`).
+
 Every service config derives from ServiceSettings (vehicle id, Zenoh settings, health period).
 """
 
@@ -64,33 +70,55 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     return f"{source}: " + "; ".join(parts)
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """`at line L, column C: <problem>` (1-based, as editors count), or the error's first line."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    if mark is None:
+        return problem
+    return f"at line {mark.line + 1}, column {mark.column + 1}: {problem}"
+
+
+def read_yaml(
+    path: str | Path, error: type[ValueError] = ConfigError, what: str = "config"
+) -> dict[str, Any]:
+    """The mapping at the top of a YAML file; `error` with one line naming the file otherwise."""
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text()) or {}
+        data = yaml.safe_load(p.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{p}: no such file") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{p}: cannot read YAML: {str(exc).splitlines()[0]}") from None
+        raise error(f"{p}: no such file" + ("" if what == "config" else f" ({what})")) from None
+    except OSError as exc:
+        raise error(f"{p}: cannot read {what}: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise error(f"{p}: cannot read YAML {_yaml_problem(exc)}") from None
+    if data is None:
+        return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level")
+        raise error(f"{p}: {what} must be a mapping of keys, not a {type(data).__name__}")
     return data
 
 
-def validate(model: type[T], data: dict[str, Any], source: str) -> T:
+def validate(model: type[T], data: dict[str, Any], source: str, error: type[ValueError] = ConfigError) -> T:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(source, exc)) from None
+        raise error(format_validation_error(source, exc)) from None
 
 
-def load(model: type[T], path: str | Path | None, overrides: dict[str, Any] | None = None) -> T:
-    """Read `path` (or start empty), apply dotted-key overrides, validate strictly."""
-    data = read_yaml(path) if path else {}
+def load(
+    model: type[T],
+    path: str | Path | None,
+    overrides: dict[str, Any] | None = None,
+    error: type[ValueError] = ConfigError,
+    what: str = "config",
+) -> T:
+    """Read `path` (or start empty), apply dotted-key overrides, validate strictly; `error` otherwise."""
+    data = read_yaml(path, error, what) if path else {}
     for dotted, value in (overrides or {}).items():
         node = data
         *parents, leaf = dotted.split(".")
         for key in parents:
             node = node.setdefault(key, {})
         node[leaf] = value
-    return validate(model, data, str(path) if path else "<defaults>")
+    return validate(model, data, str(path) if path else "<defaults>", error)

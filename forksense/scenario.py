@@ -29,8 +29,9 @@ import math
 from pathlib import Path
 from typing import Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from forksense.config import ConfigError, load
 
 ActorKind = Literal[
     "person",  # walking person (legs and arms swing when moving), optional hi-vis vest tape
@@ -44,7 +45,7 @@ ActorKind = Literal[
 ]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file that cannot be read; the message names the file and the problem in one line."""
 
 
@@ -151,16 +152,4 @@ class Scenario(_Strict):
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML; any problem raises ScenarioError naming the file."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario: {str(exc).splitlines()[0]}") from exc
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: a scenario is a mapping, got {type(data).__name__}")
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-        raise ScenarioError(f"{path}: {where}: {first['msg']} ({exc.error_count()} error(s))") from exc
+    return load(Scenario, path, error=ScenarioError, what="scenario")

@@ -11,14 +11,12 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from forksense.config import ConfigError as ConfigError  # re-exported: the models area raises it
+from forksense.config import load
 from forksense.contracts.classes import BY_NAME, NUM_CLASSES
 from models.network import ATTENTION_MODES, BACKBONES, resolve_backbone
-
-
-class ConfigError(ValueError):
-    """A config problem; the message is one line naming the file."""
 
 
 class Strict(BaseModel):
@@ -102,22 +100,7 @@ class TrainConfig(Strict):
 
 def load_config(path: str | Path) -> TrainConfig:
     """The validated config; paths in it are taken relative to the working directory."""
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: the config must be a mapping of keys")
-    try:
-        return TrainConfig.model_validate(doc)
-    except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or '(top)'}: {e['msg']}" for e in exc.errors()
-        )
-        raise ConfigError(f"{path}: {problems}") from None
+    return load(TrainConfig, path, what="training config")
 
 
 def save_config(cfg: TrainConfig, path: str | Path) -> None:

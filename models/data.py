@@ -24,6 +24,7 @@ from forksense.lidar.preprocessing import (
     Preprocessed,
     PreprocessError,
     input_stats,
+    normals_settings,
     pack,
     preprocess_points,
 )
@@ -55,11 +56,6 @@ def open_kitti(root: str | Path, split: str | None) -> KittiDataset:
     if len(ds) == 0:
         raise DataError(f"{Path(root)}: split {split!r} has no frames")
     return ds
-
-
-def normals_settings(spec: InputSpec) -> dict:
-    """The normals keywords of preprocess_points: the model's input spec decides them all."""
-    return {"normals": spec.normals, "max_jump_m": spec.normals_max_jump_m, "rel_jump": spec.normals_rel_jump}
 
 
 def _cache_key(ds: KittiDataset, spec: InputSpec) -> dict:

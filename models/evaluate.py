@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from forksense.contracts.classes import IGNORE_ID, NUM_CLASSES
-from forksense.contracts.modelcard import InputSpec, ModelCard, card_path
-from forksense.lidar.preprocessing import pack, preprocess_points
+from forksense.contracts.modelcard import CardError, InputSpec, card_path, read_card
+from forksense.lidar.preprocessing import normals_settings, pack, preprocess_points
 from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
-from models.data import normals_settings, open_kitti
+from models.data import open_kitti
 from models.metrics import confusion, report
 
 
@@ -45,13 +45,10 @@ class OnnxModel:
     def __init__(self, path: Path, threads: int = 2):
         import onnxruntime as ort
 
-        cpath = card_path(path)
         try:
-            self.card = ModelCard.load(cpath)
-        except (OSError, ValueError) as exc:
-            raise ModelLoadError(
-                f"{cpath}: model card missing or unreadable ({type(exc).__name__})"
-            ) from None
+            self.card = read_card(card_path(path))
+        except CardError as exc:
+            raise ModelLoadError(str(exc)) from None
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         try:

@@ -10,6 +10,7 @@ within `atol` on a random input at batch 1 and 2, or the export fails.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,19 +29,33 @@ class ExportError(RuntimeError):
 
 
 def export_onnx(model: torch.nn.Module, path: Path, height: int, width: int, channels: int = 8) -> None:
+    """The one ONNX export of the project (CLI, benchmarks, test fixtures): opset 17, input "input"
+    (B, channels, H, W), output "logits", batch dynamic."""
     model = model.eval().cpu()
     dummy = torch.zeros(2, channels, height, width)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.onnx.export(
-        model,
-        (dummy,),
-        str(path),
-        input_names=[INPUT_NAME],
-        output_names=[OUTPUT_NAME],
-        opset_version=OPSET,
-        dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-        dynamo=False,  # the TorchScript exporter: stable output names and dynamic batch at opset 17
+    with warnings.catch_warnings():  # the TorchScript exporter warns that it is legacy
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            model,
+            (dummy,),
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            opset_version=OPSET,
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            dynamo=False,  # the TorchScript exporter: stable output names and dynamic batch at opset 17
+        )
+
+
+def export_with_card(model: torch.nn.Module, path: Path, spec: InputSpec, backbone: str) -> Path:
+    """`export_onnx` at the spec's size, and a model card beside it (the file's sha256, the spec)."""
+    export_onnx(model, path, spec.height, spec.width, len(spec.channels))
+    card = ModelCard(
+        name=path.stem, backbone=backbone, onnx_sha256=file_sha256(path), input=spec, opset=OPSET
     )
+    card.save(card_path(path))
+    return path
 
 
 def max_difference(model: torch.nn.Module, path: Path, height: int, width: int, seed: int = 0) -> float:

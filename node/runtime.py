@@ -49,7 +49,9 @@ from google.protobuf.message import Message
 from forksense.config import ConfigError, ServiceSettings, load
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError, Split, decode, encode, message_of
-from forksense.contracts.messages import Header, Health, StageStamp, StreamStats
+from forksense.contracts.messages import Header, Health, StreamStats, now_ns
+from forksense.contracts.messages import derive_header as derive_header  # re-exported for the services
+from forksense.contracts.messages import stamp as stamp  # re-exported for the services
 from node.heap import heap_line, tune_heap
 from node.session import open_session, start_feeder
 
@@ -66,28 +68,6 @@ _PRIORITY = {
     topics.Qos.BLOCK: zenoh.Priority.REAL_TIME,
     topics.Qos.BEST_EFFORT: zenoh.Priority.DATA_LOW,
 }
-
-
-def now_ns() -> int:
-    return time.time_ns()
-
-
-def derive_header(
-    parent: Header | None, frame_id: str, valid: bool = True, stamp_ns: int | None = None
-) -> Header:
-    """A new header that keeps the parent's capture stamp and stage stamps."""
-    h = Header(frame_id=frame_id, valid=valid)
-    if parent is not None:
-        h.stamp_ns = parent.stamp_ns
-        h.stages.extend(parent.stages)
-        h.valid = valid and parent.valid
-    if stamp_ns is not None:
-        h.stamp_ns = stamp_ns
-    return h
-
-
-def stamp(header: Header, stage: str, start_ns: int, end_ns: int | None = None) -> None:
-    header.stages.append(StageStamp(stage=stage, start_ns=start_ns, end_ns=end_ns or now_ns()))
 
 
 class StreamMeter:

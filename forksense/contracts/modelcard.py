@@ -95,6 +95,20 @@ class ModelCard(Strict):
         return out
 
 
+class CardError(ValueError):
+    """A model card that is missing or does not read as a ModelCard: one line naming the file and why."""
+
+
+def read_card(path: str | Path) -> ModelCard:
+    """The model card at `path` (the card file itself, see `card_path`), or CardError with one line."""
+    try:
+        return ModelCard.load(path)
+    except FileNotFoundError:
+        raise CardError(f"{Path(path).parent}: model card {Path(path).name} not found") from None
+    except (OSError, ValueError) as exc:
+        raise CardError(f"{path}: model card cannot be read: {str(exc).splitlines()[0]}") from None
+
+
 def card_path(onnx_path: str | Path) -> Path:
     p = Path(onnx_path)
     return p.with_name(p.stem + ".card.json")

@@ -102,7 +102,6 @@ class SensorGeometry:
     ray_dot_offset: np.ndarray
     offset_sq: np.ndarray
     metadata_sha256: str = ""
-    _index: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     _sdk_info: object = field(default=None, repr=False)  # ouster SensorInfo: its destagger is ~3x faster
 
@@ -150,7 +149,6 @@ class SensorGeometry:
             metadata_sha256=metadata_sha256,
         )
         geo._two_ray_dot_offset = 2.0 * geo.ray_dot_offset
-        geo._index = _destagger_index(tuple(int(s) for s in shifts), geo.width, False)
         return geo
 
     @classmethod
@@ -186,7 +184,7 @@ class SensorGeometry:
             from ouster.sdk import core
 
             return core.destagger(self._sdk_info, np.ascontiguousarray(img))
-        return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
+        return destagger(img, self.pixel_shift_by_row)
 
     def row_shifts(self, staggered: bool = True) -> np.ndarray:
         """(H,) int64 destagger shifts: out[i, j] = img[i, (j - shift[i]) mod W]; 0 if not staggered."""

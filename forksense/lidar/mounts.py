@@ -14,16 +14,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from forksense.config import ConfigError, load
 from forksense.lidar.geometry import PreprocessError, check_extrinsics, mount_transform
 from forksense.paths import REPO_ROOT
 
 DEFAULT_MOUNTS_FILE = Path("deploy/config/mounts.yaml")
 
 
-class MountsError(ValueError):
+class MountsError(ConfigError):
     """A mounts file that is missing, invalid, or lacks a sensor. The message is one line."""
 
 
@@ -65,20 +65,7 @@ def resolve(path: str | Path) -> Path:
 
 def load_mounts(path: str | Path = DEFAULT_MOUNTS_FILE) -> dict[str, Mount]:
     """sensor id -> Mount of a mounts file."""
-    p = resolve(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise MountsError(f"{p}: no such file (sensor mounts)") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise MountsError(f"{p}: cannot read YAML: {str(exc).splitlines()[0]}") from None
-    try:
-        return MountsFile.model_validate(data).mounts
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"]) or "<root>"
-        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-        raise MountsError(f"{p}: {loc}: {msg}") from None
+    return load(MountsFile, resolve(path), error=MountsError, what="sensor mounts").mounts
 
 
 def mount_of(sensor: str, path: str | Path = DEFAULT_MOUNTS_FILE) -> Mount:

@@ -58,7 +58,20 @@ def xyz_from_range(info: core.SensorInfo, range_mm: np.ndarray) -> np.ndarray:
 
 
 def destagger(info: core.SensorInfo, image: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """ouster-sdk's own destagger of an image of this sensor (geometry.destagger where only the pixel
+    shifts are known)."""
     return core.destagger(info, np.ascontiguousarray(image), inverse=inverse)
+
+
+def pixel_shifts(metadata_json: str | bytes) -> np.ndarray | None:
+    """The (H,) int64 pixel_shift_by_row of a metadata JSON as ouster-sdk reads it (any firmware's
+    layout), or None if it is not valid Ouster metadata."""
+    text = metadata_json.decode(errors="replace") if isinstance(metadata_json, bytes) else metadata_json
+    try:
+        info = parse_sensor_info(text)
+    except RecordingError:
+        return None
+    return np.asarray(info.format.pixel_shift_by_row, dtype=np.int64)
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +38,7 @@ __all__ = [
     "PreprocessError",
     "Preprocessed",
     "input_stats",
+    "normals_settings",
     "pack",
     "preprocess_points",
     "preprocess_ranges",
@@ -114,6 +116,12 @@ def _assemble(
 def _source(img: np.ndarray) -> np.ndarray:
     """A flat C-contiguous view (or copy) of an image, for the kernel's gather."""
     return np.ascontiguousarray(img).reshape(-1)
+
+
+def normals_settings(spec: InputSpec) -> dict[str, Any]:
+    """The normals keywords of preprocess_ranges/points (method, depth-jump thresholds): the model's input
+    spec decides them all, for the service, the offline tool and training alike."""
+    return {"normals": spec.normals, "max_jump_m": spec.normals_max_jump_m, "rel_jump": spec.normals_rel_jump}
 
 
 def preprocess_ranges(

@@ -11,14 +11,13 @@ import json
 import sys
 from pathlib import Path
 
+from node.options import add_service_options, service_argv
+
 
 def register(subparsers) -> None:
     text = "the inference service: both sensors' Frames -> one batch -> Segmentation per sensor"
     p = subparsers.add_parser("inference", help=text, description=f"{text}.")
-    p.add_argument("--config", help="YAML config (e.g. deploy/config/inference.yaml, inference_cpu.yaml)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (dotted)")
-    p.add_argument("--zenoh-connect", action="append", metavar="EP", help="Zenoh endpoint to connect to")
-    p.add_argument("--zenoh-listen", action="append", metavar="EP", help="Zenoh endpoint to listen on")
+    add_service_options(p, "deploy/config/inference.yaml, inference_cpu.yaml")
     p.set_defaults(func=_service)
     p = subparsers.add_parser(
         "quantize",
@@ -45,7 +44,6 @@ def register(subparsers) -> None:
 
 
 def _service(args: argparse.Namespace) -> int:
-    from node.options import service_argv
     from services.inference.service import main
 
     return main(service_argv(args))

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from forksense.contracts.classes import IGNORE_ID
-from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.modelcard import CardError, InputSpec, card_path, file_sha256, read_card
 from services.inference.postprocess import classify
 
 log = logging.getLogger("forksense.inference.quantize")
@@ -157,11 +157,9 @@ def quantize(
     if not model.is_file():
         raise QuantizeError(f"{model}: model file not found")
     try:
-        card = ModelCard.load(card_path(model))
-    except (OSError, ValueError) as exc:
-        raise QuantizeError(
-            f"{card_path(model)}: model card missing or unreadable: {str(exc).splitlines()[0]}"
-        ) from None
+        card = read_card(card_path(model))
+    except CardError as exc:
+        raise QuantizeError(str(exc)) from None
     calib, held = split_samples(data, card.input, calib_frames, holdout_frames, heldout)
     log.info("calibrating on %d frames, %d held out, method %s", len(calib), len(held), method)
     methods = {

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from forksense.contracts.classes import IGNORE_ID
-from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.modelcard import CardError, InputSpec, ModelCard, card_path, file_sha256, read_card
 from forksense.paths import SHIPPED_MODELS_DIR as SHIPPED_DIR
 from services.inference.config import RuntimeConfig, SessionTuning
 from services.inference.postprocess import classify_batch
@@ -71,14 +71,10 @@ def load_card(model: Path, spec: InputSpec | None) -> tuple[ModelCard, str]:
     """The model's card, checked against the file's hash and the preprocessing's spec."""
     if not model.is_file():
         raise ModelError(f"{model}: model file not found")
-    cpath = card_path(model)
     try:
-        card = ModelCard.load(cpath)
-    except FileNotFoundError:
-        raise ModelError(f"{model}: model card {cpath.name} not found beside it") from None
-    except (OSError, ValueError) as exc:
-        reason = str(exc).splitlines()[0]
-        raise ModelError(f"{cpath}: model card cannot be read: {reason}") from None
+        card = read_card(card_path(model))
+    except CardError as exc:
+        raise ModelError(str(exc)) from None
     sha = file_sha256(model)
     if card.onnx_sha256 and card.onnx_sha256 != sha:
         raise ModelError(f"{model}: file sha256 {sha[:12]} differs from its card's {card.onnx_sha256[:12]}")

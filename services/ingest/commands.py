@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from node.options import add_service_options, service_argv
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("inspect", help="what a recording is: sensors, mode, frames, valid returns")
@@ -17,10 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
 
-    p = subparsers.add_parser(
-        "ingest", help="run the ingest service for one sensor", add_help=False, prefix_chars="\0"
-    )
-    p.add_argument("service_args", nargs=argparse.REMAINDER, help="--config FILE, --set KEY=VALUE, ...")
+    text = "the ingest service of one sensor: live UDP, a recording or the simulator -> LidarScan"
+    p = subparsers.add_parser("ingest", help=text, description=f"{text}.")
+    add_service_options(p, "deploy/config/ingest_front.yaml")
     p.set_defaults(func=cmd_ingest)
 
     p = subparsers.add_parser("record", help="record the ingested scan streams (and ground truth) to OSF")
@@ -68,7 +69,7 @@ def _service(name: str, args: argparse.Namespace):
 def cmd_ingest(args: argparse.Namespace) -> int:
     from services.ingest.service import main
 
-    return main(args.service_args)
+    return main(service_argv(args))
 
 
 def cmd_record(args: argparse.Namespace) -> int:

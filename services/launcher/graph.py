@@ -101,17 +101,15 @@ MODEL_USERS = {"services.preprocess.service": False, "services.inference.service
 
 def model_overrides(graph: Graph, model: Path | None = None) -> dict[str, dict[str, Any]]:
     """--set overrides that make preprocessing and inference agree with the model card."""
-    from forksense.contracts.modelcard import ModelCard, card_path
+    from forksense.contracts.modelcard import CardError, card_path, read_card
 
     path = resolve(model or graph.model)
     if path is None:
         return {}
     try:
-        card = ModelCard.load(card_path(path))
-    except (OSError, ValueError) as exc:
-        raise ConfigError(
-            f"{card_path(path)}: model card cannot be read: {str(exc).splitlines()[0]}"
-        ) from None
+        card = read_card(card_path(path))
+    except CardError as exc:
+        raise ConfigError(str(exc)) from None
     spec = card.input.model_dump(mode="json")
     out: dict[str, dict[str, Any]] = {}
     for s in graph.services:

@@ -79,15 +79,15 @@ def run(args: argparse.Namespace) -> int:
 def _normals_settings(card_path: Path | None, method: str | None) -> dict:
     """preprocess_* normals keywords from the model card's InputSpec (or the defaults), one source."""
     from forksense.config import ConfigError
-    from forksense.contracts.modelcard import InputSpec, ModelCard
-    from services.preprocess.frames import normals_settings
+    from forksense.contracts.modelcard import CardError, InputSpec, read_card
+    from forksense.lidar.preprocessing import normals_settings
 
     spec = InputSpec()
     if card_path is not None:
         try:
-            spec = ModelCard.load(card_path).input
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"{card_path}: model card cannot be read: {str(exc).splitlines()[0]}") from None
+            spec = read_card(card_path).input
+        except CardError as exc:
+            raise ConfigError(str(exc)) from None
     kw = normals_settings(spec)
     if method is not None:
         kw["normals"] = method

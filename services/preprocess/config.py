@@ -13,7 +13,7 @@ from pathlib import Path
 from pydantic import Field, PrivateAttr, model_validator
 
 from forksense.config import ConfigError, ServiceSettings
-from forksense.contracts.modelcard import InputSpec, ModelCard
+from forksense.contracts.modelcard import CardError, InputSpec, read_card
 from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, Mount, mount_of
 
 
@@ -43,11 +43,9 @@ def check_card(cfg: PreprocessConfig) -> None:
     if cfg.model_card is None:
         return
     try:
-        card = ModelCard.load(cfg.model_card)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(
-            f"{cfg.model_card}: model card cannot be read: {str(exc).splitlines()[0]}"
-        ) from None
+        card = read_card(cfg.model_card)
+    except CardError as exc:
+        raise ConfigError(str(exc)) from None
     problems = card.mismatches(cfg.input)
     if problems:
         raise ConfigError(

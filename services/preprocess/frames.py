@@ -16,23 +16,19 @@ from collections.abc import Callable
 import numpy as np
 
 from forksense.contracts import codec
-from forksense.contracts.messages import Frame, Header, LidarScan
-from forksense.contracts.modelcard import InputSpec
+from forksense.contracts.messages import Frame, Header, LidarScan, derive_header
 from forksense.lidar import kernels
 from forksense.lidar.geometry import PreprocessError, SensorGeometry
-from forksense.lidar.preprocessing import Preprocessed, pack, preprocess_points, preprocess_ranges
+from forksense.lidar.preprocessing import (
+    Preprocessed,
+    normals_settings,
+    pack,
+    preprocess_points,
+    preprocess_ranges,
+)
 from services.preprocess.config import PreprocessConfig
 
 VEHICLE_FRAME_ID = "vehicle"
-
-
-def normals_settings(spec: InputSpec) -> dict:
-    """The normals keywords of preprocess_ranges/points: the model's input spec decides them all."""
-    return {
-        "normals": spec.normals,
-        "max_jump_m": spec.normals_max_jump_m,
-        "rel_jump": spec.normals_rel_jump,
-    }
 
 
 class FrameBuilder:
@@ -95,10 +91,8 @@ class FrameBuilder:
 
     def frame(self, parent: Header, p: Preprocessed) -> codec.Split:
         """The Frame for a preprocessed scan: header stamps carried over, `valid` propagated."""
-        header = Header(stamp_ns=parent.stamp_ns, frame_id=VEHICLE_FRAME_ID, valid=self.valid(parent, p))
-        header.stages.extend(parent.stages)
         f = Frame(
-            header=header,
+            header=derive_header(parent, VEHICLE_FRAME_ID, valid=self.valid(parent, p)),
             sensor=self.cfg.sensor,
             channels=list(self.spec.channels),
             mean=list(self.spec.mean),

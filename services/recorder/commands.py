@@ -9,9 +9,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from node.options import add_service_options, service_argv
+
 
 def _run(args: argparse.Namespace) -> int:
-    from node.options import service_argv
     from services.recorder.service import main
 
     return main(service_argv(args))
@@ -37,10 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("recorder", help="record streams to rerun (.rrd / live viewer), render .rrd")
     sub = p.add_subparsers(dest="recorder_command", metavar="ACTION", required=True)
     run = sub.add_parser("run", help="run the recorder service (until SIGINT/SIGTERM)")
-    run.add_argument("--config", help="YAML config (e.g. deploy/config/recorder.yaml)")
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    run.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
-    run.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
+    add_service_options(run, "deploy/config/recorder.yaml")
     run.set_defaults(func=_run)
     snap = sub.add_parser("snapshot", help="render an .rrd (points top-down, images, series) to PNG")
     snap.add_argument("rrd", nargs="+", help="one or more .rrd files (rotated parts of one recording)")

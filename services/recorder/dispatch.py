@@ -8,7 +8,6 @@ on recorder/log; it never raises.
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from collections.abc import Callable, Mapping
 
@@ -19,6 +18,7 @@ from google.protobuf.message import Message
 from forksense.contracts import messages as m
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError, decode, from_tensor, is_empty
+from forksense.lidar.geometry import destagger
 from forksense.paths import DBC_PATH
 from services.recorder import rr_log
 from services.recorder.config import RecorderConfig
@@ -39,17 +39,6 @@ def reason_names() -> dict[int, str]:
 def reason_text(bits: int, names: Mapping[int, str]) -> str:
     found = [names.get(1 << i, f"bit{i}") for i in range(32) if bits & (1 << i)]
     return "|".join(found) if found else "none"
-
-
-def shifts_from_metadata(metadata_json: str | bytes) -> np.ndarray | None:
-    """pixel_shift_by_row of an Ouster metadata JSON (FW 2.x `data_format`, 3.x `lidar_data_format`)."""
-    try:
-        doc = json.loads(metadata_json)
-    except ValueError:
-        return None
-    fmt = (doc.get("lidar_data_format") or doc.get("data_format") or {}) if isinstance(doc, dict) else {}
-    shifts = fmt.get("pixel_shift_by_row")
-    return np.asarray(shifts, dtype=np.int64) if shifts else None
 
 
 def source(fields: Mapping[str, str]) -> str:
@@ -200,7 +189,7 @@ class MessageLogger:
                 self.note(f"no pixel shifts for {sensor}: its staggered images are logged as they come")
         shifts = self.pixel_shifts.get(sensor)
         if staggered and shifts is not None:
-            img = rr_log.destagger(img, shifts)
+            img = destagger(img, shifts)
         return rr_log.stride_image(img, self.cfg.decimation.image_columns_every_nth)
 
     # -- one handler per stream ------------------------------------------------------------------------

@@ -235,16 +235,6 @@ def log_event(rec: rr.RecordingStream, text: str, level: str = "WARN") -> None:
     rec.log("recorder/log", rr.TextLog(text, level=level))
 
 
-def destagger(image: np.ndarray, pixel_shift_by_row: np.ndarray) -> np.ndarray:
-    """Staggered H x W sensor image to destaggered (each row rolled by its pixel shift, as ouster does)."""
-    shifts = np.asarray(pixel_shift_by_row, dtype=np.int64)
-    if len(shifts) != image.shape[0]:
-        raise ValueError(f"{len(shifts)} pixel shifts for an image of {image.shape[0]} rows")
-    width = image.shape[1]
-    cols = (np.arange(width)[None, :] - shifts[:, None]) % width
-    return np.take_along_axis(image, cols.reshape(image.shape[0], width, *([1] * (image.ndim - 2))), axis=1)
-
-
 def unnormalize_channels(
     packed: np.ndarray, channels: Iterable[str], mean: Iterable[float], std: Iterable[float]
 ) -> dict[str, np.ndarray]:

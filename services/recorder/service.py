@@ -30,10 +30,11 @@ import services.recorder
 from forksense.config import ConfigError
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError
+from forksense.lidar.ouster_io import pixel_shifts as shifts_from_metadata
 from node.runtime import Service, Subscriber, run_service
 from services.recorder import blueprint, priority
 from services.recorder.config import RecorderConfig
-from services.recorder.dispatch import MessageLogger, shifts_from_metadata
+from services.recorder.dispatch import MessageLogger
 from services.recorder.sinks import SinkError, Sinks
 
 log = logging.getLogger("forksense")

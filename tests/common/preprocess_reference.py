@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from forksense.lidar.geometry import PreprocessError
+from forksense.lidar.geometry import PreprocessError, destagger
 
 METHODS = ("forward", "scharr")
 MAX_JUMP_M = 0.5  # range difference always accepted between neighbours of one surface
@@ -228,7 +228,7 @@ def preprocess_ranges(
             return np.asarray(img)
         if geo._sdk_info is not None:
             return core.destagger(geo._sdk_info, np.ascontiguousarray(img))
-        return np.take(img.reshape(geo.height * geo.width, *img.shape[2:]), geo._index, axis=0)
+        return destagger(img, geo.pixel_shift_by_row)  # the pixel-shift gather (no SDK info)
 
     r_m, bad = _finite_ranges_m(order(range_mm))
     valid = r_m > 0

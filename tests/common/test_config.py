@@ -1,5 +1,7 @@
 """forksense.config: strict YAML configs with one-line errors naming the file and the key."""
 
+import re
+
 import pytest
 from pydantic import Field
 
@@ -104,3 +106,27 @@ def test_override_of_unknown_key_is_rejected():
     with pytest.raises(ConfigError) as exc:
         load(Settings, None, {"inner.nope": 1})
     assert one_line(exc) == "<defaults>: inner.nope: unknown key"
+
+
+def test_bad_yaml_names_the_line_and_column(tmp_path):
+    p = write(tmp_path, "a: 1\nb: [1, 2\nc: 3\n")
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, p)
+    assert re.match(rf"{re.escape(str(p))}: cannot read YAML at line \d+, column \d+: ", one_line(exc))
+
+
+def test_each_loader_names_its_own_error_and_file(tmp_path):
+    """Mounts, scenarios and training configs go through the same loader: same one-line form."""
+    from forksense.lidar.mounts import MountsError, load_mounts
+    from forksense.scenario import ScenarioError, load_scenario
+    from models.config import load_config
+
+    p = write(tmp_path, "nonsense_key: 1\n")
+    for loader, error in (
+        (load_mounts, MountsError),
+        (load_scenario, ScenarioError),
+        (load_config, ConfigError),
+    ):
+        with pytest.raises(error) as exc:
+            loader(p)
+        assert one_line(exc).startswith(f"{p}: ") and "nonsense_key: unknown key" in one_line(exc)

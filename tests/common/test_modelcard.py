@@ -92,3 +92,19 @@ def test_card_path_and_file_sha256(tmp_path):
     data = bytes(range(256)) * 9000  # spans several read blocks
     p.write_bytes(data)
     assert file_sha256(p) == hashlib.sha256(data).hexdigest() == file_sha256(p)
+
+
+def test_read_card_names_the_file_and_the_reason_in_one_line(tmp_path):
+    from forksense.contracts.modelcard import CardError, read_card
+
+    missing = tmp_path / "none.card.json"
+    with pytest.raises(CardError, match=r": model card none\.card\.json not found$"):
+        read_card(missing)
+    bad = tmp_path / "bad.card.json"
+    bad.write_text('{"name": "m", "backbone": "b", "colour": 1}')
+    with pytest.raises(CardError) as err:
+        read_card(bad)
+    assert str(err.value).startswith(f"{bad}: model card cannot be read: ") and "\n" not in str(err.value)
+    good = tmp_path / "good.card.json"
+    ModelCard(name="m", backbone="b").save(good)
+    assert read_card(good).name == "m"

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import pytest
 
-from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_sha256
+from forksense.contracts.modelcard import InputSpec
 
 H, W = 16, 64
 
@@ -17,6 +16,8 @@ def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int 
     dynamic batch)."""
     import torch
     from torch import nn
+
+    from models.export import export_with_card
 
     class Attention(nn.Module):
         """The paper's kind of attention: one softmax over all H*W positions scaling the features."""
@@ -39,22 +40,7 @@ def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int 
         nn.ReLU(),
         nn.Conv2d(16, classes, 1),
     ).eval()
-    x = torch.zeros(1, len(spec.channels), spec.height, spec.width)
-    with warnings.catch_warnings():  # the legacy exporter warns that it is legacy; onnxscript is absent
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            net,
-            (x,),
-            str(path),
-            input_names=["input"],
-            output_names=["logits"],
-            opset_version=17,
-            dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
-            dynamo=False,
-        )
-    card = ModelCard(name=path.stem, backbone="tiny-conv", onnx_sha256=file_sha256(path), input=spec)
-    card.save(card_path(path))
-    return path
+    return export_with_card(net, path, spec, "tiny-conv")
 
 
 @pytest.fixture(scope="session")

@@ -52,7 +52,7 @@ def test_bad_scenarios_fail_clearly(tmp_path, text, needle):
 
 
 def test_missing_file_fails_clearly(tmp_path):
-    with pytest.raises(ScenarioError, match="cannot read"):
+    with pytest.raises(ScenarioError, match="no such file"):
         load_scenario(tmp_path / "nope.yaml")
 
 

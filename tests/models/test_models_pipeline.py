@@ -62,7 +62,7 @@ def test_truncated_scan_named(tiny_kitti, tmp_path):
 def test_config_unknown_key_rejected_naming_file(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump({"data": {"root": "x"}, "optim": {"learning_rate": 0.1}}))
-    with pytest.raises(ConfigError, match=r"bad.yaml: optim.learning_rate: Extra inputs"):
+    with pytest.raises(ConfigError, match=r"bad.yaml: optim.learning_rate: unknown key"):
         load_config(path)
     assert commands._train(type("A", (), {"config": path, "resume": False, "no_progress": True})) == 2
 

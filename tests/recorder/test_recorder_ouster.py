@@ -9,9 +9,10 @@ import rerun as rr
 from forksense.contracts import messages as m
 from forksense.contracts.codec import to_tensor
 from forksense.lidar import ouster_io
+from forksense.lidar.ouster_io import pixel_shifts as shifts_from_metadata
 from services.recorder import snapshot
 from services.recorder.config import RecorderConfig
-from services.recorder.dispatch import MessageLogger, shifts_from_metadata
+from services.recorder.dispatch import MessageLogger
 
 
 def scan_message(scan, seq: int) -> m.LidarScan:

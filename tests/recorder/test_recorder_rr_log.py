@@ -7,6 +7,7 @@ import pytest
 import rerun as rr
 
 from forksense.contracts.classes import CLASSES
+from forksense.lidar.geometry import destagger
 from services.recorder import rr_log, snapshot
 from services.recorder.decimate import Decimator
 
@@ -105,11 +106,11 @@ def test_fields_read_back_as_line_strips(tmp_path):
 def test_destagger_rolls_each_row_by_its_shift():
     img = np.arange(4 * 8).reshape(4, 8)
     shifts = np.array([0, 1, 3, -2])
-    out = rr_log.destagger(img, shifts)
+    out = destagger(img, shifts)
     for r in range(4):
         np.testing.assert_array_equal(out[r], np.roll(img[r], shifts[r]))
     with pytest.raises(ValueError, match="pixel shifts"):
-        rr_log.destagger(img, shifts[:3])
+        destagger(img, shifts[:3])
 
 
 def test_normals_map_to_the_usual_colours():
