@@ -110,8 +110,6 @@ class SensorGeometry:
     ray_dot_offset: np.ndarray
     offset_sq: np.ndarray
     metadata_sha256: str = ""
-    # set by from_rays, which every constructor goes through
-    _index: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
     _two_ray_dot_offset: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
     _sdk_info: core.SensorInfo | None = field(
         default=None, repr=False
@@ -161,7 +159,6 @@ class SensorGeometry:
             metadata_sha256=metadata_sha256,
         )
         geo._two_ray_dot_offset = 2.0 * geo.ray_dot_offset
-        geo._index = _destagger_index(tuple(int(s) for s in shifts), geo.width, False)
         return geo
 
     @classmethod
@@ -197,7 +194,7 @@ class SensorGeometry:
             from ouster.sdk import core
 
             return core.destagger(self._sdk_info, np.ascontiguousarray(img))
-        return np.take(img.reshape(self.height * self.width, *img.shape[2:]), self._index, axis=0)
+        return destagger(img, self.pixel_shift_by_row)
 
     def row_shifts(self, staggered: bool = True) -> np.ndarray:
         """(H,) int64 destagger shifts: out[i, j] = img[i, (j - shift[i]) mod W]; 0 if not staggered."""
