@@ -426,6 +426,18 @@ class Service:
         self._subs.append(sub)
         return sub
 
+    def watch_liveliness(self, stream_name: str, on_change: Callable[[str, bool], None]) -> None:
+        """on_change(key, alive) for every liveliness token on the stream's keys of this vehicle: the
+        tokens alive now first (history), then each one declared (True) or lost (False: the process
+        ended, crashed or lost its session), on Zenoh's own thread, as soon as the router sees it."""
+        key = topics.stream(stream_name).wildcard(self.vehicle)
+
+        def changed(sample: zenoh.Sample) -> None:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(key, changed, history=True)
+        self._closers.append(sub.undeclare)
+
     def tap(
         self,
         key_expr: str,

@@ -22,8 +22,10 @@ SAFETY_NODE = "forksense_safety"
 VEHICLE_NODE = "vehicle_controller"
 SAFETY_COMMAND = "SafetyCommand"
 VEHICLE_STATE = "VehicleState"
-DIST_NONE_M = 51.0  # NearestObstacleDist / NearestPersonDist value meaning "none within the fields"
-AGE_MAX_MS = 1260.0
+DIST_NONE_M = 50.8  # NearestObstacleDist / NearestPersonDist value meaning "none within the fields"
+DIST_STEP_M = 0.4
+AGE_MAX_MS = 6300.0  # above every accepted age (the CPU profile's segmentations: 5000 ms)
+AGE_STEP_MS = 100.0
 
 
 class SafetyState(enum.IntEnum):
@@ -56,6 +58,9 @@ class Reason(enum.IntFlag):
     PERSON_SLOW = 1 << 11
     RELEASE_HOLD = 1 << 12
     OVERSPEED = 1 << 13
+    SEMANTICS_STALE = 1 << 14
+    SENSOR_BLIND = 1 << 15
+    DEADLINE_MISS = 1 << 16
 
 
 class DbcError(ValueError):
@@ -148,7 +153,7 @@ class CanCodec:
 
     def encode_safety(self, frame: SafetyFrame) -> bytes:
         def dist(value: float | None) -> float:
-            return DIST_NONE_M if value is None else _floor_to(value, 0.2, DIST_NONE_M)
+            return DIST_NONE_M if value is None else _floor_to(value, DIST_STEP_M, DIST_NONE_M)
 
         signals = {
             "State": int(frame.state),
@@ -156,7 +161,9 @@ class CanCodec:
             "NearestObstacleDist": dist(frame.nearest_obstacle_m),
             "NearestObstacleClass": frame.nearest_obstacle_class,
             "NearestPersonDist": dist(frame.nearest_person_m),
-            "PerceptionAge": min(AGE_MAX_MS, math.ceil(max(0.0, frame.perception_age_ms) / 20.0) * 20.0),
+            "PerceptionAge": min(
+                AGE_MAX_MS, math.ceil(max(0.0, frame.perception_age_ms) / AGE_STEP_MS) * AGE_STEP_MS
+            ),
             "Reason": int(frame.reason),
         }
         return self._encode(self.safety, signals, frame.counter)
@@ -191,7 +198,7 @@ class CanCodec:
             else float(v["NearestObstacleDist"]),
             nearest_obstacle_class=int(v["NearestObstacleClass"]),
             nearest_person_m=_dist_or_none(v["NearestPersonDist"]),
-            reason=Reason(int(v["Reason"])),  # 14 bits, all defined
+            reason=Reason(int(v["Reason"])),  # 17 bits, all defined
             perception_age_ms=float(v["PerceptionAge"]),
             counter=int(v["AliveCounter"]),
         )

@@ -27,12 +27,15 @@ class TruckGeometry(_Strict):
     front_overhang_m: float = Field(1.2, ge=0)  # front axle to the front face (fork tips)
     rear_overhang_m: float = Field(0.6, ge=0)  # rear axle to the back of the counterweight
     max_steering_angle_rad: float = Field(1.3, gt=0, le=1.6)
+    # fields cover every angle reachable within the reaction time from the reported one; 0: the
+    # reported angle only (a truck whose steering cannot move while the brake builds up)
+    max_steering_rate_radps: float = Field(0.8, ge=0)
 
 
 class ReactionBudget(_Strict):
     """Detection-to-braking budget (REFERENCE section 7); T of the field lengths is its sum."""
 
-    scan_age_ms: float = Field(100, ge=0)
+    scan_age_ms: float = Field(150, ge=0)
     inference_ms: float = Field(100, ge=0)
     output_cycle_ms: float = Field(20, ge=0)
     can_ms: float = Field(10, ge=0)
@@ -72,6 +75,8 @@ class DetectionSettings(_Strict):
     min_confidence: float = Field(0.5, ge=0, le=1)  # below: the point counts as an obstacle
     min_points_obstacle: int = Field(3, ge=1)
     min_points_person: int = Field(1, ge=1)
+    # fewer points than this in a segmentation: INVALID (a blinded sensor's is empty, not clear)
+    min_segmentation_points: int = Field(1, ge=1)
 
 
 class WatchdogSettings(_Strict):
@@ -81,6 +86,10 @@ class WatchdogSettings(_Strict):
     max_future_ms: float = Field(50, ge=0)  # capture stamps further in the future are invalid
     vehicle_timeout_ms: float = Field(100, gt=0)
     standstill_speed_mps: float = Field(0.05, ge=0)
+    # segmentations of a sensor with a guard older than this are stale: its labels are not used and
+    # every geometric obstacle counts as a possible person (SEMANTICS_STALE). Sensors without a guard
+    # use stale_bound_ms for their segmentations.
+    semantic_stale_ms: float = Field(250, gt=0)
 
     @property
     def stale_bound_ms(self) -> float:
@@ -88,7 +97,7 @@ class WatchdogSettings(_Strict):
 
 
 class ReleaseSettings(_Strict):
-    hold_ms: float = Field(500, ge=0)
+    hold_ms: float = Field(500, gt=0)  # 0 would release at the first clear cycle: no hold at all
     hysteresis_m: float = Field(0.3, ge=0)  # fields are this much longer and wider for release
 
 
@@ -97,8 +106,56 @@ class SpeedSettings(_Strict):
     slow_speed_mps: float = Field(0.5, gt=0)  # cap in SLOW
 
 
+Box = tuple[float, float, float, float, float, float]  # x_min, x_max, y_min, y_max, z_min, z_max
+
+
+class GuardMount(_Strict):
+    """Where one sensor sits and what it must see, for the geometric guard (services/safety/guard.py).
+
+    Ranges and azimuths are horizontal, about the sensor's (x, y) in the vehicle frame: azimuth 0 =
+    vehicle +x, counter-clockwise, degrees in [-180, 360]."""
+
+    origin_xy_m: tuple[float, float]  # the sensor's x, y in the vehicle frame (deploy/config/mounts.yaml)
+    self_mask: list[Box] = Field(default_factory=list)  # the truck's body, mast, forks, load: dropped
+    ground_range_m: tuple[float, float] = (2.0, 8.0)  # the ground must return in this band ...
+    ground_azimuth_deg: tuple[float, float] = (-70.0, 70.0)  # ... within these azimuths
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GuardMount:
+        for name in ("ground_range_m", "ground_azimuth_deg"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"{name} must be [low, high] with low < high")
+        if (
+            self.ground_range_m[0] < 0
+            or not -180 <= self.ground_azimuth_deg[0] < self.ground_azimuth_deg[1] <= 360
+        ):
+            raise ValueError("ground_range_m must be >= 0 and ground_azimuth_deg within [-180, 360]")
+        for box in self.self_mask:
+            if not (box[0] < box[1] and box[2] < box[3] and box[4] < box[5]):
+                raise ValueError(
+                    f"self_mask box {list(box)} is not [x0, x1, y0, y1, z0, z1] with each low < high"
+                )
+        return self
+
+
+class GuardSettings(_Strict):
+    """The geometric guard's ground model and thresholds (services/safety/guard.py)."""
+
+    sectors: int = Field(360, ge=8, le=4096)  # azimuth sectors of the polar grid
+    bin_m: float = Field(0.25, gt=0)  # range bins of the polar grid
+    range_m: float = Field(15.0, gt=0)  # returns further away are not looked at
+    obstacle_height_m: float = Field(0.2, gt=0)  # a return this high above the local ground counts
+    ground_tolerance_m: float = Field(0.08, ge=0)  # a cell's lowest return this near the ground: ground
+    max_slope: float = Field(0.15, ge=0, le=1.0)  # ground may rise or fall this much per metre (pitch, ramps)
+    missing_run_m: float = Field(1.0, gt=0)  # no return over this much range where ground is expected: hazard
+    blind_groups: int = Field(8, ge=1, le=64)  # the ground band's azimuths in this many groups ...
+    min_seen_fraction: float = Field(0.5, ge=0, le=1)  # ... each needs returns in this share of its sectors
+
+
 class SensorCover(_Strict):
     sectors: list[Literal["forward", "reverse"]] = Field(min_length=1)
+    guard: GuardMount | None = None  # None: covered by its segmentations alone (labels trusted)
 
 
 class SafetyLimits(_Strict):
@@ -109,6 +166,7 @@ class SafetyLimits(_Strict):
     watchdog: WatchdogSettings = WatchdogSettings()
     release: ReleaseSettings = ReleaseSettings()
     speed: SpeedSettings = SpeedSettings()
+    guard: GuardSettings = GuardSettings()
     sensors: dict[str, SensorCover] = Field(
         default_factory=lambda: {
             "front": SensorCover(sectors=["forward"]),
@@ -116,6 +174,20 @@ class SafetyLimits(_Strict):
         },
         min_length=1,
     )
+
+    @model_validator(mode="after")
+    def _budget_covers_stale_bound(self) -> SafetyLimits:
+        """The fields are sized for data as old as the reaction budget says; the watchdog must not
+        accept older data (scan age + inference covers the oldest input a sector may be cleared by)."""
+        budget = self.reaction.scan_age_ms + self.reaction.inference_ms
+        bound = self.watchdog.stale_bound_ms
+        if budget < bound:
+            raise ValueError(
+                f"reaction.scan_age_ms + reaction.inference_ms = {budget:g} ms is below the watchdog's "
+                f"stale bound max(stale_periods x perception_period_ms, stale_floor_ms) = {bound:g} ms: "
+                "the fields would be too short for the oldest input accepted"
+            )
+        return self
 
     @model_validator(mode="after")
     def _speeds_fit_bands(self) -> SafetyLimits:

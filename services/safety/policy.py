@@ -32,17 +32,27 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from forksense.can.dbc import Direction, Reason, SafetyState
 from forksense.contracts.classes import CLASSES, SafetyRole
 from services.safety import fields as F
-from services.safety.config import SafetyLimits
+from services.safety import guard as G
+from services.safety.config import GuardMount, SafetyLimits
 
 NS_PER_MS = 1_000_000
+STEER_TOLERANCE_RAD = 0.01  # a reported angle this far beyond the truck's maximum is still plausible
 NONE = Reason(0)
-HEALTH_BITS = Reason.NO_INPUT | Reason.STALE_INPUT | Reason.INVALID_INPUT | Reason.SENSOR_UNCOVERED
+HEALTH_BITS = (
+    Reason.NO_INPUT
+    | Reason.STALE_INPUT
+    | Reason.INVALID_INPUT
+    | Reason.SENSOR_UNCOVERED
+    | Reason.SENSOR_BLIND
+    | Reason.SEMANTICS_STALE
+)
 # reported in every cycle they hold, whatever state a hold keeps (not kept in PolicyState: not sticky)
 INPUT_FAULTS = HEALTH_BITS | Reason.VEHICLE_STATE_BAD | Reason.UPSTREAM_UNHEALTHY | Reason.OVERSPEED
 
@@ -71,7 +81,19 @@ class SensorInput:
     confidence: np.ndarray  # N float16/float32
     stamp_ns: int  # capture time
     valid: bool
-    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _memo: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """One sensor's latest Frame (before the network), for the geometric guard. Immutable like
+    SensorInput: its guard scan is computed once, on the first decision that needs it (`_guard_scan`)."""
+
+    xyz_m: np.ndarray  # 3 x H x W float32, vehicle frame
+    valid_mask: np.ndarray  # H x W uint8, 0 = no return
+    stamp_ns: int  # capture time
+    valid: bool
+    _memo: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -88,7 +110,8 @@ class Inputs:
     sensors: Mapping[str, SensorInput] = field(default_factory=dict)  # latest per sensor; absent: none yet
     vehicle: VehicleInput | None = None
     unhealthy_upstream: frozenset[str] = frozenset()
-    reset_fault: bool = False
+    reset_fault: bool = False  # an operator's reset request (FAULT, and a person STOP in manual mode)
+    frames: Mapping[str, FrameInput] = field(default_factory=dict)  # latest Frame per sensor with a guard
 
 
 @dataclass(frozen=True)
@@ -192,17 +215,20 @@ def _vehicle_reason(vehicle: VehicleInput | None, limits: SafetyLimits, now_ns: 
     w = limits.watchdog
     fresh = -w.max_future_ms <= age_ms <= w.vehicle_timeout_ms
     sane = math.isfinite(vehicle.speed_mps) and math.isfinite(vehicle.steering_angle_rad)
-    return NONE if (vehicle.valid and fresh and sane) else Reason.VEHICLE_STATE_BAD
+    # an angle the truck cannot have: a sensor or wiring fault, whatever path it would predict
+    possible = abs(vehicle.steering_angle_rad) <= limits.truck.max_steering_angle_rad + STEER_TOLERANCE_RAD
+    return NONE if (vehicle.valid and fresh and sane and possible) else Reason.VEHICLE_STATE_BAD
 
 
-def _sensor_reason(sensor: SensorInput | None, limits: SafetyLimits, now_ns: int) -> Reason:
+def _sensor_reason(sensor: SensorInput | None, limits: SafetyLimits, now_ns: int, stale_ms: float) -> Reason:
     if sensor is None:
         return Reason.NO_INPUT
     age_ms = (now_ns - sensor.stamp_ns) / NS_PER_MS
     w = limits.watchdog
-    if not sensor.valid or age_ms < -w.max_future_ms or not _cached_well_formed(sensor):
-        return Reason.INVALID_INPUT
-    return Reason.STALE_INPUT if age_ms > w.stale_bound_ms else NONE
+    enough = sensor.labels.shape[:1] >= (limits.detection.min_segmentation_points,)
+    if not sensor.valid or age_ms < -w.max_future_ms or not _cached_well_formed(sensor) or not enough:
+        return Reason.INVALID_INPUT  # too few points: a blinded sensor's segmentation is empty, not clear
+    return Reason.STALE_INPUT if age_ms > stale_ms else NONE
 
 
 def _well_formed(sensor: SensorInput) -> bool:
@@ -244,29 +270,112 @@ def _sectors(vehicle: VehicleInput | None) -> set[str]:
     return {"forward", "reverse"}
 
 
-def _health(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> tuple[SafetyState, Reason, list[str]]:
-    """Watchdog over all inputs: (level, reason, names of the usable sensors)."""
-    reasons = {name: _sensor_reason(inputs.sensors.get(name), limits, now_ns) for name in limits.sensors}
-    usable = [name for name, r in reasons.items() if r == NONE]
-    reason = NONE
-    for r in reasons.values():
+def _guard_scan(frame: FrameInput, mount: GuardMount, limits: SafetyLimits) -> G.GuardScan:
+    """guard.scan once per Frame and limits (identity: SafetyLimits is frozen), then only the returns
+    and hazard cells that can ever count (`_reach`). An exception is not memoised."""
+    memo = frame._memo
+    cached = memo.get("guard")
+    if cached is None or cached[0] is not limits:
+        raw = G.scan(frame.xyz_m, frame.valid_mask, mount, limits.guard, limits.detection.max_height_m)
+        box = _reach(limits)
+        memo["guard"] = cached = (
+            limits,
+            replace(
+                raw, obstacle_xy=_in_reach(raw.obstacle_xy, box), hazard_xy=_in_reach(raw.hazard_xy, box)
+            ),
+        )
+    scan: G.GuardScan = cached[1]
+    return scan
+
+
+def prepare_frame(frame: FrameInput, sensor: str, limits: SafetyLimits) -> None:
+    """Run the guard scan of a new Frame now (memoised on it), so that `decide` only reads it: for the
+    caller that receives Frames in a thread of its own. Raises ValueError on a malformed Frame."""
+    cover = limits.sensors.get(sensor)
+    if cover is not None and cover.guard is not None:
+        _guard_scan(frame, cover.guard, limits)
+
+
+def _in_reach(xy: np.ndarray, box: tuple[float, float, float]) -> np.ndarray:
+    x, y = xy[:, 0], xy[:, 1]
+    return xy[(x >= box[0]) & (x <= box[1]) & (np.abs(y) <= box[2])]
+
+
+def _frame_reason(frame: FrameInput | None, mount: GuardMount, limits: SafetyLimits, now_ns: int) -> Reason:
+    """The geometry channel of a sensor with a guard: missing, invalid, stale or blind."""
+    if frame is None:
+        return Reason.NO_INPUT
+    age_ms = (now_ns - frame.stamp_ns) / NS_PER_MS
+    w = limits.watchdog
+    shape_ok = (
+        frame.xyz_m.ndim == 3
+        and frame.xyz_m.shape[0] == 3
+        and frame.valid_mask.shape == frame.xyz_m.shape[1:]
+    )
+    if not frame.valid or age_ms < -w.max_future_ms or not shape_ok:
+        return Reason.INVALID_INPUT
+    if age_ms > w.stale_bound_ms:
+        return Reason.STALE_INPUT
+    return Reason.SENSOR_BLIND if _guard_scan(frame, mount, limits).blind else NONE
+
+
+@dataclass(frozen=True)
+class _Health:
+    level: SafetyState
+    reason: Reason
+    clear_by: list[str]  # sensors whose sector-clearing channel is usable (geometry with a guard)
+    labels_from: list[str]  # sensors whose segmentations are used (only to add restriction with a guard)
+    guarded: list[str]  # sensors of clear_by with a guard: their Frames' obstacles count
+    semantics_fresh: bool  # every guarded sensor's labels are fresh: geometric obstacles need not be persons
+    ages_ms: list[float]
+
+
+def _channels(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> tuple[Reason, _Health]:
+    reason, clear_by, labels_from, guarded, ages, fresh = NONE, [], [], [], [], True
+    for name, cover in limits.sensors.items():
+        seg = inputs.sensors.get(name)
+        if cover.guard is None:
+            r = _sensor_reason(seg, limits, now_ns, limits.watchdog.stale_bound_ms)
+            if r == NONE and seg is not None:
+                clear_by.append(name)
+                labels_from.append(name)
+                ages.append((now_ns - seg.stamp_ns) / NS_PER_MS)
+            reason |= r
+            continue
+        frame = inputs.frames.get(name)
+        r = _frame_reason(frame, cover.guard, limits, now_ns)
         reason |= r
-    level = SafetyState.SLOW if reason else SafetyState.DRIVE
+        if r == NONE and frame is not None:
+            clear_by.append(name)
+            guarded.append(name)
+            ages.append((now_ns - frame.stamp_ns) / NS_PER_MS)
+        if _sensor_reason(seg, limits, now_ns, limits.watchdog.semantic_stale_ms) == NONE:
+            labels_from.append(name)
+        else:
+            fresh = False
+            reason |= Reason.SEMANTICS_STALE
+    return reason, _Health(SafetyState.DRIVE, NONE, clear_by, labels_from, guarded, fresh, ages)
+
+
+def _health(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Health:
+    """Watchdog over all inputs: the level and reasons they ask for alone, and which channels count."""
+    reason, h = _channels(inputs, limits, now_ns)
+    level = SafetyState.SLOW if reason & ~Reason.SEMANTICS_STALE else SafetyState.DRIVE
     for sector in _sectors(inputs.vehicle):
-        if not any(sector in limits.sensors[name].sectors for name in usable):
+        if not any(sector in limits.sensors[name].sectors for name in h.clear_by):
             level, reason = SafetyState.STOP, reason | Reason.SENSOR_UNCOVERED
     vehicle_reason = _vehicle_reason(inputs.vehicle, limits, now_ns)
     if vehicle_reason:
         level, reason = SafetyState.STOP, reason | vehicle_reason
     if inputs.unhealthy_upstream:
         level, reason = SafetyState.STOP, reason | Reason.UPSTREAM_UNHEALTHY
-    return level, reason, usable
+    return replace(h, level=level, reason=reason)
 
 
 def _assess(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Assessment:
-    level, reason, usable = _health(inputs, limits, now_ns)
-    ages = [(now_ns - inputs.sensors[n].stamp_ns) / NS_PER_MS for n in usable]
-    age_ms = max(ages) if ages else math.inf
+    h = _health(inputs, limits, now_ns)
+    level, reason = h.level, h.reason
+    age_ms = max(h.ages_ms) if h.ages_ms else math.inf
     vehicle = inputs.vehicle
     if vehicle is None or reason & Reason.VEHICLE_STATE_BAD:
         return _Assessment(level, level, reason, Decision(level, 0.0, reason, perception_age_ms=age_ms))
@@ -275,7 +384,7 @@ def _assess(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Assessment:
         level, reason = SafetyState.STOP, reason | Reason.OVERSPEED
         band = len(limits.fields.speed_bands_mps) - 1
     fs = F.field_set(limits.fields.speed_bands_mps[band], limits)
-    hits = _Hits.collect([_reduced(inputs.sensors[n], limits) for n in usable], vehicle, fs, limits)
+    hits = _Hits.collect(inputs, h, vehicle, fs, limits)
     field_level, field_reason = hits.level(fs, limits, grown=False)
     release_level, _ = hits.level(fs, limits, grown=True)
     decision = Decision(
@@ -293,25 +402,60 @@ def _assess(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> _Assessment:
     return _Assessment(max(level, field_level), max(level, release_level), reason | field_reason, decision)
 
 
+_Part = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _envelope(vehicle: VehicleInput, fs: F.FieldSet, limits: SafetyLimits) -> list[float]:
+    """Steering angles whose paths the fields cover: every angle reachable within the reaction time at
+    the truck's maximum steering rate, sampled so that neighbouring paths' centre lines part by at most
+    the fields' half width at the end of the longest field (their bands overlap)."""
+    t = limits.truck
+    reach = t.max_steering_rate_radps * limits.reaction.reaction_time_s
+    lo = max(-t.max_steering_angle_rad, vehicle.steering_angle_rad - reach)
+    hi = min(t.max_steering_angle_rad, vehicle.steering_angle_rad + reach)
+    if hi <= lo:
+        return [vehicle.steering_angle_rad]
+    k_lo, k_hi = (F.path_curvature_1pm(a, t.wheelbase_m) for a in (lo, hi))
+    length = fs.person_slow.grown(limits.release.hysteresis_m).length_m
+    step = 2.0 * fs.obstacle_stop.half_width_m / (length * length)  # lateral offset ~ dk x L^2 / 2
+    n = max(2, int(math.ceil((k_hi - k_lo) / step)) + 1)
+    return [math.atan(k * t.wheelbase_m) for k in np.linspace(k_lo, k_hi, n)]
+
+
 @dataclass(frozen=True)
 class _Hits:
-    """Path coordinates of the counted points of all usable sensors, both groups."""
+    """Path coordinates of the counted points of all usable channels; each point has a weight (a
+    hazard cell of the guard weighs as many points as trigger a field on their own)."""
 
     s_obstacle: np.ndarray
     d_obstacle: np.ndarray
     label_obstacle: np.ndarray
+    w_obstacle: np.ndarray
     s_person: np.ndarray
     d_person: np.ndarray
+    w_person: np.ndarray
 
     @staticmethod
-    def collect(sensors: list[SensorInput], vehicle: VehicleInput, fs: F.FieldSet, limits: SafetyLimits):
+    def collect(
+        inputs: Inputs, h: _Health, vehicle: VehicleInput, fs: F.FieldSet, limits: SafetyLimits
+    ) -> _Hits:
         signs = {Direction.FORWARD: (1,), Direction.REVERSE: (-1,)}.get(vehicle.direction, (1, -1))
         widest = fs.person_slow.grown(limits.release.hysteresis_m)
-        paths = [F.make_path(limits, vehicle.steering_angle_rad, sign) for sign in signs]
+        angles = _envelope(vehicle, fs, limits)
+        paths = [F.make_path(limits, a, sign) for a in angles for sign in signs]
         boxes = np.array([F.bounding_box(path, widest) for path in paths])
         box = (boxes[:, 0].min(), boxes[:, 1].max(), boxes[:, 2].min(), boxes[:, 3].max())
-        parts = [part for s in sensors for part in _sensor_hits(s, paths, box, widest, limits)]
-        cat = [np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(5)]
+        parts = [
+            part
+            for n in h.labels_from
+            for part in _sensor_hits(_reduced(inputs.sensors[n], limits), paths, box, widest, limits)
+        ]
+        for name in h.guarded:
+            mount = limits.sensors[name].guard
+            assert mount is not None  # guarded sensors have one
+            scan = _guard_scan(inputs.frames[name], mount, limits)
+            parts += _geometry_hits(scan, paths, box, widest, limits, persons=not h.semantics_fresh)
+        cat = [np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(7)]
         return _Hits(*cat)
 
     @property
@@ -329,45 +473,65 @@ class _Hits:
     def level(self, fs: F.FieldSet, limits: SafetyLimits, grown: bool) -> tuple[SafetyState, Reason]:
         g = limits.release.hysteresis_m if grown else 0.0
         k_obs, k_per = limits.detection.min_points_obstacle, limits.detection.min_points_person
+        person = (self.s_person, self.d_person, self.w_person, k_per)
+        obstacle = (self.s_obstacle, self.d_obstacle, self.w_obstacle, k_obs)
         checks = (
-            (
-                self.s_person,
-                self.d_person,
-                fs.person_stop.grown(g),
-                k_per,
-                SafetyState.STOP,
-                Reason.PERSON_STOP,
-            ),
-            (
-                self.s_obstacle,
-                self.d_obstacle,
-                fs.obstacle_stop.grown(g),
-                k_obs,
-                SafetyState.STOP,
-                Reason.OBSTACLE_STOP,
-            ),
-            (
-                self.s_person,
-                self.d_person,
-                fs.person_slow.grown(g),
-                k_per,
-                SafetyState.SLOW,
-                Reason.PERSON_SLOW,
-            ),
-            (
-                self.s_obstacle,
-                self.d_obstacle,
-                fs.obstacle_slow.grown(g),
-                k_obs,
-                SafetyState.SLOW,
-                Reason.OBSTACLE_SLOW,
-            ),
+            (person, fs.person_stop, SafetyState.STOP, Reason.PERSON_STOP),
+            (obstacle, fs.obstacle_stop, SafetyState.STOP, Reason.OBSTACLE_STOP),
+            (person, fs.person_slow, SafetyState.SLOW, Reason.PERSON_SLOW),
+            (obstacle, fs.obstacle_slow, SafetyState.SLOW, Reason.OBSTACLE_SLOW),
         )
         level, reason = SafetyState.DRIVE, NONE
-        for s, d, spec, k, lvl, bit in checks:
-            if np.count_nonzero(F.inside(s, d, spec)) >= k:
+        for (s, d, w, k), spec, lvl, bit in checks:
+            if float(w[F.inside(s, d, spec.grown(g))].sum()) >= k:
                 level, reason = max(level, lvl), reason | bit
         return level, reason
+
+
+def _on_paths(
+    x: np.ndarray, y: np.ndarray, paths: list[F.Path], widest: F.FieldSpec
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per path: (s, d, index) of the points near enough to it to ever be in a field."""
+    out = []
+    for path in paths:
+        s, d = F.path_coordinates(path, x, y)
+        near = np.flatnonzero(
+            (s >= -F.FACE_TOLERANCE_M) & (s <= widest.length_m) & (d <= widest.half_width_m)
+        )
+        out.append((s[near], d[near], near))
+    return out
+
+
+def _geometry_hits(
+    scan: G.GuardScan,
+    paths: list[F.Path],
+    box: tuple[float, float, float, float],
+    widest: F.FieldSpec,
+    limits: SafetyLimits,
+    persons: bool,
+) -> list[_Part]:
+    """A guard's obstacle returns (weight 1) and hazard cells (weight min_points_obstacle) as obstacles
+    with class 0; the returns also as possible persons while the semantics are stale."""
+    empty = np.empty(0)
+    xy = np.concatenate([scan.obstacle_xy, scan.hazard_xy])
+    weight = np.concatenate(
+        [
+            np.ones(len(scan.obstacle_xy)),
+            np.full(len(scan.hazard_xy), float(limits.detection.min_points_obstacle)),
+        ]
+    )
+    is_return = np.arange(len(xy)) < len(scan.obstacle_xy)
+    x, y = xy[:, 0], xy[:, 1]
+    keep = np.flatnonzero((x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3]))
+    out: list[_Part] = []
+    for s, d, near in _on_paths(x[keep], y[keep], paths, widest):
+        idx = keep[near]
+        labels = np.zeros(len(idx), np.uint8)
+        p = is_return[idx] if persons else np.zeros(len(idx), bool)
+        out.append((s, d, labels, weight[idx], s[p], d[p], np.ones(int(p.sum()))))
+    if not out:
+        out.append((empty, empty, np.empty(0, np.uint8), empty, empty, empty, empty))
+    return out
 
 
 def _height_band(limits: SafetyLimits) -> tuple[float, float]:
@@ -386,7 +550,7 @@ def _sensor_hits(
     box: tuple[float, float, float, float],
     widest: F.FieldSpec,
     limits: SafetyLimits,
-) -> list[tuple[np.ndarray, ...]]:
+) -> list[_Part]:
     """Prefilter by bounding box and height, classify, and return path coordinates of counted points."""
     det = limits.detection
     pts = sensor.points_xyz_m
@@ -405,16 +569,15 @@ def _sensor_hits(
     role = ROLE_LUT[labels]
     uncertain = ~(sensor.confidence.take(idx).astype(np.float32) >= det.min_confidence) | (role == _UNCERTAIN)
     person = (role == _PERSON) & (h >= det.person_min_height_m)
-    raised = (role == _RAISED) & (h >= det.raised_ground_min_height_m)
+    # ground (driveable or not) where no ground can be: a label never clears a raised point
+    raised = ((role == _RAISED) | (role == _FREE)) & (h >= det.raised_ground_min_height_m)
     obstacle = ((role == _OBSTACLE) | uncertain) & (h >= det.obstacle_min_height_m) & ~person
-    obstacle |= raised
+    obstacle |= raised & ~person
     x64, y64 = sub[:, 0].astype(np.float64), sub[:, 1].astype(np.float64)
-    out = []
-    for path in paths:
-        s, d = F.path_coordinates(path, x64, y64)
-        near = (s >= -F.FACE_TOLERANCE_M) & (s <= widest.length_m) & (d <= widest.half_width_m)
-        o, p = obstacle & near, person & near
-        out.append((s[o], d[o], labels[o], s[p], d[p]))
+    out: list[_Part] = []
+    for s, d, near in _on_paths(x64, y64, paths, widest):
+        o, p = obstacle[near], person[near]
+        out.append((s[o], d[o], labels[near][o], np.ones(int(o.sum())), s[p], d[p], np.ones(int(p.sum()))))
     return out
 
 
@@ -476,4 +639,5 @@ def _reduced(sensor: SensorInput, limits: SafetyLimits) -> SensorInput:
     cached = memo.get("reduced")
     if cached is None or cached[0] is not limits:
         cached = memo["reduced"] = (limits, _prefilter(sensor, limits))
-    return cached[1]
+    reduced: SensorInput = cached[1]
+    return reduced

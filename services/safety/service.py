@@ -14,15 +14,18 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import can
+import numpy as np
 from pydantic import Field
 
 from forksense.can import allowlist, dbc, e2e
 from forksense.config import ConfigError, ServiceSettings, validate
-from forksense.contracts import codec
-from forksense.contracts.messages import Header, SafetyCommand, Segmentation, VehicleState
+from forksense.contracts import codec, topics
+from forksense.contracts.messages import Frame, Header, SafetyCommand, Segmentation, VehicleState
 from node.can.interface import CanBusSettings, open_bus
 from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service, stamp
@@ -42,12 +45,39 @@ class SafetySettings(ServiceSettings):
     publish_vehicle_state: bool = True  # the single producer of vehicle/state (DESIGN.md section 2)
 
 
-def sensor_input(msg: Segmentation) -> policy.SensorInput:
+class Timeline:
+    """The one clock of every hold, hysteresis and staleness decision: this process's monotonic clock.
+
+    A capture stamp (the sensor's wall clock) is moved onto it once, at receipt: capture on the monotonic
+    clock = monotonic now - (wall now - capture). A wall-clock step after receipt changes nothing; a step
+    between capture and receipt shows once, as a message that is older (restrictive: stale) or from the
+    future (restrictive: invalid beyond max_future_ms)."""
+
+    def __init__(
+        self, wall: Callable[[], int] = time.time_ns, mono: Callable[[], int] = time.monotonic_ns
+    ) -> None:
+        self.wall, self.mono = wall, mono
+
+    def capture(self, stamp_wall_ns: int) -> int:
+        return self.mono() - (self.wall() - stamp_wall_ns)
+
+    def now(self) -> int:
+        return self.mono()
+
+
+def sensor_input(msg: Segmentation, timeline: Timeline) -> policy.SensorInput:
     """Raises codec.PayloadError on a malformed tensor."""
     pts = codec.from_tensor(msg.points_xyz_m)
     labels = codec.from_tensor(msg.point_labels)
     conf = codec.from_tensor(msg.point_confidence)
-    return policy.SensorInput(pts, labels, conf, msg.header.stamp_ns, msg.header.valid)
+    return policy.SensorInput(pts, labels, conf, timeline.capture(msg.header.stamp_ns), msg.header.valid)
+
+
+def frame_input(msg: Frame, timeline: Timeline) -> policy.FrameInput:
+    """Raises codec.PayloadError on a malformed tensor."""
+    valid = codec.from_tensor(msg.valid_mask, np.uint8, (None, None))
+    xyz = codec.from_tensor(msg.xyz_m, np.float32, (3, *valid.shape))
+    return policy.FrameInput(xyz, valid, timeline.capture(msg.header.stamp_ns), msg.header.valid)
 
 
 class VehicleStateReceiver(can.Listener):
@@ -66,7 +96,7 @@ class VehicleStateReceiver(can.Listener):
         if not self.allow.allows(msg):
             self.svc.count("can_rx_unknown_id")
             return
-        t = now_ns()
+        t = time.monotonic_ns()  # receipt on the decisions' clock (Timeline); E2E timeouts too
         status = self.e2e.receive(bytes(msg.data), t)
         if not status.accepted:
             self.svc.count(f"can_rx_{status.value}")
@@ -116,7 +146,7 @@ class CyclicCommand:
         with self._lock:
             d, age_ns = self._decision, time.monotonic_ns() - self._decided_ns
         if age_ns > self.stale_ns:  # the decision loop stalled: never repeat an old DRIVE
-            d = policy.Decision(dbc.SafetyState.FAULT, 0.0, dbc.Reason.INTERNAL_ERROR)
+            d = policy.Decision(max(d.state, dbc.SafetyState.STOP), 0.0, d.reason | dbc.Reason.DEADLINE_MISS)
             self.stale_sends += 1
         self.counter = e2e.next_counter(self.counter)
         try:
@@ -202,6 +232,66 @@ def command_message(
     return msg
 
 
+class Upstream:
+    """Which upstream services are unhealthy: Health bound to its key (the service is the key's, never
+    the payload's), and each one's liveliness token: absent (not yet declared, or lost when the process
+    ends or its session drops) is unhealthy at once, without waiting for a Health message or a bound."""
+
+    def __init__(self, services: list[str]) -> None:
+        self.services = set(services)
+        self._alive: set[str] = set()
+        self._reported_bad: set[str] = set()
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def service_of(key: str) -> str | None:
+        hit = topics.match(key)
+        return hit[1].get("service") if hit and hit[0].name == "health" else None
+
+    def on_token(self, key: str, alive: bool) -> None:
+        name = self.service_of(key)
+        if name in self.services:
+            with self._lock:
+                (self._alive.add if alive else self._alive.discard)(name)
+
+    def on_health(self, key: str, ok: bool) -> None:
+        name = self.service_of(key)
+        if name in self.services:
+            with self._lock:
+                (self._reported_bad.discard if ok else self._reported_bad.add)(name)
+
+    def unhealthy(self) -> frozenset[str]:
+        with self._lock:
+            return frozenset((self.services - self._alive) | self._reported_bad)
+
+
+class FrameWorker(threading.Thread):
+    """One thread per guarded sensor: its latest Frame -> FrameInput with the guard scan done
+    (policy.prepare_frame), so the 50 Hz decision loop only reads the result. numba's kernels release
+    the GIL: on two cores the scan runs beside the loop, not inside its 20 ms."""
+
+    def __init__(self, svc: Service, name: str, limits: SafetyLimits, timeline: Timeline) -> None:
+        super().__init__(name=f"guard-{name}", daemon=True)
+        self.svc, self.sensor, self.limits, self.timeline = svc, name, limits, timeline
+        self.sub = svc.subscriber("frame", depth=1, sensor=name)
+        self.latest: policy.FrameInput | None = None
+        self.header: Header | None = None
+
+    def run(self) -> None:
+        while self.svc.running:
+            msg = self.sub.recv(timeout_s=0.2)
+            if msg is None:
+                continue
+            try:
+                frame = frame_input(msg, self.timeline)
+                policy.prepare_frame(frame, self.sensor, self.limits)
+            except (codec.PayloadError, ValueError) as exc:
+                self.svc.count(f"bad_frame:{self.sensor}")
+                self.svc.ratelog.warning(f"frame:{self.sensor}", f"{self.sensor}: frame dropped: {exc}")
+                continue
+            self.latest, self.header = frame, msg.header
+
+
 def body(svc: Service, cfg: SafetySettings) -> None:
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
@@ -217,56 +307,112 @@ def body(svc: Service, cfg: SafetySettings) -> None:
     svc.on_close(frame_log.stop)
     svc.on_close(notifier.stop)
     svc.on_close(task.stop)
+    timeline = Timeline()
     sensors = list(limits.sensors) if limits else []
     subs = {name: svc.subscriber("segmentation", sensor=name) for name in sensors}
-    health = svc.subscriber("health")
-    commands = svc.publisher("safety_command")
-    states = svc.publisher("vehicle_state") if cfg.publish_vehicle_state else None
-    loop(svc, cfg, limits, subs, health, receiver, sender, commands, states)
+    workers = {
+        n: FrameWorker(svc, n, limits, timeline) for n in sensors if limits and limits.sensors[n].guard
+    }
+    for w in workers.values():
+        w.start()
+    upstream = Upstream(cfg.upstream_services)
+    svc.watch_liveliness("health", upstream.on_token)
+    io = LoopIO(svc.subscriber("health"), svc.publisher("safety_command"), None, timeline, upstream)
+    if cfg.publish_vehicle_state:
+        io.states = svc.publisher("vehicle_state")
+    loop(svc, cfg, limits, subs, workers, io, receiver, sender)
 
 
-def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> None:
+@dataclass
+class LoopIO:
+    health: Any
+    commands: Any
+    states: Any
+    timeline: Timeline
+    upstream: Upstream
+
+
+def _read_inputs(
+    svc: Service,
+    subs: dict[str, Any],
+    io: LoopIO,
+    latest: dict[str, policy.SensorInput],
+    headers: dict[str, Header],
+) -> None:
+    for name, sub in subs.items():
+        while (msg := sub.poll()) is not None:
+            try:
+                latest[name] = sensor_input(msg, io.timeline)
+                headers[name] = msg.header
+            except codec.PayloadError:
+                svc.count(f"bad_segmentation:{name}")
+    while (h := io.health.poll()) is not None:
+        io.upstream.on_health(io.health.last_key, h.ok)
+
+
+def loop(svc, cfg, limits, subs, workers, io: LoopIO, receiver, sender) -> None:
     latest: dict[str, policy.SensorInput] = {}
     headers: dict[str, Header] = {}
-    unhealthy: set[str] = set()
     state = policy.INITIAL_STATE
     period_s = 1.0 / cfg.rate_hz
+    deadline = Deadline(cfg.decision_stale_ms, svc)
     next_t = time.monotonic()
     while svc.running:
-        for name, sub in subs.items():
-            while (msg := sub.poll()) is not None:
-                try:
-                    latest[name] = sensor_input(msg)
-                    headers[name] = msg.header
-                except codec.PayloadError:
-                    svc.count(f"bad_segmentation:{name}")
-        while (h := health.poll()) is not None:
-            if h.service in cfg.upstream_services:
-                (unhealthy.discard if h.ok else unhealthy.add)(h.service)
-        inputs = policy.Inputs(dict(latest), receiver.latest, frozenset(unhealthy))
+        _read_inputs(svc, subs, io, latest, headers)
+        frames = {n: w.latest for n, w in workers.items() if w.latest is not None}
+        used = {**headers, **{f"frame:{n}": w.header for n, w in workers.items() if w.header is not None}}
+        inputs = policy.Inputs(dict(latest), receiver.latest, io.upstream.unhealthy(), frames=frames)
         with svc.stage("decide") as decide:
             if limits is None:
                 decision, state = policy.fault_decision(dbc.Reason.CONFIG_ERROR)
             else:
-                decision, state = policy.decide(inputs, state, limits, now_ns())
+                decision, state = policy.decide(inputs, state, limits, io.timeline.now())
         sender.update(decision)
-        header = command_header(list(headers.values()), decide.start_ns)
-        commands.put(command_message(decision, sender.counter, receiver.latest, header))
-        if states is not None and receiver.last_frame is not None:
-            f = receiver.last_frame
-            states.put(
-                VehicleState(
-                    header=derive_header(None, "vehicle", stamp_ns=receiver.latest.stamp_ns),
-                    speed_mps=f.speed_mps,
-                    steering_angle_rad=f.steering_angle_rad,
-                    direction=int(f.direction),
-                    alive_counter=f.counter,
-                    crc_ok=True,
-                )
-            )
-        svc.status = f"{decision.state.name} {decision.reason!r}"
+        header = command_header(list(used.values()), decide.start_ns)
+        io.commands.put(command_message(decision, sender.counter, receiver.latest, header))
+        publish_vehicle_state(io.states, receiver)
+        deadline.check(sender)
+        svc.status = f"{decision.state.name} {decision.reason!r}{deadline.status()}"
         next_t = max(next_t + period_s, time.monotonic() - period_s)  # no burst after a stall
         svc.wait(max(0.0, next_t - time.monotonic()))
+
+
+class Deadline:
+    """Counts, logs and shows the cycles in which the cyclic sender had no fresh decision (it sent
+    STOP + DEADLINE_MISS instead: CyclicCommand.stale_sends)."""
+
+    def __init__(self, stale_ms: float, svc: Service) -> None:
+        self.svc, self.stale_ms, self.seen = svc, stale_ms, 0
+
+    def check(self, sender: CyclicCommand) -> None:
+        missed = sender.stale_sends - self.seen
+        if missed > 0:
+            self.seen = sender.stale_sends
+            self.svc.count("deadline_miss", missed)
+            self.svc.ratelog.warning(
+                "deadline_miss",
+                f"decision loop missed its {self.stale_ms:g} ms deadline: {missed} STOP frame(s) sent "
+                f"(DEADLINE_MISS), {self.seen} so far",
+            )
+
+    def status(self) -> str:
+        return f" | deadline misses {self.seen}" if self.seen else ""
+
+
+def publish_vehicle_state(states: Any, receiver: VehicleStateReceiver) -> None:
+    if states is None or receiver.last_frame is None or receiver.latest is None:
+        return
+    f = receiver.last_frame
+    states.put(
+        VehicleState(
+            header=derive_header(None, "vehicle", stamp_ns=now_ns()),
+            speed_mps=f.speed_mps,
+            steering_angle_rad=f.steering_angle_rad,
+            direction=int(f.direction),
+            alive_counter=f.counter,
+            crc_ok=True,
+        )
+    )
 
 
 CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs against it before starting

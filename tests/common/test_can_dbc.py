@@ -45,23 +45,25 @@ def test_safety_roundtrip_rounds_conservatively():
     out = CODEC.decode_safety(data)
     assert out.state is SafetyState.SLOW and out.counter == 6
     assert out.speed_cap_mps == pytest.approx(0.5)
-    assert out.nearest_obstacle_m == pytest.approx(3.2)  # floor to 0.2 m: never reports more room
+    assert out.nearest_obstacle_m == pytest.approx(3.2)  # floor to 0.4 m: never reports more room
     assert out.nearest_person_m is None and out.nearest_obstacle_class == 4
-    assert out.perception_age_ms == 140.0  # ceil to 20 ms: never reports younger data
+    assert out.perception_age_ms == 200.0  # ceil to 100 ms: never reports younger data
     assert out.reason == Reason.OBSTACLE_SLOW | Reason.RELEASE_HOLD
     assert e2e.frame_crc(CODEC.data_id(CODEC.safety), data) == data[0]
 
 
 def test_safety_saturates_far_and_old():
     out = CODEC.decode_safety(CODEC.encode_safety(safety(nearest_obstacle_m=80.0, perception_age_ms=9e9)))
-    assert out.nearest_obstacle_m is None and out.perception_age_ms == 1260.0
+    assert out.nearest_obstacle_m is None and out.perception_age_ms == 6300.0
+    # every accepted age (the CPU profile's segmentations: 5000 ms) is carried, not saturated
+    assert CODEC.decode_safety(CODEC.encode_safety(safety(perception_age_ms=5000))).perception_age_ms == 5000
 
 
 def test_strict_encode_rejects_out_of_range():
     with pytest.raises(cantools.database.EncodeError):
         CODEC.encode_vehicle(VehicleFrame(speed_mps=5.5, steering_angle_rad=0.0, direction=Direction.FORWARD))
     with pytest.raises(cantools.database.EncodeError):
-        CODEC.encode_safety(safety(reason=1 << 14))
+        CODEC.encode_safety(safety(reason=1 << 17))
 
 
 def test_vehicle_roundtrip():
@@ -115,7 +117,7 @@ def test_decode_rejects_wrong_length():
 def test_reason_enum_matches_dbc_value_table_and_proto_state():
     from forksense.contracts.messages import SafetyState as PbState
 
-    assert len(Reason) == 14
+    assert len(Reason) == 17
     for s in SafetyState:
         assert PbState.Value(f"SAFETY_STATE_{s.name}") == int(s)
 

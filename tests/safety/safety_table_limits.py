@@ -13,14 +13,20 @@ from services.safety.config import (
 )
 
 TABLE_LIMITS = SafetyLimits(
-    truck=TruckGeometry(wheelbase_m=1.6, width_m=1.2, front_overhang_m=1.2, rear_overhang_m=0.6),
+    truck=TruckGeometry(
+        wheelbase_m=1.6,
+        width_m=1.2,
+        front_overhang_m=1.2,
+        rear_overhang_m=0.6,
+        max_steering_rate_radps=0.0,  # the table's fields follow the reported angle only
+    ),
     reaction=ReactionBudget(
-        scan_age_ms=100,
+        scan_age_ms=150,  # scan age + inference = the 250 ms stale bound; T = 0.48 s as the table's
         inference_ms=100,
         output_cycle_ms=20,
         can_ms=10,
         controller_ms=50,
-        brake_buildup_ms=200,
+        brake_buildup_ms=150,
     ),
     fields=FieldSettings(
         deceleration_mps2=1.0,

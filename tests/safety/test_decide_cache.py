@@ -65,8 +65,9 @@ def random_limits(rng: np.random.Generator) -> SafetyLimits:
             "front_overhang_m": rng.uniform(0.0, 2.0),
             "rear_overhang_m": rng.uniform(0.0, 1.5),
             "max_steering_angle_rad": rng.uniform(0.3, 1.6),
+            "max_steering_rate_radps": rng.uniform(0.0, 1.5),
         },
-        reaction={"brake_buildup_ms": rng.uniform(0, 600), "inference_ms": rng.uniform(0, 500)},
+        reaction={"brake_buildup_ms": rng.uniform(0, 600), "inference_ms": rng.uniform(100, 500)},
         fields={
             "deceleration_mps2": rng.uniform(0.5, 3.0),
             "tolerance_factor": rng.uniform(1.0, 1.5),
@@ -87,7 +88,7 @@ def random_limits(rng: np.random.Generator) -> SafetyLimits:
             "min_points_obstacle": int(rng.integers(1, 4)),
             "min_points_person": int(rng.integers(1, 3)),
         },
-        release={"hold_ms": rng.uniform(0, 600), "hysteresis_m": rng.uniform(0.0, 0.6)},
+        release={"hold_ms": rng.uniform(1, 600), "hysteresis_m": rng.uniform(0.0, 0.6)},
         speed={"max_speed_mps": max_speed, "slow_speed_mps": max_speed * rng.uniform(0.1, 1.0)},
         sensors=sensors,
     )

@@ -87,7 +87,7 @@ def test_command_receiver_link_and_rejections():
     assert rx.link(last + 80_000_000)[0] and not rx.link(last + 80_000_001)[0]
 
 
-def test_cyclic_sender_counts_up_and_goes_fault_when_decisions_stop():
+def test_cyclic_sender_counts_up_and_goes_stop_deadline_miss_when_decisions_stop():
     allow = allowlist.send_allowlist(DB, dbc.SAFETY_NODE)
     sender = CyclicCommand(CODEC, FrameLog(None), 60.0, allow)
     msg = sender.frame()
@@ -97,11 +97,18 @@ def test_cyclic_sender_counts_up_and_goes_fault_when_decisions_stop():
     sender.update(policy.Decision(dbc.SafetyState.DRIVE, 2.0, dbc.Reason(0), perception_age_ms=120.0))
     sender(msg)
     out = CODEC.decode_safety(bytes(msg.data))
-    assert (out.state, out.counter, out.perception_age_ms) == (dbc.SafetyState.DRIVE, 2, 120.0)
+    assert (out.state, out.counter, out.perception_age_ms) == (dbc.SafetyState.DRIVE, 2, 200.0)  # ceil
     sender._decided_ns = time.monotonic_ns() - 61_000_000  # the decision loop stalled 61 ms ago
     sender(msg)
     out = CODEC.decode_safety(bytes(msg.data))
-    assert out.state is dbc.SafetyState.FAULT and out.speed_cap_mps == 0.0 and sender.stale_sends == 1
+    assert out.state is dbc.SafetyState.STOP and out.speed_cap_mps == 0.0 and sender.stale_sends == 1
+    assert out.reason & dbc.Reason.DEADLINE_MISS
+    # a stalled FAULT stays FAULT (never less restrictive than the last decision)
+    sender.update(policy.Decision(dbc.SafetyState.FAULT, 0.0, dbc.Reason.CONFIG_ERROR))
+    sender._decided_ns = time.monotonic_ns() - 61_000_000
+    sender(msg)
+    out = CODEC.decode_safety(bytes(msg.data))
+    assert out.state is dbc.SafetyState.FAULT and out.reason & dbc.Reason.DEADLINE_MISS
     wrong = can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(8))
     with pytest.raises(allowlist.NotAllowedError):
         sender(wrong)

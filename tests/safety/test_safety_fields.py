@@ -12,9 +12,10 @@ LIMITS = SafetyLimits()
 
 
 @pytest.mark.parametrize(
-    ("speed", "expected_m"), [(0.5, 0.75), (1.0, 1.43), (1.5, 2.38), (2.0, 3.61), (3.0, 6.88)]
+    ("speed", "expected_m"), [(0.5, 0.779), (1.0, 1.483), (1.5, 2.462), (2.0, 3.716), (3.0, 7.049)]
 )
 def test_stop_field_lengths_match_reference_section_7(speed, expected_m):
+    """Defaults: T = 150 + 100 + 20 + 10 + 50 + 200 ms = 0.53 s; stop = 1.1 (v T + v^2 / 2) + 0.35."""
     fs = F.field_set(speed, LIMITS)
     assert fs.obstacle_stop.length_m == pytest.approx(expected_m, abs=0.005)
     assert fs.obstacle_slow.length_m == pytest.approx(expected_m + 1.5 * speed, abs=0.005)

@@ -1,8 +1,9 @@
 """Real processes on 127.0.0.1: `forksense safety` and `forksense vehicle-sim` over ZenohBus.
 
-The test feeds fresh, empty segmentations for both sensors, watches the CAN bus, the simulator's pose
-stream (its own link state in crc_ok) and vehicle/state (which only the safety service publishes), then
-kills the safety process (SIGKILL) and measures how long the vehicle takes to enter its own safe state.
+The test feeds fresh segmentations with nothing in the fields for both sensors, watches the CAN bus,
+the simulator's pose stream (its own link state in crc_ok) and vehicle/state (which only the safety
+service publishes), then kills the safety process (SIGKILL) and measures how long the vehicle takes
+to enter its own safe state.
 Timings are printed; only states and their order are asserted.
 """
 
@@ -68,7 +69,8 @@ class Observer:
         self.reported.append((m.header.source, m.speed_mps))
 
     def _feed(self) -> None:
-        empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.float16))
+        # nothing in the fields: one return of the ground far away (no point at all is a blind sensor)
+        empty = (np.array([[30.0, 30.0, 0.0]], np.float32), np.array([5], np.uint8), np.ones(1, np.float16))
         while True:
             if self.feeding.is_set():
                 for sensor in ("front", "rear_down"):

@@ -16,6 +16,9 @@ MS = 1_000_000
 LIMITS = TABLE_LIMITS
 OBJECT = class_id("object")
 PERSON = class_id("person")
+# every scene also has a return of the ground far outside the fields: a scan without any point is a
+# blind sensor's (INVALID_INPUT), never a clear one
+FAR_GROUND = (30.0, 30.0, 0.0, class_id("driveable_ground"))
 
 
 def cloud(points: list[tuple[float, float, float, int]], conf: float = 0.9) -> tuple[np.ndarray, ...]:
@@ -35,7 +38,7 @@ def make_inputs(
     now=NOW,
     **kw,
 ) -> policy.Inputs:
-    pts, labels, conf = cloud(list(points))
+    pts, labels, conf = cloud([*points, FAR_GROUND])
     stamp = now - int(age_ms * MS)
     sensors = {name: policy.SensorInput(pts, labels, conf, stamp, valid) for name in LIMITS.sensors}
     vehicle = policy.VehicleInput(speed, steer, direction, now - int(vehicle_age_ms * MS), True)

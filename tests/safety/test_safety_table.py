@@ -43,8 +43,12 @@ def place(row: dict) -> tuple[float, float]:
 def sensor(row: dict, age_key: str, valid_key: str) -> policy.SensorInput | None:
     if row[age_key] == "":
         return None
-    if row["cls"] == "none":
+    if row["cls"] == "zero":  # a scan without a single point: a blinded sensor's
         pts, labels, conf = np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.float16)
+    elif row["cls"] == "none":  # nothing in the fields: one return of the ground far outside them
+        pts = np.array([[30.0, 30.0, 0.0]], np.float32)
+        labels = np.array([class_id("driveable_ground")], np.uint8)
+        conf = np.array([0.9], np.float16)
     else:
         x, y = place(row)
         pts = np.array([[x, y, float(row["z_m"])]], np.float32)
