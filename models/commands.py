@@ -36,7 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--out", type=Path, required=True, help="FILE.onnx (the card goes beside it)")
     p.add_argument("--height", type=int, default=None)
-    p.add_argument("--width", type=int, default=None)
+    p.add_argument("--width", type=int, default=None, help="reference width (default: the training width)")
+    p.add_argument(
+        "--widths",
+        default="512,1024,2048",
+        help="comma-separated widths the model takes (dynamic width axis; default %(default)s); "
+        "'fixed' for a graph of --width only",
+    )
     p.add_argument("--metrics", type=Path, default=None, help="evaluate --json output to put on the card")
     p.set_defaults(func=_export)
 
@@ -105,7 +111,11 @@ def _export(args) -> int:
         except (OSError, ValueError, KeyError) as exc:
             return _fail(f"{args.metrics}: not an evaluate --json result ({type(exc).__name__})")
     try:
-        onnx, card, diff = export(args.checkpoint, args.out, args.height, args.width, metrics)
+        widths = None if args.widths == "fixed" else tuple(int(w) for w in args.widths.split(",") if w)
+    except ValueError:
+        return _fail(f"--widths {args.widths!r}: expected comma-separated integers or 'fixed'")
+    try:
+        onnx, card, diff = export(args.checkpoint, args.out, args.height, args.width, metrics, widths=widths)
     except (CheckpointError, ExportError) as exc:
         return _fail(str(exc))
     print(f"wrote {onnx} and {card}; max |ORT - PyTorch| = {diff:.2e}")

@@ -146,11 +146,9 @@ def evaluate(model, data: str | Path, split: str | None = "test", max_scans: int
     pending = []
     for i in range(n):
         frame = ds.read(i)
-        if frame.reflectivity.shape != (spec.height, spec.width):
-            raise ModelLoadError(
-                f"{ds.frames[i].bin_path}: scan is {frame.reflectivity.shape}, the model wants "
-                f"{spec.height}x{spec.width}"
-            )
+        problem = spec.shape_mismatch(*frame.reflectivity.shape)
+        if problem is not None:
+            raise ModelLoadError(f"{ds.frames[i].bin_path}: {problem}")
         pending.append(frame)
         if len(pending) == 2:
             _score_pair(model, pending, spec, ev)

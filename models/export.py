@@ -1,11 +1,17 @@
 """Export a checkpoint to ONNX (opset 17) with its model card beside it.
 
-`forksense export CKPT --out FILE.onnx`: input "input" (B, 8, H, W) float32, output "logits"
-(B, K, H, W), batch dynamic (the inference service runs 1 or 2: one per sensor), H and W fixed to the
-checkpoint's InputSpec unless given. The card (`FILE.card.json`, forksense/contracts/modelcard.py) records
-the backbone, the InputSpec with the training data's mean/std, the class table, the ONNX file's sha256,
-the training data and the metrics. Export checks itself: ONNX Runtime's output must equal PyTorch's
-within `atol` on a random input at batch 1 and 2, or the export fails.
+`forksense export CKPT --out FILE.onnx [--widths 512,1024,2048]`: input "input" (B, 8, H, W) float32,
+output "logits" (B, K, H, W); batch and width dynamic (the inference service runs 1 or 2 sensors, each
+in any Ouster mode of H rows: the network is fully convolutional and its attention scales by the H*W
+it runs at), H fixed to the checkpoint's InputSpec unless given. The card (`FILE.card.json`,
+forksense/contracts/modelcard.py) records the backbone, the InputSpec with the training data's
+mean/std, the reference width (`input.width`, the training width unless given) and every accepted
+width (`input.widths`), the class table, the ONNX file's sha256, the training data and the metrics.
+Export checks itself: ONNX Runtime's output must equal PyTorch's within `atol` on a random input at
+batch 1 and 2 at every accepted width, or the export fails.
+
+    from models.export import export
+    onnx, card, diff = export("runs/x/best.pt", "models/shipped/x.onnx", widths=(512, 1024, 2048))
 """
 
 from __future__ import annotations
@@ -27,10 +33,21 @@ class ExportError(RuntimeError):
     pass
 
 
-def export_onnx(model: torch.nn.Module, path: Path, height: int, width: int, channels: int = 8) -> None:
+DEFAULT_WIDTHS = (512, 1024, 2048)  # the Ouster modes of a 128-row sensor
+
+
+def export_onnx(
+    model: torch.nn.Module,
+    path: Path,
+    height: int,
+    width: int,
+    channels: int = 8,
+    dynamic_width: bool = True,
+) -> None:
     model = model.eval().cpu()
     dummy = torch.zeros(2, channels, height, width)
     path.parent.mkdir(parents=True, exist_ok=True)
+    axes = {0: "batch", 3: "width"} if dynamic_width else {0: "batch"}
     torch.onnx.export(
         model,
         (dummy,),
@@ -38,27 +55,38 @@ def export_onnx(model: torch.nn.Module, path: Path, height: int, width: int, cha
         input_names=[INPUT_NAME],
         output_names=[OUTPUT_NAME],
         opset_version=OPSET,
-        dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-        dynamo=False,  # the TorchScript exporter: stable output names and dynamic batch at opset 17
+        dynamic_axes={INPUT_NAME: axes, OUTPUT_NAME: axes},
+        dynamo=False,  # the TorchScript exporter: stable output names and dynamic axes at opset 17
     )
 
 
-def max_difference(model: torch.nn.Module, path: Path, height: int, width: int, seed: int = 0) -> float:
-    """Largest |ORT - PyTorch| over batch 1 and 2 on random inputs."""
+def max_difference(
+    model: torch.nn.Module, path: Path, height: int, width: int | tuple[int, ...], seed: int = 0
+) -> float:
+    """Largest |ORT - PyTorch| over batch 1 and 2 on random inputs, at each given width."""
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(seed)
     worst = 0.0
-    for batch in (1, 2):
-        x = rng.standard_normal((batch, 8, height, width)).astype(np.float32)
-        with torch.no_grad():
-            ref = model(torch.from_numpy(x)).numpy()
-        (out,) = session.run([OUTPUT_NAME], {INPUT_NAME: x})
-        if out.shape != ref.shape:
-            raise ExportError(f"{path}: ONNX output shape {out.shape} differs from PyTorch's {ref.shape}")
-        worst = max(worst, float(np.abs(out - ref).max()))
+    for w in (width,) if isinstance(width, int) else width:
+        for batch in (1, 2):
+            x = rng.standard_normal((batch, 8, height, w)).astype(np.float32)
+            with torch.no_grad():
+                ref = model(torch.from_numpy(x)).numpy()
+            (out,) = session.run([OUTPUT_NAME], {INPUT_NAME: x})
+            if out.shape != ref.shape:
+                raise ExportError(f"{path}: ONNX output shape {out.shape} differs from PyTorch's {ref.shape}")
+            worst = max(worst, float(np.abs(out - ref).max()))
     return worst
+
+
+def check_widths(widths: tuple[int, ...], height: int, stride: int = 8) -> tuple[int, ...]:
+    """The widths sorted; ExportError unless each is a positive multiple of the network's stride."""
+    bad = [w for w in widths if w <= 0 or w % stride]
+    if bad or height % stride:
+        raise ExportError(f"height {height} and widths {list(widths)} must be multiples of {stride}")
+    return tuple(sorted(set(widths)))
 
 
 def card_for(ckpt: dict, onnx_path: Path, spec: InputSpec, metrics: dict[str, float] | None) -> ModelCard:
@@ -90,8 +118,13 @@ def export(
     width: int | None = None,
     metrics: dict[str, float] | None = None,
     atol: float = 1e-4,
+    widths: tuple[int, ...] | None = DEFAULT_WIDTHS,
 ) -> tuple[Path, Path, float]:
-    """Write FILE.onnx and FILE.card.json; returns (onnx, card, max |ORT - PyTorch|)."""
+    """Write FILE.onnx and FILE.card.json; returns (onnx, card, max |ORT - PyTorch|).
+
+    width: the card's reference width (default the checkpoint's). widths: every width the model is
+    exported and checked for (the reference width is always one); None: a fixed-width graph.
+    """
     out = Path(out)
     model, ckpt = model_from_checkpoint(ckpt_path)
     if ckpt["num_classes"] != NUM_CLASSES:
@@ -99,9 +132,12 @@ def export(
             f"{ckpt_path}: {ckpt['num_classes']} classes, the class table has {NUM_CLASSES}: fine-tune first"
         )
     spec = InputSpec.model_validate(ckpt["input_spec"])
-    spec = spec.model_copy(update={"height": height or spec.height, "width": width or spec.width})
-    export_onnx(model, out, spec.height, spec.width)
-    diff = max_difference(model, out, spec.height, spec.width)
+    h, w = height or spec.height, width or spec.width
+    accepted = check_widths(tuple(widths) + (w,), h, model.spec.deep_stride) if widths else (w,)
+    spec = spec.model_copy(update={"height": h, "width": w, "widths": accepted if widths else ()})
+    InputSpec.model_validate(spec.model_dump())  # the copy skipped validation
+    export_onnx(model, out, h, w, dynamic_width=widths is not None)
+    diff = max_difference(model, out, h, accepted)
     if diff > atol:
         raise ExportError(f"{out}: ONNX Runtime differs from PyTorch by {diff:.2e} (> {atol:.0e})")
     card = card_for(ckpt, out, spec, metrics)

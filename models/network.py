@@ -149,8 +149,10 @@ class Attention(nn.Module):
         scores = self.score(torch.tanh(self.query(x) + self.key(x)))
         weights = torch.softmax(scores.reshape(b, 1, h * w), dim=-1).reshape(b, 1, h, w)
         if self.mode == "normalised":
-            # Mean weight 1: the same output scale at every resolution and inside fp16's range.
-            return value * (weights * float(h * w))
+            # Mean weight 1: the same output scale at every resolution and inside fp16's range. h * w
+            # stays a traced size (no float()): an ONNX export with a dynamic width scales by the
+            # width it runs at, not by the one it was traced at.
+            return value * (weights * (h * w))
         if self.mode == "residual":
             return value * weights + value
         return value * weights

@@ -12,6 +12,7 @@ input:
   std: [10.17932230994064, 0.08641453953473639, 9.978942395480262, 10.876471517146982, 2.062255569505589, 0.4833976582203993, 0.5523381967613539, 0.4510755921014323]
   height: 128
   width: 2048
+  widths: [512, 1024, 2048]  # every 128-row Ouster mode (the model card's accepted widths)
   reflectivity_scale: 255.0
   normals: forward
   normals_max_jump_m: 0.5      # neighbours further apart in range than this + rel_jump * range: no normal

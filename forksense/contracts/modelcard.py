@@ -36,7 +36,10 @@ class InputSpec(Strict):
     mean: tuple[float, ...] = (0.0,) * 8
     std: tuple[float, ...] = (1.0,) * 8
     height: int = Field(128, gt=0)
-    width: int = Field(2048, gt=0)
+    width: int = Field(2048, gt=0)  # the width the model was trained (and is benchmarked) at
+    # Every image width the model accepts (a fully convolutional network exported with a dynamic width
+    # axis takes each Ouster mode: 512, 1024, 2048 columns). Empty: `width` only.
+    widths: tuple[int, ...] = ()
     reflectivity_scale: float = Field(255.0, gt=0)
     normals: str = Field("forward", pattern="^(forward|scharr)$")
     normals_max_jump_m: float = Field(0.5, gt=0)  # neighbours further apart in range: no normal
@@ -51,7 +54,26 @@ class InputSpec(Strict):
             raise ValueError("channels, mean and std must have the same length")
         if any(s <= 0 for s in self.std):
             raise ValueError("std must be positive")
+        if self.widths and self.width not in self.widths:
+            raise ValueError(f"widths {list(self.widths)} must include width {self.width}")
         return self
+
+    @property
+    def accepted_widths(self) -> tuple[int, ...]:
+        return tuple(sorted(self.widths)) if self.widths else (self.width,)
+
+    def accepts(self, rows: int, columns: int) -> bool:
+        return rows == self.height and columns in self.accepted_widths
+
+    def describe_shape(self) -> str:
+        """'128 x 512/1024/2048' : the image sizes this spec takes, for one-line errors."""
+        return f"{self.height} x {'/'.join(str(w) for w in self.accepted_widths)}"
+
+    def shape_mismatch(self, rows: int, columns: int, what: str = "scan") -> str | None:
+        """None when a rows x columns image fits; else one line naming both."""
+        if self.accepts(rows, columns):
+            return None
+        return f"{what} is {rows} x {columns}, the model takes {self.describe_shape()}"
 
     def sha256(self) -> str:
         return hashlib.sha256(self.model_dump_json().encode()).hexdigest()

@@ -199,13 +199,12 @@ def pack(p: Preprocessed, spec: InputSpec, out: np.ndarray | None = None) -> np.
     Reflectivity is divided by spec.reflectivity_scale first. No-return pixels are exactly 0 after
     normalisation (not -mean/std), so the network sees 0 wherever there is no data.
     """
-    if p.shape != (spec.height, spec.width):
-        raise PreprocessError(
-            f"scan is {p.shape[0]}x{p.shape[1]}, the input spec wants {spec.height}x{spec.width}"
-        )
+    problem = spec.shape_mismatch(*p.shape)
+    if problem is not None:
+        raise PreprocessError(problem)
     c = len(spec.channels)
     if out is None:
-        out = np.empty((c, spec.height, spec.width), dtype=np.float32)
+        out = np.empty((c, *p.shape), dtype=np.float32)
     scale = np.empty(c, np.float32)
     offset = np.empty(c, np.float32)
     for i, name in enumerate(spec.channels):

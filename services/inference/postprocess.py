@@ -109,6 +109,14 @@ class BatchOutcome:
         return self.error is None
 
 
+def _same_shape_groups(inputs: Sequence[np.ndarray]) -> list[list[int]]:
+    """Indices of the inputs grouped by image shape, in order of first appearance (one group: a batch)."""
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for i, x in enumerate(inputs):
+        groups.setdefault(tuple(x.shape), []).append(i)
+    return list(groups.values())
+
+
 class BatchRunner:
     """Runs one batch through `run` and finishes each sensor's result."""
 
@@ -122,13 +130,17 @@ class BatchRunner:
         t0 = time.perf_counter_ns()
         t_model = 0
         try:
-            batch = self._stack(inputs)
-            t1 = time.perf_counter_ns()
-            labels, confidence = self._run(batch)
-            t_model = time.perf_counter_ns() - t1
-            if len(labels) != len(inputs) or len(confidence) != len(inputs):
-                raise ValueError(f"model returned {len(labels)} results for a batch of {len(inputs)}")
-            results = tuple(finish(labels[i], confidence[i], masks[i], xyzs[i]) for i in range(len(inputs)))
+            results_by_index: dict[int, SensorResult] = {}
+            for group in _same_shape_groups(inputs):  # sensors in different modes: one call per width
+                batch = self._stack([inputs[i] for i in group])
+                t1 = time.perf_counter_ns()
+                labels, confidence = self._run(batch)
+                t_model += time.perf_counter_ns() - t1
+                if len(labels) != len(group) or len(confidence) != len(group):
+                    raise ValueError(f"model returned {len(labels)} results for a batch of {len(group)}")
+                for k, i in enumerate(group):
+                    results_by_index[i] = finish(labels[k], confidence[k], masks[i], xyzs[i])
+            results = tuple(results_by_index[i] for i in range(len(inputs)))
             error = None
         except Exception as exc:  # any failure of this batch: report it, keep the service alive
             results, error = (), f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

@@ -128,14 +128,19 @@ def _check_io(model: Path, card: ModelCard, inp, out) -> None:
             f"{card.input_name!r}/{card.output_name!r}"
         )
     spec = card.input
-    want_in = (None, len(spec.channels), spec.height, spec.width)
-    want_out = (None, len(card.classes), spec.height, spec.width)
+    # A card that accepts several widths needs a dynamic width axis; one width may be fixed in the graph.
+    width = spec.width if len(spec.accepted_widths) == 1 else "dynamic"
+    want_in = (None, len(spec.channels), spec.height, width)
+    want_out = (None, len(card.classes), spec.height, width)
     for what, got, want in (("input", inp.shape, want_in), ("output", out.shape, want_out)):
         dims = _dims(got)
         if len(dims) != 4 or any(
             isinstance(g, int) and w is not None and g != w for g, w in zip(dims, want, strict=True)
         ):
-            raise ModelError(f"{model}: {what} shape {list(dims)} does not fit the card's {list(want[1:])}")
+            raise ModelError(
+                f"{model}: {what} shape {list(dims)} does not fit the card's {list(want[1:])} "
+                f"(widths {'/'.join(map(str, spec.accepted_widths))})"
+            )
 
 
 LABELS_OUT, CONFIDENCE_OUT = "fk_labels", "fk_confidence"
@@ -209,7 +214,7 @@ class InferenceRuntime:
         inp, out = self._ports
         self.info = ModelInfo(path, sha, card, inp.name, out.name, _dims(inp.shape), _dims(out.shape), used)
         self._binding = self.session.io_binding() if config.io_binding else None
-        self._outputs: dict[int, tuple[np.ndarray, ...]] = {}
+        self._outputs: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
         self.warm_up()
 
     def _open(self, path: Path, card: ModelCard, chosen: list[str], ort):
@@ -244,22 +249,38 @@ class InferenceRuntime:
 
     @property
     def input_shape(self) -> tuple[int, int, int]:
+        """C x H x W at the card's reference width (the one it was trained at)."""
         spec = self.info.card.input
         return len(spec.channels), spec.height, spec.width
+
+    @property
+    def widths(self) -> tuple[int, ...]:
+        """Every image width the model takes (the card's accepted widths)."""
+        return self.info.card.input.accepted_widths
+
+    def check_batch(self, batch: np.ndarray) -> None:
+        c, h, _ = self.input_shape
+        if batch.dtype != np.float32 or batch.ndim != 4 or batch.shape[1:3] != (c, h):
+            raise ValueError(f"batch must be float32 B x {c} x {h} x W, got {batch.dtype} {batch.shape}")
+        if batch.shape[3] not in self.widths:
+            raise ValueError(f"batch width {batch.shape[3]} is not one the model takes {list(self.widths)}")
 
     @property
     def num_classes(self) -> int:
         return len(self.info.card.classes)
 
     def warm_up(self) -> None:
+        c, h, width = self.input_shape
         for batch in range(1, min(2, self.config.max_batch) + 1):
             for _ in range(self.config.warmup_runs):
-                self.run(np.zeros((batch, *self.input_shape), np.float32))
+                self.run(np.zeros((batch, c, h, width), np.float32))
+        for other in self.widths:  # one run at every other width: a mode switch pays nothing later
+            if other != width and self.config.warmup_runs:
+                self.run(np.zeros((1, c, h, other), np.float32))
 
     def run(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(labels uint8, confidence float16), each B x H x W, for a float32 B x C x H x W batch."""
-        if batch.dtype != np.float32 or batch.shape[1:] != self.input_shape:
-            raise ValueError(f"batch must be float32 B x {self.input_shape}, got {batch.dtype} {batch.shape}")
+        self.check_batch(batch)
         fused = self.config.fused_postprocess
         step = 1 if self.config.split_batch else batch.shape[0]
         if self._binding is None:
@@ -269,7 +290,7 @@ class InferenceRuntime:
             ]
             out = [np.concatenate(o) for o in zip(*parts, strict=True)]
             return (out[0], out[1]) if fused else self._classify(out[0])
-        bufs = self._output_buffers(batch.shape[0])
+        bufs = self._output_buffers(batch.shape[0], batch.shape[3])
         batch = np.ascontiguousarray(batch)
         for i in range(0, batch.shape[0], step):
             self._bound_run(batch[i : i + step], [buf[i : i + step] for buf in bufs])
@@ -287,14 +308,14 @@ class InferenceRuntime:
     def _classify(self, logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return classify_batch(logits, self.config.predict_ignore_class)
 
-    def _output_buffers(self, batch: int) -> tuple[np.ndarray, ...]:
-        # Preallocated per batch size: outputs are not allocated and faulted in on every batch.
-        bufs = self._outputs.get(batch)
+    def _output_buffers(self, batch: int, w: int) -> tuple[np.ndarray, ...]:
+        # Preallocated per batch size and width: outputs are not allocated and faulted in every batch.
+        bufs = self._outputs.get((batch, w))
         if bufs is None:
-            _, h, w = self.input_shape
+            _, h, _ = self.input_shape
             if self.config.fused_postprocess:
                 bufs = (np.empty((batch, h, w), np.uint8), np.empty((batch, h, w), np.float16))
             else:
                 bufs = (np.empty((batch, self.num_classes, h, w), np.float32),)
-            self._outputs[batch] = bufs
+            self._outputs[(batch, w)] = bufs
         return bufs

@@ -40,8 +40,13 @@ class FrameInput:
     xyz_m: np.ndarray  # float32 3 x H x W
 
 
-def unpack(frame: Frame, shape: tuple[int, int, int]) -> FrameInput:
+def unpack(frame: Frame, shape: tuple[int, int, int], widths: tuple[int, ...] | None = None) -> FrameInput:
+    """The Frame's arrays as C x H x W views; any of `widths` (default: the shape's W only)."""
     c, h, w = shape
+    if widths is not None:
+        got = tuple(int(d) for d in frame.input.shape)
+        if len(got) == 3 and got[2] in widths:
+            w = got[2]  # the other arrays must then have this width too (checked below)
     return FrameInput(
         header=frame.header,
         input=from_tensor(frame.input, np.float32, (c, h, w)),
@@ -119,7 +124,7 @@ class Inference:
             )
         else:
             try:
-                return unpack(frame, self.model.input_shape)
+                return unpack(frame, self.model.input_shape, self.model.widths)
             except PayloadError as exc:
                 reason = "skip_malformed"
                 self.svc.ratelog.warning(reason, f"{sensor}: malformed frame: {exc}")

@@ -160,7 +160,7 @@ def test_pack_channel_order_normalisation_and_zero_at_no_return():
     np.testing.assert_allclose(out[2][v], (p.range[v] - 8.0) / 5.0, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(out[3][v], (p.nx[v] - 0.1) / 0.5, rtol=1e-5, atol=1e-5)
     assert (out[:, ~v] == 0).all()
-    with pytest.raises(PreprocessError, match="input spec wants"):
+    with pytest.raises(PreprocessError, match="the model takes"):
         pack(p, InputSpec(height=H * 2, width=W))
 
 

@@ -12,7 +12,9 @@ from forksense.contracts.modelcard import InputSpec, ModelCard, card_path, file_
 H, W = 16, 64
 
 
-def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int = 0) -> Path:
+def export_tiny_model(
+    path: Path, spec: InputSpec, classes: int = 10, seed: int = 0, fixed_width: bool = False
+) -> Path:
     """A small conv net with a softmax attention (input "input" B x 8 x H x W, output "logits" B x K x H x W,
     dynamic batch)."""
     import torch
@@ -40,6 +42,8 @@ def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int 
         nn.Conv2d(16, classes, 1),
     ).eval()
     x = torch.zeros(1, len(spec.channels), spec.height, spec.width)
+    # a card that takes several widths gets a dynamic width axis (fixed_width: a wrong graph for it)
+    axes = {0: "batch", 3: "width"} if len(spec.accepted_widths) > 1 and not fixed_width else {0: "batch"}
     with warnings.catch_warnings():  # the legacy exporter warns that it is legacy; onnxscript is absent
         warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
@@ -49,7 +53,7 @@ def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int 
             input_names=["input"],
             output_names=["logits"],
             opset_version=17,
-            dynamic_axes={"input": {0: "batch"}, "logits": {0: "batch"}},
+            dynamic_axes={"input": axes, "logits": axes},
             dynamo=False,
         )
     card = ModelCard(name=path.stem, backbone="tiny-conv", onnx_sha256=file_sha256(path), input=spec)

@@ -127,7 +127,25 @@ def test_mismatched_input_shapes_fail_the_batch(sample):
     out = BatchRunner(lambda b: classify_batch(b))(
         [np.zeros((8, 8, 32), np.float32), np.zeros((8, 4, 32), np.float32)], [valid] * 2, [xyz] * 2
     )
-    assert not out.ok and out.error.startswith("ValueError")
+    assert not out.ok and out.error.startswith("ValueError")  # a mask that does not fit its image
+
+
+def test_sensors_in_different_modes_run_one_call_per_width():
+    """front at 1024 columns, rear at 2048: two model calls, results in the input order."""
+    rng = np.random.default_rng(0)
+    inputs = [rng.standard_normal((10, 4, w)).astype(np.float32) for w in (16, 32, 16)]
+    masks = [np.ones((4, x.shape[2]), np.uint8) for x in inputs]
+    xyzs = [np.ones((3, 4, x.shape[2]), np.float32) for x in inputs]
+    calls = []
+
+    def run(batch):
+        calls.append(batch.shape)
+        return classify_batch(batch)
+
+    out = BatchRunner(run)(inputs, masks, xyzs)
+    assert out.ok and calls == [(2, 10, 4, 16), (1, 10, 4, 32)]
+    for x, r in zip(inputs, out.results, strict=True):
+        np.testing.assert_array_equal(r.labels, classify(x)[0])
 
 
 def test_finish_copies_and_masks(sample):

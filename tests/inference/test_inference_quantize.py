@@ -73,7 +73,7 @@ def test_quantize_bad_inputs_are_one_line_errors(tmp_path, tiny_model, tiny_spec
     with pytest.raises(QuantizeError, match="model file not found"):
         quantize(tmp_path / "none.onnx", empty, tmp_path / "o.onnx")
     wrong = write_npz_frames(tmp_path / "wrong", tiny_spec.model_copy(update={"width": 32}), 2)
-    with pytest.raises(QuantizeError, match="input spec wants"):
+    with pytest.raises(QuantizeError, match="the model takes"):
         quantize(tiny_model, wrong, tmp_path / "o.onnx")
 
 

@@ -188,3 +188,27 @@ def test_unknown_config_key_refused():
 
     with pytest.raises(ConfigError, match="runtime.tuning.threads: unknown key"):
         load(InferenceConfig, None, {"runtime.tuning.threads": 2})
+
+
+def test_model_of_several_widths_runs_each(tiny_exporter, tmp_path):
+    """A card that takes 32 and 64 columns (two sensor modes): each width runs, others are refused."""
+    spec = InputSpec(height=16, width=64, widths=(32, 64))
+    model = tiny_exporter(tmp_path / "dyn.onnx", spec)
+    rt = make(model, spec)
+    assert rt.widths == (32, 64)
+    direct = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(0)
+    for w in (32, 64):
+        x = rng.normal(size=(2, 8, 16, w)).astype(np.float32)
+        labels, _ = rt.run(x)
+        ref, _ = classify_batch(direct.run(None, {"input": x})[0])
+        np.testing.assert_array_equal(labels, ref)
+    with pytest.raises(ValueError, match="width 48"):
+        rt.run(np.zeros((1, 8, 16, 48), np.float32))
+
+
+def test_card_of_several_widths_needs_a_dynamic_graph(tiny_exporter, tmp_path):
+    spec = InputSpec(height=16, width=64, widths=(32, 64))
+    model = tiny_exporter(tmp_path / "fixed.onnx", spec, fixed_width=True)
+    with pytest.raises(ModelError, match="widths 32/64"):
+        make(model, spec)

@@ -37,6 +37,8 @@ def test_onnx_io_contract():
     session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
     (inp,), (out,) = session.get_inputs(), session.get_outputs()
     assert (inp.name, out.name) == ("input", "logits")
-    assert inp.shape[1:] == [8, card.input.height, card.input.width] and isinstance(inp.shape[0], str)
-    assert out.shape[1:] == [len(CLASSES), card.input.height, card.input.width]
+    # one accepted width: fixed in the graph; several (every Ouster mode): a dynamic width axis
+    width = card.input.width if len(card.input.accepted_widths) == 1 else "width"
+    assert inp.shape[1:] == [8, card.input.height, width] and isinstance(inp.shape[0], str)
+    assert out.shape[1:] == [len(CLASSES), card.input.height, width]
     assert inp.type == "tensor(float)"

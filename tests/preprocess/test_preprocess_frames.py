@@ -132,4 +132,4 @@ def test_malformed_and_mismatched_scans_are_counted_drops():
     assert b.build(bad, fetch) == (None, "drop_malformed")
     small = _scan(refl=np.zeros((8, 16), np.uint8), xyz=np.ones((8, 16, 3), np.float32), sha="")
     frame, reason = b.build(small, fetch)
-    assert frame is None and reason == "drop_bad_scan" and "input spec wants" in b.last_error
+    assert frame is None and reason == "drop_bad_scan" and "the model takes" in b.last_error
