@@ -262,7 +262,26 @@ def open_recording(
         source = open_source(str(path), collate=True, **kwargs)
     except Exception as exc:
         raise RecordingError(f"{path}: cannot open ({_one_line(exc)})") from None
+    _quiet_after_first_open()
     return Recording(path, source, sensor_names)
+
+
+_sdk_warnings_shown = False
+
+
+def _quiet_after_first_open() -> None:
+    """ouster-sdk warns on every open of a legacy OSF ("contains out-of-order data"); a looped recording
+    reopens it at each pass. The first open's warnings are shown, then the SDK logs errors only."""
+    global _sdk_warnings_shown
+    if not _sdk_warnings_shown:
+        _sdk_warnings_shown = True
+        core.init_logger("error")
+
+
+def frame_period_ns(metadata_json: str) -> int:
+    """One frame's duration by the metadata's mode (100 ms at 10 Hz, 50 ms at 20 Hz)."""
+    fps = int(parse_sensor_info(metadata_json).format.fps) or 10
+    return int(1e9 / fps)
 
 
 # ---------------------------------------------------------------------------------------------------------

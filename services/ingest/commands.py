@@ -38,6 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--restamp", action="store_true", help="shift stamps to now (default: original stamps)")
     p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.add_argument(
+        "--sensor",
+        help="sensor name(s) to publish under, comma-separated in the recording's sensor order, e.g. "
+        "front or front,rear_down (default: the names forksense recorded, else the serial numbers)",
+    )
     _bus_args(p)
     p.set_defaults(func=cmd_replay)
 
@@ -95,7 +100,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     _quiet_ouster()
     svc = _service("replay", args)
     try:
-        summary = replay(svc, args.path, args.rate, args.loop, args.restamp, args.meta)
+        sensors = [n for n in args.sensor.split(",") if n] if args.sensor else None
+        summary = replay(svc, args.path, args.rate, args.loop, args.restamp, args.meta, sensors)
     except RecordingError as exc:
         return _fail("replay", exc)
     finally:

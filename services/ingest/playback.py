@@ -91,10 +91,22 @@ def _scan_of(svc: Service, msg, sensor: str):
     return dataclasses.replace(convert.message_to_scan(msg), sensor=sensor)
 
 
-def replay(svc: Service, path: Path, rate: float, loop: bool, restamp: bool, meta: str | None = None) -> dict:
-    """Publish a recording's scans on their streams; returns how many were published per sensor."""
-    rec = ouster_io.open_recording(path, meta=meta)
+def replay(
+    svc: Service,
+    path: Path,
+    rate: float,
+    loop: bool,
+    restamp: bool,
+    meta: str | None = None,
+    sensors: list[str] | None = None,
+) -> dict:
+    """Publish a recording's scans on their streams; returns how many were published per sensor.
+
+    sensors: the sensor names to publish under, one per sensor of the recording in its order (default:
+    the names forksense recorded, else the serial numbers)."""
+    rec = ouster_io.open_recording(path, meta=meta, sensor_names=sensors)
     names = rec.sensor_names
+    period_ns = min(ouster_io.frame_period_ns(m) for m in rec.metadata_json)
     shas = [convert.metadata_sha256(m) for m in rec.metadata_json]
     for name, metadata in zip(names, rec.metadata_json, strict=True):
         key = topics.SENSOR_INFO_KEY.format(vehicle=svc.vehicle, sensor=name)
@@ -118,7 +130,7 @@ def replay(svc: Service, path: Path, rate: float, loop: bool, restamp: bool, met
         rec.close()
         if not loop or not svc.running:
             break
-        rec = ouster_io.open_recording(path, meta=meta)
-        pacer.reset()
+        rec = ouster_io.open_recording(path, meta=meta, sensor_names=sensors)
+        pacer.loop(period_ns)
         shift.restart()
     return {"path": str(path), "published": published}

@@ -103,26 +103,42 @@ class Clock:
 
 
 class Pacer:
-    """Releases stamped items at `rate` times their original pace; rate 0 = no waiting."""
+    """Releases stamped items at `rate` times their original pace; rate 0 = no waiting.
+
+    `loop(gap_ns)` at a loop point: the next pass's first item is due `gap_ns` (one frame period, over
+    `rate`) after the last item released, so a looped recording keeps its rate across the seam instead
+    of releasing its first frame at once (a one-frame recording would otherwise play flat out).
+    """
 
     def __init__(self, clock: Clock, rate: float) -> None:
         self.clock, self.rate = clock, rate
         self._anchor: tuple[int, int] | None = None  # (wall ns, stamp ns) of the first item
+        self._last_due: int | None = None  # wall ns at which the last item was due
+        self._carry: int | None = None  # wall ns the first item after a loop point is due
 
     def reset(self) -> None:
+        self._anchor, self._carry = None, None
+
+    def loop(self, gap_ns: int) -> None:
         self._anchor = None
+        if self._last_due is not None and self.rate > 0:
+            self._carry = self._last_due + int(gap_ns / self.rate)
 
     def wait(self, stamp_ns: int) -> None:
         now = self.clock.now_ns()
-        if self._anchor is None or self.rate <= 0:
+        if self.rate <= 0:
             self._anchor = (now, stamp_ns)
             return
+        if self._anchor is None:
+            self._anchor = (self._carry if self._carry is not None else now, stamp_ns)
+            self._carry = None
         wall0, stamp0 = self._anchor
-        due = wall0 + (stamp_ns - stamp0) / self.rate
+        due = int(wall0 + (stamp_ns - stamp0) / self.rate)
         if due < now - 1e9:  # more than a second behind (or stamps went back): start again from here
-            self._anchor = (now, stamp_ns)
+            self._anchor, due = (now, stamp_ns), now
         elif due > now:
             self.clock.sleep_s((due - now) / 1e9)
+        self._last_due = due
 
 
 def restamp(scan: RawScan, stamp_ns: int) -> RawScan:
@@ -185,6 +201,7 @@ class _Recording:
             raise ouster_io.RecordingError(f"{cfg.path}: has no sensor index {cfg.sensor_index}")
         self.metadata_json = self._rec.metadata_json[cfg.sensor_index]
         self._skipped_before = 0  # incomplete frames of earlier loops
+        self._period_ns = ouster_io.frame_period_ns(self.metadata_json)  # the gap at a loop point
 
     @property
     def skipped(self) -> int:
@@ -202,7 +219,7 @@ class _Recording:
                 raise EndOfSource(self.cfg.path)
             self._skipped_before += self._rec.incomplete_frames
             self._rec.close()
-            self._pacer.reset()
+            self._pacer.loop(self._period_ns)
             self._scans = self._open()
             scan = next(self._scans, None)
             if scan is None:
@@ -238,7 +255,7 @@ class _Kitti:
             if not self.cfg.loop:
                 raise EndOfSource(self.cfg.root)
             self._next = 0
-            self._pacer.reset()
+            self._pacer.loop(100_000_000)  # the KITTI layout has no frame rate: 10 Hz
         index = self._indices[self._next]
         self._next += 1  # before the read: a bad frame is skipped, not read again forever
         try:

@@ -165,3 +165,36 @@ def test_kitti_source_skips_a_frame_that_broke_after_opening(tmp_path):
     scans = [src.next_scan() for _ in range(4)]
     assert scans[1] is None and src.skipped == 1
     assert [float(s.xyz_m[0, 0, 0]) for s in (scans[0], scans[2], scans[3])] == [1.0, 3.0, 1.0]
+
+
+def test_pacer_keeps_its_rate_across_loop_points():
+    """A looped two-frame recording at 10 Hz: one frame period at every step, the seam included."""
+    clock = FakeClock()
+    pacer = sources.Pacer(clock, 1.0)
+    for _ in range(3):  # three passes
+        pacer.wait(10**18)
+        pacer.wait(10**18 + 100_000_000)
+        pacer.loop(100_000_000)
+    assert clock.slept == pytest.approx([0.1] * 5)
+
+
+def test_one_frame_recording_loops_at_its_frame_rate(tmp_path, synthetic_ouster):
+    cfg = sources.RecordingSource(path=str(_osf(tmp_path, synthetic_ouster, 1)), loop=True)
+    clock = FakeClock()
+    src = sources.open_scan_source(cfg, "front", clock)
+    stamps = [src.next_scan().stamp_ns for _ in range(6)]
+    assert np.diff(stamps).tolist() == [100_000_000] * 5  # 10 Hz, not flat out
+    src.close()
+
+
+def test_sdk_warnings_shown_for_the_first_open_only(shared_data):
+    """ouster-sdk warns on every open of a legacy OSF; a looping source reopens it at every pass."""
+    import subprocess
+    import sys
+
+    osf = str(shared_data / "pose_delta_1_128.osf")
+    code = "from forksense.lidar import ouster_io\n"
+    code += f"for _ in range(4): ouster_io.open_recording({osf!r}).close()\n"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert (run.stdout + run.stderr).count("Legacy OSF contains out-of-order data") == 1
