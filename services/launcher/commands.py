@@ -24,6 +24,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--graph", default=DEFAULT_DEMO_GRAPH, help="graph file (default: %(default)s)")
     p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one)")
     p.add_argument("--no-live", action="store_true", help="no live status table, plain progress lines")
+    p.add_argument(
+        "--recording",
+        metavar="SENSOR=FILE[,...]",
+        help="recordings as the sensors, e.g. front=drive.osf,rear_down=rear.pcap (FILE@N: sensor N of "
+        "a multi-sensor file); sensors not named are left out",
+    )
+    p.add_argument("--loop", action="store_true", help="with --recording: start each recording again")
+    p.add_argument(
+        "--rate", type=float, default=1.0, help="with --recording: playback speed (1 = recorded rate)"
+    )
+    p.add_argument(
+        "--original-stamps",
+        action="store_true",
+        help="with --recording: keep the recorded stamps (default: shifted to now, spacing kept)",
+    )
+    p.add_argument("--mounts", type=Path, help="sensor mounts YAML (e.g. from forksense calibrate)")
     p.set_defaults(func=_demo)
 
     p = subparsers.add_parser(
@@ -36,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--unit", action="append", help="run only this compute unit (repeatable; default all)")
     p.add_argument("--logs", type=Path, help="also write each process's log to DIR/<name>.log")
     p.add_argument("--duration", type=float, help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--mounts", type=Path, help="sensor mounts YAML for every preprocess and the recorder")
     p.set_defaults(func=_up)
 
     p = subparsers.add_parser(

@@ -47,7 +47,9 @@ def judge(summary: dict, out: Path) -> list[str]:
     if not rrd or sum(p.stat().st_size for p in rrd) == 0:
         problems.append("no recording.rrd written")
     for name, info in summary["processes"].items():
-        if info["gave_up"]:
+        if info.get("error"):
+            problems.append(f"process {name} stopped on a configuration error: {info['error']}")
+        elif info["gave_up"]:
             problems.append(f"process {name} died and was not restarted")
     return problems
 
@@ -83,7 +85,7 @@ class Demo:
             monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
             t_end = time.monotonic() + duration_s
             with view:
-                while not stop.is_set() and time.monotonic() < t_end:
+                while not stop.is_set() and time.monotonic() < t_end and not self.sup.config_errors():
                     for line in self.sup.poll():
                         view.note(line)
                     monitor.poll()
@@ -103,7 +105,13 @@ class Demo:
         can_frames = count_can_frames(self.out / "can.log", frame_id)
         summary = summarise(monitor.obs, self.sensors, can_frames, self.model)
         summary["processes"] = {
-            st.spec.name: {"restarts": st.restarts, "exit_codes": st.exit_codes, "gave_up": st.gave_up}
+            st.spec.name: {
+                "restarts": st.restarts,
+                "exit_codes": st.exit_codes,
+                "gave_up": st.gave_up
+                and not (st.exit_codes[-1:] == [0] and st.spec.restart.policy != "always"),
+                "error": st.last_error if st.config_error else "",
+            }
             for st in self.sup.states
         }
         summary["problems"] = judge(summary, self.out)

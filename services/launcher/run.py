@@ -9,6 +9,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -69,13 +70,19 @@ def apply_overrides(graph: Graph, extra: dict[str, dict[str, Any]]) -> None:
 
 
 def run_up(args: argparse.Namespace) -> int:
+    from services.launcher import outputs, sources
+    from services.launcher.preflight import preflight
+
     try:
         graph = load_graph(args.graph)
+        if getattr(args, "mounts", None):
+            sources.apply_mounts(graph, args.mounts)
         apply_overrides(graph, model_overrides(graph))
         check_service_configs(graph, args.graph)
         unknown = sorted(set(args.unit or []) - {u.name for u in graph.units})
         if unknown:
             raise ConfigError(f"{args.graph}: no unit named {unknown[0]}")
+        preflight(graph, args.graph)
     except ConfigError as exc:
         print(f"forksense up: {exc}", file=sys.stderr)
         return 2
@@ -85,15 +92,32 @@ def run_up(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + args.duration if args.duration else None
     try:
         sup.start()
-        while not stop.event.wait(0.2):
+        while not stop.event.wait(0.2) and not sup.config_errors():
             for line in sup.poll():
                 print(f"forksense up: {line}", file=sys.stderr)
             if deadline and time.monotonic() > deadline:
                 break
     finally:
         sup.stop()
-    print("forksense up: all processes stopped", file=sys.stderr)
-    return 0
+    return _up_result(graph, sup, outputs)
+
+
+def _up_result(graph: Graph, sup: Supervisor, outputs) -> int:
+    errors = sup.config_errors()
+    for line in errors:
+        print(f"forksense up: {line}", file=sys.stderr)
+    lines, recorded = outputs.report(graph)
+    print(
+        "forksense up: all processes stopped; files written:"
+        if lines
+        else "forksense up: all processes stopped; no files written",
+        file=sys.stderr,
+    )
+    for line in lines:
+        print(line, file=sys.stderr)
+    if not recorded:
+        print("forksense up: the recorder wrote nothing", file=sys.stderr)
+    return 2 if errors else (1 if not recorded else 0)
 
 
 def shipped_model() -> Path | None:
@@ -142,9 +166,11 @@ def prepare_demo(
     graph_path: str = DEFAULT_DEMO_GRAPH,
     extra: dict[str, dict[str, Any]] | None = None,
     without: frozenset[str] = frozenset(),
+    adjust: Callable[[Graph], object] | None = None,
 ) -> DemoSetup:
     """Load and check the demo graph with a free router port and outputs under `out`; starts nothing.
-    `extra` adds per-service config overrides, `without` leaves services out (tests, benchmarks)."""
+    `extra` adds per-service config overrides, `without` leaves services out (tests, benchmarks),
+    `adjust` changes the graph last (recordings as its sensors, a mounts file: launcher/sources.py)."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     clear_demo_outputs(out)
@@ -155,6 +181,8 @@ def prepare_demo(
     apply_overrides(graph, demo_overrides(out, scenario, port))
     apply_overrides(graph, extra or {})
     graph.services = [s for s in graph.services if s.name not in without]
+    if adjust is not None:
+        adjust(graph)
     check_service_configs(graph, graph_path)
     sup = Supervisor(process_specs(graph, None), log_dir=out / "logs", echo=None)
     zenoh = ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"])
@@ -162,21 +190,44 @@ def prepare_demo(
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from services.launcher import outputs
     from services.launcher.demo import Demo
+    from services.launcher.preflight import preflight
 
     model = args.model or shipped_model()
-    if model is None or not Path(model).is_file():
-        print(
-            "forksense demo: no model: models/shipped/*.onnx is missing (see models/README.md)",
-            file=sys.stderr,
-        )
-        return 2
     try:
-        d = prepare_demo(args.out, Path(model), args.scenario, args.graph)
+        if model is None:
+            raise ConfigError(f"no model given and none shipped in {REPO_ROOT / 'models' / 'shipped'}")
+        d = prepare_demo(args.out, Path(model), args.scenario, args.graph, adjust=demo_adjust(args))
+        preflight(d.graph, args.graph, d.model)
     except ConfigError as exc:
         print(f"forksense demo: {exc}", file=sys.stderr)
         return 2
     demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
     code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
     print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {d.out / 'summary.json'}")
-    return code
+    lines, _ = outputs.report(d.graph, [d.out / "summary.json", d.out / "latency.json"])
+    print("files written:", *lines, sep="\n")
+    errors = d.sup.config_errors()
+    for line in errors:
+        print(f"forksense demo: {line}", file=sys.stderr)
+    return 2 if errors else code
+
+
+def demo_adjust(args: argparse.Namespace) -> Callable[[Graph], object] | None:
+    """The graph change that --recording / --loop / --rate / --mounts ask for (None: the plain demo)."""
+    from services.launcher import sources
+
+    recordings = getattr(args, "recording", None)
+    mounts = getattr(args, "mounts", None)
+    if not recordings and not mounts:
+        return None
+    parsed = sources.parse_recordings(recordings) if recordings else None
+
+    def adjust(graph: Graph) -> None:
+        if parsed:
+            sources.apply_recordings(graph, parsed, args.rate, args.loop, args.original_stamps)
+        if mounts:
+            sources.apply_mounts(graph, mounts)
+
+    return adjust

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -23,6 +24,9 @@ from forksense.paths import REPO_ROOT
 from services.launcher.graph import RestartPolicy
 
 RESET_BACKOFF_AFTER_S = 10.0  # a process that ran this long starts over with the initial backoff
+CONFIG_ERROR_EXIT = 2  # run_service's exit code for a configuration error: restarting cannot help
+# An error line of a service: its log's ERROR records, or the `forksense NAME: ...` line of a bad config
+_ERROR_LINE = re.compile(r"^(?:\S+ \S+ E \[[^\]]*\] (?P<log>.*)|(?P<cli>forksense \S+: .*))$")
 
 
 @dataclass
@@ -45,6 +49,8 @@ class ProcessState:
     exit_codes: list[int] = field(default_factory=list)
     gave_up: bool = False
     held: bool = False  # stopped on purpose (Supervisor.hold): not restarted until released
+    last_error: str = ""  # the last error line the process printed
+    config_error: bool = False  # exited with CONFIG_ERROR_EXIT: not restarted, the launch failed
 
     @property
     def alive(self) -> bool:
@@ -60,7 +66,7 @@ def next_backoff(policy: RestartPolicy, previous_s: float, ran_s: float) -> floa
 
 
 def should_restart(policy: RestartPolicy, exit_code: int, restarts: int, stopping: bool) -> bool:
-    if stopping or restarts >= policy.max_restarts:
+    if stopping or restarts >= policy.max_restarts or exit_code == CONFIG_ERROR_EXIT:
         return False
     if policy.policy == "always":
         return True
@@ -101,10 +107,11 @@ class Supervisor:
             bufsize=1,
         )
         st.started_at, st.next_start = time.monotonic(), None
-        threading.Thread(target=self._pump, args=(st.spec.name, st.popen), daemon=True).start()
+        threading.Thread(target=self._pump, args=(st, st.popen), daemon=True).start()
 
-    def _pump(self, name: str, popen: subprocess.Popen) -> None:
+    def _pump(self, st: ProcessState, popen: subprocess.Popen) -> None:
         """Drain the child's output whatever happens to the log file or the terminal."""
+        name = st.spec.name
         log = None
         if self.log_dir:
             with contextlib.suppress(OSError):
@@ -112,6 +119,9 @@ class Supervisor:
         try:
             for line in popen.stdout:  # type: ignore[union-attr]
                 self._write(log, name, line)
+                hit = _ERROR_LINE.match(line.rstrip())
+                if hit:
+                    st.last_error = hit.group("log") or hit.group("cli")
         finally:
             if log:
                 with contextlib.suppress(OSError):
@@ -144,6 +154,10 @@ class Supervisor:
                     st.backoff_s = next_backoff(st.spec.restart, st.backoff_s, now - st.started_at)
                     st.next_start = now + st.backoff_s
                     events.append(f"{st.spec.name} exited with {code}; restart in {st.backoff_s:.1f} s")
+                elif code == CONFIG_ERROR_EXIT and not self.stopping:
+                    st.gave_up = st.config_error = True
+                    time.sleep(0.05)  # the pump thread reads the last lines of the exited process
+                    events.append(f"{st.spec.name}: configuration error, not restarted: {st.last_error}")
                 else:
                     st.gave_up = True
                     events.append(f"{st.spec.name} exited with {code}; not restarted")
@@ -168,6 +182,10 @@ class Supervisor:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(st.popen.pid, signal.SIGKILL)  # type: ignore[union-attr]
                 st.popen.wait()  # type: ignore[union-attr]
+
+    def config_errors(self) -> list[str]:
+        """'NAME: error line' of each process that exited with a configuration error."""
+        return [f"{st.spec.name}: {st.last_error or 'exit 2'}" for st in self.states if st.config_error]
 
     def hold(self, name: str) -> int | None:
         """Stop one process on purpose (SIGTERM, its grace period, SIGKILL) and keep it stopped: the

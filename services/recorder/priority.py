@@ -23,6 +23,11 @@ Policies (config `priority.policy`):
 Under systemd or in a container, the service's cgroup decides: deploy/systemd/forksense-recorder.service
 sets CPUWeight=1 and compose.yaml cpu_shares 16, about nice 19's weight.
 A refused call leaves the priority as it is and says so in the returned line; it never stops the recorder.
+
+When: only once the recording is open (`threads_now` before opening, `lower(cfg, started)` after). At
+nice 19 on a loaded box (load ~20 on 2 cores) the recorder that lowered itself before opening its file
+never got to open it within a 40 s demo; opened at normal priority it writes from its first second, and
+the threads the open started (rerun's batcher and file writer) are lowered with it.
 """
 
 from __future__ import annotations
@@ -104,12 +109,37 @@ def lower_thread(cfg: PriorityConfig) -> str:
     return "; ".join([describe(), *problems])
 
 
-def lower(cfg: PriorityConfig) -> str:
-    """The recorder's priority as configured: its autogroup, then the calling thread. One line for the log."""
+def threads_now() -> set[int]:
+    """Native ids of this process's threads (to find the ones an open starts)."""
+    try:
+        return {int(t) for t in os.listdir(PROC / "self/task")}
+    except OSError:
+        return set()
+
+
+def lower_threads(tids: set[int], nice: int) -> int:
+    """Raise the nice value of the given threads (of this process) to `nice`; returns how many took it."""
+    done = 0
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+            done += 1
+        except OSError:  # the thread has ended, or the call is refused: it keeps its priority
+            pass
+    return done
+
+
+def lower(cfg: PriorityConfig, started: set[int] = frozenset()) -> str:  # type: ignore[assignment]
+    """The recorder's priority as configured: its autogroup, the calling thread, and the threads in
+    `started` (those the recording's open started). One line for the log."""
     if cfg.policy == "normal":
         return f"left as it was ({autogroup_line()}; main loop {describe()})"
     group = lower_autogroup(cfg.nice)
-    return f"{group}; main loop {lower_thread(cfg)}"
+    others = started - {threading.get_native_id()}
+    extra = (
+        f"; {lower_threads(others, cfg.nice)} of its {len(others)} threads nice {cfg.nice}" if others else ""
+    )
+    return f"{group}; main loop {lower_thread(cfg)}{extra}"
 
 
 def autogroup_line() -> str:

@@ -122,15 +122,17 @@ def allocator_line() -> str:
 
 
 def body(svc: Service, cfg: RecorderConfig) -> None:
-    # first: rerun's threads, started by open_recording, inherit the lowered priority
-    log.info("cpu priority: %s", priority.lower(cfg.priority))
     log.info("rerun batcher: %s; rerun's allocator: %s", cfg.batcher.model_dump(), allocator_line())
-    logger, sinks = open_recording(svc, cfg)
+    before = priority.threads_now()
+    logger, sinks = open_recording(svc, cfg)  # at normal priority: the file exists from the first second
     logger.shift_source = lambda sensor: pixel_shifts(svc, cfg.vehicle, sensor)
     wake = threading.Event()  # set by every tap's ring on arrival: the loop sleeps until one has data
     notes = on_undecodable(logger, sinks)
     subs = [svc.tap(k, d, on_error=notes, admit=logger.admit, wake=wake) for k, d in tap_keys(cfg)]
     log.info("recording %s to %s", [k for k, _ in tap_keys(cfg)], sinks.current or cfg.grpc.url)
+    # lowered once the file is open and the taps subscribed (a nice-19 set-up starved for 26 s at load
+    # 19 on 2 cores); the threads the open started (rerun's batcher, file writer) are lowered with it
+    log.info("cpu priority: %s", priority.lower(cfg.priority, priority.threads_now() - before))
     next_sync = 0.0
     while svc.running:
         wake.clear()  # before the polls: a sample that lands after its tap was polled sets it again

@@ -23,6 +23,7 @@ from services.launcher.supervisor import ProcessSpec, Supervisor, next_backoff, 
         ("never", 1, 0, False, False),
         ("always", 1, 0, True, False),  # stopping: nothing restarts
         ("always", 1, 5, False, False),  # max_restarts reached
+        ("always", 2, 0, False, False),  # a configuration error: restarting cannot help
     ],
 )
 def test_should_restart(policy, code, restarts, stopping, expected):
@@ -138,3 +139,19 @@ def test_a_held_process_stays_stopped_until_released(tmp_path):
     finally:
         sup.stop()
     assert not sup.state("sleeper").alive
+
+
+def test_a_configuration_error_is_not_restarted_and_keeps_its_line(tmp_path):
+    """A service that exits 2 (its config or an input file is wrong) would meet the same error again."""
+    code = (
+        "import sys; print('2026-12-17 10:00:00,000 E [ingest/front] ingest front: a.osf: no such file'); "
+        "print('2026-12-17 10:00:00,001 I [ingest/front] stopped (pid 1)'); sys.exit(2)"
+    )
+    spec = ProcessSpec("ingest_front", ["-c", code], RestartPolicy(policy="always", backoff_initial_ms=10))
+    sup = Supervisor([spec], log_dir=tmp_path, echo=None)
+    sup.start()
+    events: list[str] = []
+    assert _wait(lambda: events.extend(sup.poll()) or sup.state("ingest_front").gave_up)
+    assert sup.state("ingest_front").restarts == 0
+    assert sup.config_errors() == ["ingest_front: ingest front: a.osf: no such file"]
+    assert events == ["ingest_front: configuration error, not restarted: ingest front: a.osf: no such file"]

@@ -129,3 +129,24 @@ def test_a_refused_call_is_reported_not_raised(monkeypatch):
     monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
     line = in_thread(lambda: priority.lower_thread(PriorityConfig(policy="idle")))
     assert "nice 19 refused" in line and "SCHED_IDLE refused" in line
+
+
+def test_threads_started_by_the_open_are_lowered_with_it():
+    """rerun's threads start when the recording opens (at normal priority); lower() takes them along."""
+    import subprocess
+    import sys
+
+    code = (
+        "import threading, time, os\n"
+        "from services.recorder import priority\n"
+        "from services.recorder.config import PriorityConfig\n"
+        "before = priority.threads_now()\n"
+        "ev = threading.Event(); t = threading.Thread(target=ev.wait); t.start()\n"
+        "started = priority.threads_now() - before\n"
+        "print(priority.lower(PriorityConfig(policy='nice'), started))\n"
+        "print(os.getpriority(os.PRIO_PROCESS, t.native_id)); ev.set()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    line, nice = out.stdout.strip().splitlines()
+    assert "1 of its 1 threads nice 19" in line and nice == "19"
