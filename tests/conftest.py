@@ -60,6 +60,48 @@ class SyntheticOuster:
             column_status=np.ones(info.w, np.uint32),
         )
 
+    def ground_scan(self, metadata_json: str, frame_id: int, mount_T, seed: int = 0):
+        """A scan of flat ground (vehicle z = 0) seen by a sensor mounted at mount_T (sensor -> vehicle),
+        plus a box-shaped wall 8 m ahead and 2 cm range noise; staggered, as a sensor sends it."""
+        import numpy as np
+
+        scan = self.scan(metadata_json, frame_id, labels=False, seed=seed)
+        info = self.core.SensorInfo(metadata_json)
+        lut = self.core.XYZLut(info)
+        one = np.full((info.h, info.w), 1000, np.uint32)
+        p1, p2 = lut(one), lut(2 * one)  # staggered xyz at 1 m and 2 m: p(r) = o + r * d
+        d, o = p2 - p1, 2 * p1 - p2
+        R, t = np.asarray(mount_T)[:3, :3], np.asarray(mount_T)[:3, 3]
+        d_v, o_v = d @ R.T, o @ R.T + t  # rays in the vehicle frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_ground = -o_v[..., 2] / d_v[..., 2]
+            r_wall = (8.0 - o_v[..., 0]) / d_v[..., 0]
+        r_ground[~(r_ground > 0.5)] = np.inf
+        wall_z = o_v[..., 2] + r_wall * d_v[..., 2]
+        r_wall[~((r_wall > 0.5) & (wall_z > 0) & (wall_z < 2.5))] = np.inf
+        r = np.minimum(r_ground, r_wall)
+        rng = np.random.default_rng(seed * 1000 + frame_id)
+        r = r + rng.normal(0, 0.02, r.shape)
+        scan.range_mm = np.where(np.isfinite(r) & (r < 60), np.round(r * 1000), 0).astype(np.uint32)
+        return scan
+
+    def write_ground_recording(self, path, columns: int, frames: int, mount_T, sn: int = 992200000001):
+        """A pcap (JSON beside it) or OSF of `frames` ground scans at columns x 10 Hz; returns its path."""
+        from pathlib import Path
+
+        from forksense.lidar import ouster_io
+
+        path = Path(path)
+        meta = self.metadata(columns=columns, sn=sn)
+        scans = [self.ground_scan(meta, k, mount_T) for k in range(frames)]
+        if path.suffix == ".pcap":
+            ouster_io.write_pcap(path, meta, scans)
+        else:
+            with ouster_io.OsfWriter(path, [meta]) as w:
+                for s in scans:
+                    w.write(0, s)
+        return path
+
     def send(self, metadata_json: str, frame_ids, udp_port: int, gap_s: float) -> None:
         """The scans `frame_ids` (no labels) as lidar packets to 127.0.0.1:udp_port, `gap_s` apart."""
         import socket

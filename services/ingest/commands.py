@@ -18,6 +18,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_inspect)
 
     p = subparsers.add_parser(
+        "calibrate",
+        help="roll, pitch and height of each sensor of a recording from a ground-plane fit -> mounts YAML",
+        description="Fit the ground plane over the first frames of each sensor (robust: RANSAC, then least "
+        "squares on its inliers) and write a mounts file that levels it at z = 0. Yaw and x/y are kept "
+        "from --mounts (or given here). Use the result with demo/up/preprocess/segment --mounts.",
+    )
+    p.add_argument("path", type=Path, help=".pcap (JSON beside it) or .osf")
+    p.add_argument("--out", type=Path, required=True, help="the mounts YAML to write")
+    p.add_argument("--mounts", type=Path, help="existing mounts file: yaw, x, y and other sensors kept")
+    p.add_argument("--sensor", help="names for the recording's sensors in its order, e.g. front,rear_down")
+    p.add_argument("--frames", type=int, default=10, help="frames per sensor to fit (default 10)")
+    p.add_argument("--yaw", type=float, help="yaw in degrees for every calibrated sensor")
+    p.add_argument("--x", type=float, help="x position (m, vehicle frame) for every calibrated sensor")
+    p.add_argument("--y", type=float, help="y position (m, vehicle frame) for every calibrated sensor")
+    p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = subparsers.add_parser(
         "ingest", help="run the ingest service for one sensor", add_help=False, prefix_chars="\0"
     )
     p.add_argument("service_args", nargs=argparse.REMAINDER, help="--config FILE, --set KEY=VALUE, ...")
@@ -107,6 +125,27 @@ def cmd_replay(args: argparse.Namespace) -> int:
     finally:
         svc.close()
     print(json.dumps(summary))
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from forksense.lidar.calibration import CalibrationError
+    from forksense.lidar.mounts import MountsError
+    from forksense.lidar.ouster_io import RecordingError
+    from services.ingest.calibrate import calibrate, write_mounts
+
+    _quiet_ouster()
+    names = [n for n in args.sensor.split(",") if n] if args.sensor else None
+    try:
+        cals, mounts = calibrate(
+            args.path, args.frames, args.mounts, names, args.yaw, args.x, args.y, args.meta
+        )
+        write_mounts(args.out, mounts, cals, args.path)
+    except (RecordingError, MountsError, CalibrationError, OSError) as exc:
+        return _fail("calibrate", exc)
+    for c in cals:
+        print(c.line())
+    print(f"wrote {args.out} ({len(mounts)} mounts); use it with --mounts {args.out}")
     return 0
 
 

@@ -133,7 +133,8 @@ def _run_recording(args, mounts) -> dict[str, int]:
     from forksense.lidar.preprocessing import preprocess_ranges
 
     written: dict[str, int] = {}
-    with open_recording(args.path, meta=args.meta) as rec:
+    names = args.sensor or None  # files named by the sensor ids given, else by the recording's names
+    with open_recording(args.path, meta=args.meta, sensor_names=names) as rec:
         n = len(rec.sensor_info)
         extrinsics = [_mount_for(mounts, i, n, args.path) for i in range(n)]
         geos = [
