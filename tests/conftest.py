@@ -29,9 +29,19 @@ class SyntheticOuster:
 
         self.core = core
 
-    def metadata(self, columns: int = 1024, sn: int = 992200000001, port: int = 7502) -> str:
+    def metadata(self, columns: int = 1024, sn: int = 992200000001, port: int = 7502, rows: int = 64) -> str:
+        """Metadata of the SDK's default sensor in mode columns x 10; rows=128: an OS0-128-like one
+        (beams over +-45 deg, the OS0's staggering pattern) whose frames fit the shipped model."""
         core = self.core
         info = core.SensorInfo.from_default(getattr(core.LidarMode, f"_{columns}x10"))
+        if rows != info.h:
+            import numpy as np
+
+            info.format.pixels_per_column = rows
+            info.beam_altitude_angles = list(np.linspace(45.0, -45.0, rows))
+            info.beam_azimuth_angles = [0.0] * rows
+            info.format.pixel_shift_by_row = [(12, 4, -4, -12)[k % 4] * columns // 1024 for k in range(rows)]
+            info.prod_line = f"OS-0-{rows}"
         info.format.udp_profile_lidar = core.UDPProfileLidar.RNG19_RFL8_SIG16_NIR16
         info.sn = sn
         info.config.udp_port_lidar, info.config.udp_port_imu = port, port + 1
@@ -85,14 +95,17 @@ class SyntheticOuster:
         scan.range_mm = np.where(np.isfinite(r) & (r < 60), np.round(r * 1000), 0).astype(np.uint32)
         return scan
 
-    def write_ground_recording(self, path, columns: int, frames: int, mount_T, sn: int = 992200000001):
-        """A pcap (JSON beside it) or OSF of `frames` ground scans at columns x 10 Hz; returns its path."""
+    def write_ground_recording(
+        self, path, columns: int, frames: int, mount_T, sn: int = 992200000001, rows: int = 128
+    ):
+        """A pcap (JSON beside it) or OSF of `frames` ground scans at rows x columns x 10 Hz (written
+        with ouster-sdk's own writers); returns its path."""
         from pathlib import Path
 
         from forksense.lidar import ouster_io
 
         path = Path(path)
-        meta = self.metadata(columns=columns, sn=sn)
+        meta = self.metadata(columns=columns, sn=sn, rows=rows)
         scans = [self.ground_scan(meta, k, mount_T) for k in range(frames)]
         if path.suffix == ".pcap":
             ouster_io.write_pcap(path, meta, scans)
