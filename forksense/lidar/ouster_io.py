@@ -234,7 +234,9 @@ def _find_json(path: Path) -> Path:
     for candidate in (path.with_suffix(".json"), path.with_name(path.stem + "_metadata.json")):
         if candidate.exists():
             return candidate
-    raise RecordingError(f"{path}: no metadata JSON beside it ({path.with_suffix('.json').name}); pass meta=")
+    raise RecordingError(
+        f"{path}: no metadata JSON beside it ({path.with_suffix('.json').name}); give it with --meta"
+    )
 
 
 def open_recording(

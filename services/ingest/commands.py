@@ -15,6 +15,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("inspect", help="what a recording is: sensors, mode, frames, valid returns")
     p.add_argument("path", help="an Ouster .pcap (JSON beside it) or .osf file, or a SemanticKITTI folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.add_argument(
+        "--model", type=Path, help="say whether the sensors fit this model (default: the shipped one)"
+    )
     p.set_defaults(func=cmd_inspect)
 
     p = subparsers.add_parser(
@@ -161,7 +165,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
     _quiet_ouster()
     try:
-        summary = inspect_path(args.path)
+        summary = inspect_path(args.path, args.meta)
+        model_fit(summary, args.model)
     except (KittiFormatError, RecordingError) as exc:
         return _fail("inspect", exc)
     if args.json:
@@ -178,7 +183,35 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             f"  {s['product']} sn {s['serial']}: {s['rows']} x {s['columns']} @ {s['fps']} Hz {mode}, "
             f"{s['frames']} frames"
         )
+        if "model_fit" in s:
+            print(f"    {s['model_fit']}")
     return 0
+
+
+def model_fit(summary: dict, model: Path | None) -> None:
+    """Each sensor entry gets 'model_fit': whether its rows and width are ones the model takes."""
+    from forksense.contracts.modelcard import ModelCard, card_path
+    from forksense.lidar.ouster_io import RecordingError
+    from forksense.paths import SHIPPED_MODELS_DIR
+
+    if model is None:
+        found = sorted(p for p in SHIPPED_MODELS_DIR.glob("*.onnx") if not p.stem.endswith("_int8"))
+        if not found:
+            return
+        model = found[0]
+    try:
+        card = ModelCard.load(card_path(model))
+    except (OSError, ValueError) as exc:
+        raise RecordingError(
+            f"{card_path(model)}: model card cannot be read: {str(exc).splitlines()[0]}"
+        ) from None
+    for s in summary["sensors"]:
+        problem = card.input.shape_mismatch(s["rows"], s["columns"], "sensor")
+        s["model_fit"] = (
+            f"does not fit {model.name}: {problem}"
+            if problem
+            else f"fits {model.name} (takes {card.input.describe_shape()})"
+        )
 
 
 def _quiet_ouster() -> None:

@@ -13,18 +13,18 @@ import numpy as np
 from forksense.lidar import kitti
 
 
-def inspect_path(path: str | Path) -> dict:
+def inspect_path(path: str | Path, meta: str | None = None) -> dict:
     """A summary dict: format, frames, incomplete_frames, sensors, valid_return_fraction."""
     path = Path(path)
     if path.is_dir():
         return _inspect_kitti(path)
-    return _inspect_recording(path)
+    return _inspect_recording(path, meta)
 
 
-def _inspect_recording(path: Path) -> dict:
+def _inspect_recording(path: Path, meta: str | None = None) -> dict:
     from forksense.lidar import ouster_io  # ouster-sdk loads only when a recording is inspected
 
-    with ouster_io.open_recording(path) as rec:
+    with ouster_io.open_recording(path, meta=meta) as rec:
         sensors = [ouster_io.metadata_summary(m) for m in rec.metadata_json]
         frames = [0] * len(sensors)
         valid = total = 0

@@ -93,3 +93,23 @@ def test_garbage_exit_2(tmp_path, capsys, name, synthetic_ouster):
     assert cli.main(["inspect", "--json", str(path)]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and str(path) in captured.err and captured.err.count("\n") == 1
+
+
+@pytest.mark.parametrize("columns, rows, fits", [(1024, 128, True), (2048, 128, True), (1024, 64, False)])
+def test_inspect_says_whether_the_sensor_fits_the_model(
+    tmp_path, capsys, synthetic_ouster, columns, rows, fits
+):
+    path = synthetic_ouster.write_ground_recording(tmp_path / "r.pcap", columns, 1, np.eye(4), rows=rows)
+    assert cli.main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    takes = "the model takes 128 x 512/1024/2048"
+    want = "fits forksense_xs.onnx (takes 128 x 512/1024/2048)" if fits else f"is {rows} x {columns}, {takes}"
+    assert want in out
+
+
+def test_pcap_without_json_names_the_flag(tmp_path, capsys, synthetic_ouster):
+    path = synthetic_ouster.write_ground_recording(tmp_path / "r.pcap", 512, 1, np.eye(4))
+    path.with_suffix(".json").rename(tmp_path / "elsewhere.json")
+    assert cli.main(["inspect", str(path)]) == 2
+    assert "give it with --meta" in capsys.readouterr().err
+    assert cli.main(["inspect", str(path), "--meta", str(tmp_path / "elsewhere.json")]) == 0
