@@ -106,6 +106,10 @@ def model_overrides(graph: Graph, model: Path | None = None) -> dict[str, dict[s
     path = resolve(model or graph.model)
     if path is None:
         return {}
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such model file")
+    if not card_path(path).is_file():
+        raise ConfigError(f"{path}: its model card {card_path(path).name} is missing beside it")
     try:
         card = ModelCard.load(card_path(path))
     except (OSError, ValueError) as exc:
