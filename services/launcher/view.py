@@ -33,7 +33,7 @@ def services_table(obs: Observed, sup: Supervisor | None) -> Table:
         "RSS MB",
         "status",
     ):
-        t.add_column(col, overflow="fold")
+        t.add_column(col, overflow="ellipsis", no_wrap=col != "status")
     procs = {st.spec.name: st for st in sup.states} if sup else {}
     names = sorted((set(obs.health) | set(procs)) - set(OWN_SESSIONS))
     now = time.monotonic()
@@ -56,7 +56,7 @@ def services_table(obs: Observed, sup: Supervisor | None) -> Table:
             f"{h.stage_p50_ms:.1f}/{h.stage_p99_ms:.1f}" if h.stage_p50_ms >= 0 else "",
             str(drops),
             f"{h.rss_bytes / 2**20:.0f}",
-            h.status[:40],
+            h.status[:60],
         ]
         t.add_row(*row)
     return t
@@ -120,20 +120,52 @@ class LiveView:
             print(f"[{max(0, left_s):4.0f} s left] {safety_line(obs).plain}", file=sys.stderr)
 
 
+class NoRouter(RuntimeError):
+    pass
+
+
+def router_reachable(endpoint: str, timeout_s: float = 1.0) -> bool:
+    """A TCP connect to a tcp/HOST:PORT endpoint succeeds (other transports: assumed reachable)."""
+    import socket
+
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return True
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
 def _session(args: argparse.Namespace):
     from forksense.config import ServiceSettings
     from node.runtime import Service
     from node.session import ZenohSettings
 
-    zs = ZenohSettings(connect=args.connect or ["tcp/127.0.0.1:7447"])
+    endpoints = args.connect or ["tcp/127.0.0.1:7447"]
+    if not any(router_reachable(e) for e in endpoints):
+        raise NoRouter(f"no router at {', '.join(endpoints)} (start the graph, or pass --connect ENDPOINT)")
+    zs = ZenohSettings(connect=endpoints)
     return Service("cli", ServiceSettings(vehicle=args.vehicle, zenoh=zs)).open()
+
+
+def _console() -> Console:
+    import shutil
+
+    return Console(width=shutil.get_terminal_size((160, 40)).columns)
 
 
 def run_top(args: argparse.Namespace) -> int:
     from forksense.can import dbc
     from services.launcher.monitor import Monitor
 
-    svc = _session(args)
+    try:
+        svc = _session(args)
+    except NoRouter as exc:
+        print(f"forksense top: {exc}", file=sys.stderr)
+        return 2
     monitor = Monitor(svc, {int(r): r.name for r in dbc.Reason})
     try:
         if args.once:
@@ -141,9 +173,12 @@ def run_top(args: argparse.Namespace) -> int:
             while time.monotonic() < t_end:
                 monitor.poll()
                 time.sleep(0.1)
-            Console().print(services_table(monitor.obs, None), safety_line(monitor.obs))
+            if not monitor.obs.health:
+                print(f"forksense top: no service reported within {args.wait:.1f} s", file=sys.stderr)
+                return 1
+            _console().print(services_table(monitor.obs, None), safety_line(monitor.obs))
             return 0
-        with Live(refresh_per_second=2) as live:
+        with Live(refresh_per_second=2, console=_console()) as live:
             while True:
                 monitor.poll()
                 live.update(Group(services_table(monitor.obs, None), safety_line(monitor.obs)))
@@ -179,18 +214,38 @@ def describe(msg, full: bool) -> str:
     return text_format.MessageToString(clone)
 
 
+def reason_comment(msg) -> str:
+    """'# reason: NO_INPUT|STALE_INPUT' for a message with a reason bit field, else ''."""
+    from forksense.can import dbc
+    from services.launcher.monitor import reasons
+
+    message = codec.message_of(msg)
+    if "reason" not in type(message).DESCRIPTOR.fields_by_name:
+        return ""
+    return f"# reason: {reasons(int(message.reason), {int(r): r.name for r in dbc.Reason})}\n"
+
+
 def run_echo(args: argparse.Namespace) -> int:
-    svc = _session(args)
+    try:
+        svc = _session(args)
+    except NoRouter as exc:
+        print(f"forksense echo: {exc}", file=sys.stderr)
+        return 2
     sub = svc.tap(args.key, depth=16)
-    n = 0
+    n, waited = 0, 0
     try:
         while args.count <= 0 or n < args.count:
             msg = sub.recv(timeout_s=1.0)
             if msg is None:
+                waited += 1
+                if waited in (1, 10) or waited % 60 == 0:
+                    print(
+                        f"forksense echo: waiting for a publisher on {args.key} ({waited} s)", file=sys.stderr
+                    )
                 continue
             n += 1
             print(f"--- {sub.last_key} ({type(codec.message_of(msg)).__name__})")
-            print(describe(msg, args.full), flush=True)
+            print(describe(msg, args.full) + reason_comment(msg), end="", flush=True)
     except KeyboardInterrupt:
         pass
     finally:

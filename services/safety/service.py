@@ -264,9 +264,14 @@ def loop(svc, cfg, limits, subs, health, receiver, sender, commands, states) -> 
                     crc_ok=True,
                 )
             )
-        svc.status = f"{decision.state.name} {decision.reason!r}"
+        svc.status = f"{decision.state.name} {_reason_names(int(decision.reason))}"
         next_t = max(next_t + period_s, time.monotonic() - period_s)  # no burst after a stall
         svc.wait(max(0.0, next_t - time.monotonic()))
+
+
+def _reason_names(bits: int) -> str:
+    """'NO_INPUT|SENSOR_UNCOVERED' of a reason bit field (readable in top and the logs); '' for none."""
+    return "|".join(r.name or str(int(r)) for r in dbc.Reason if int(r) and bits & int(r))
 
 
 CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs against it before starting

@@ -114,3 +114,26 @@ def test_up_runs_supervises_and_restarts_and_echo_and_top_see_it(tmp_path, free_
     assert up.returncode == 0, out[-2000:]
     assert "relay exited with -9; restart in" in out
     assert "all processes stopped" in out
+
+
+def test_a_service_with_a_configuration_error_stops_up_with_its_line(tmp_path, free_port):
+    extra = """  - name: bad
+    module: tests.launcher.exit2_service
+    restart: {policy: always, backoff_initial_ms: 100}
+"""
+    run = _forksense("up", str(_graph(tmp_path, free_port, extra)), "--duration", "40")
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert (
+        "forksense up: bad: configuration error, not restarted: bad: /nowhere/drive.osf: no such file"
+        in run.stderr
+    )
+    assert "bad restarted" not in run.stderr
+
+
+def test_top_and_echo_say_there_is_no_router(free_port):
+    for args in (("top", "--once"), ("echo", "fk/fk1/safety/command")):
+        run = _forksense(*args, "--connect", endpoint(free_port))
+        assert run.returncode == 2
+        assert run.stderr.strip() == f"forksense {args[0]}: no router at {endpoint(free_port)} " + (
+            "(start the graph, or pass --connect ENDPOINT)"
+        )
