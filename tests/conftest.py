@@ -29,9 +29,19 @@ class SyntheticOuster:
 
         self.core = core
 
-    def metadata(self, columns: int = 1024, sn: int = 992200000001, port: int = 7502) -> str:
+    def metadata(self, columns: int = 1024, sn: int = 992200000001, port: int = 7502, rows: int = 64) -> str:
+        """Metadata of the SDK's default sensor in mode columns x 10; rows=128: an OS0-128-like one
+        (beams over +-45 deg, the OS0's staggering pattern) whose frames fit the shipped model."""
         core = self.core
         info = core.SensorInfo.from_default(getattr(core.LidarMode, f"_{columns}x10"))
+        if rows != info.h:
+            import numpy as np
+
+            info.format.pixels_per_column = rows
+            info.beam_altitude_angles = list(np.linspace(45.0, -45.0, rows))
+            info.beam_azimuth_angles = [0.0] * rows
+            info.format.pixel_shift_by_row = [(12, 4, -4, -12)[k % 4] * columns // 1024 for k in range(rows)]
+            info.prod_line = f"OS-0-{rows}"
         info.format.udp_profile_lidar = core.UDPProfileLidar.RNG19_RFL8_SIG16_NIR16
         info.sn = sn
         info.config.udp_port_lidar, info.config.udp_port_imu = port, port + 1
@@ -59,6 +69,51 @@ class SyntheticOuster:
             instances=rng.integers(0, 1 << 16, shape, dtype=np.uint16) if labels else None,
             column_status=np.ones(info.w, np.uint32),
         )
+
+    def ground_scan(self, metadata_json: str, frame_id: int, mount_T, seed: int = 0):
+        """A scan of flat ground (vehicle z = 0) seen by a sensor mounted at mount_T (sensor -> vehicle),
+        plus a box-shaped wall 8 m ahead and 2 cm range noise; staggered, as a sensor sends it."""
+        import numpy as np
+
+        scan = self.scan(metadata_json, frame_id, labels=False, seed=seed)
+        info = self.core.SensorInfo(metadata_json)
+        lut = self.core.XYZLut(info)
+        one = np.full((info.h, info.w), 1000, np.uint32)
+        p1, p2 = lut(one), lut(2 * one)  # staggered xyz at 1 m and 2 m: p(r) = o + r * d
+        d, o = p2 - p1, 2 * p1 - p2
+        R, t = np.asarray(mount_T)[:3, :3], np.asarray(mount_T)[:3, 3]
+        d_v, o_v = d @ R.T, o @ R.T + t  # rays in the vehicle frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_ground = -o_v[..., 2] / d_v[..., 2]
+            r_wall = (8.0 - o_v[..., 0]) / d_v[..., 0]
+        r_ground[~(r_ground > 0.5)] = np.inf
+        wall_z = o_v[..., 2] + r_wall * d_v[..., 2]
+        r_wall[~((r_wall > 0.5) & (wall_z > 0) & (wall_z < 2.5))] = np.inf
+        r = np.minimum(r_ground, r_wall)
+        rng = np.random.default_rng(seed * 1000 + frame_id)
+        r = r + rng.normal(0, 0.02, r.shape)
+        scan.range_mm = np.where(np.isfinite(r) & (r < 60), np.round(r * 1000), 0).astype(np.uint32)
+        return scan
+
+    def write_ground_recording(
+        self, path, columns: int, frames: int, mount_T, sn: int = 992200000001, rows: int = 128
+    ):
+        """A pcap (JSON beside it) or OSF of `frames` ground scans at rows x columns x 10 Hz (written
+        with ouster-sdk's own writers); returns its path."""
+        from pathlib import Path
+
+        from forksense.lidar import ouster_io
+
+        path = Path(path)
+        meta = self.metadata(columns=columns, sn=sn, rows=rows)
+        scans = [self.ground_scan(meta, k, mount_T) for k in range(frames)]
+        if path.suffix == ".pcap":
+            ouster_io.write_pcap(path, meta, scans)
+        else:
+            with ouster_io.OsfWriter(path, [meta]) as w:
+                for s in scans:
+                    w.write(0, s)
+        return path
 
     def send(self, metadata_json: str, frame_ids, udp_port: int, gap_s: float) -> None:
         """The scans `frame_ids` (no labels) as lidar packets to 127.0.0.1:udp_port, `gap_s` apart."""

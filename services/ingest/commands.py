@@ -17,7 +17,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("inspect", help="what a recording is: sensors, mode, frames, valid returns")
     p.add_argument("path", help="an Ouster .pcap (JSON beside it) or .osf file, or a SemanticKITTI folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.add_argument(
+        "--model", type=Path, help="say whether the sensors fit this model (default: the shipped one)"
+    )
     p.set_defaults(func=cmd_inspect)
+
+    p = subparsers.add_parser(
+        "calibrate",
+        help="roll, pitch and height of each sensor of a recording from a ground-plane fit -> mounts YAML",
+        description="Fit the ground plane over the first frames of each sensor (robust: RANSAC, then least "
+        "squares on its inliers) and write a mounts file that levels it at z = 0. Yaw and x/y are kept "
+        "from --mounts (or given here). Use the result with demo/up/preprocess/segment --mounts.",
+    )
+    p.add_argument("path", type=Path, help=".pcap (JSON beside it) or .osf")
+    p.add_argument("--out", type=Path, required=True, help="the mounts YAML to write")
+    p.add_argument("--mounts", type=Path, help="existing mounts file: yaw, x, y and other sensors kept")
+    p.add_argument("--sensor", help="names for the recording's sensors in its order, e.g. front,rear_down")
+    p.add_argument("--frames", type=int, default=10, help="frames per sensor to fit (default 10)")
+    p.add_argument("--yaw", type=float, help="yaw in degrees for every calibrated sensor")
+    p.add_argument("--x", type=float, help="x position (m, vehicle frame) for every calibrated sensor")
+    p.add_argument("--y", type=float, help="y position (m, vehicle frame) for every calibrated sensor")
+    p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.set_defaults(func=cmd_calibrate)
 
     text = "the ingest service of one sensor: live UDP, a recording or the simulator -> LidarScan"
     p = subparsers.add_parser("ingest", help=text, description=f"{text}.")
@@ -39,6 +61,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--restamp", action="store_true", help="shift stamps to now (default: original stamps)")
     p.add_argument("--meta", help="metadata JSON of a pcap, if not beside it")
+    p.add_argument(
+        "--sensor",
+        help="sensor name(s) to publish under, comma-separated in the recording's sensor order, e.g. "
+        "front or front,rear_down (default: the names forksense recorded, else the serial numbers)",
+    )
     _bus_args(p)
     p.set_defaults(func=cmd_replay)
 
@@ -96,12 +123,34 @@ def cmd_replay(args: argparse.Namespace) -> int:
     _quiet_ouster()
     svc = _service("replay", args)
     try:
-        summary = replay(svc, args.path, args.rate, args.loop, args.restamp, args.meta)
+        sensors = [n for n in args.sensor.split(",") if n] if args.sensor else None
+        summary = replay(svc, args.path, args.rate, args.loop, args.restamp, args.meta, sensors)
     except RecordingError as exc:
         return _fail("replay", exc)
     finally:
         svc.close()
     print(json.dumps(summary))
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from forksense.lidar.calibration import CalibrationError
+    from forksense.lidar.mounts import MountsError
+    from forksense.lidar.ouster_io import RecordingError
+    from services.ingest.calibrate import calibrate, write_mounts
+
+    _quiet_ouster()
+    names = [n for n in args.sensor.split(",") if n] if args.sensor else None
+    try:
+        cals, mounts = calibrate(
+            args.path, args.frames, args.mounts, names, args.yaw, args.x, args.y, args.meta
+        )
+        write_mounts(args.out, mounts, cals, args.path)
+    except (RecordingError, MountsError, CalibrationError, OSError) as exc:
+        return _fail("calibrate", exc)
+    for c in cals:
+        print(c.line())
+    print(f"wrote {args.out} ({len(mounts)} mounts); use it with --mounts {args.out}")
     return 0
 
 
@@ -117,7 +166,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
     _quiet_ouster()
     try:
-        summary = inspect_path(args.path)
+        summary = inspect_path(args.path, args.meta)
+        model_fit(summary, args.model)
     except (KittiFormatError, RecordingError) as exc:
         return _fail("inspect", exc)
     if args.json:
@@ -134,7 +184,35 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             f"  {s['product']} sn {s['serial']}: {s['rows']} x {s['columns']} @ {s['fps']} Hz {mode}, "
             f"{s['frames']} frames"
         )
+        if "model_fit" in s:
+            print(f"    {s['model_fit']}")
     return 0
+
+
+def model_fit(summary: dict, model: Path | None) -> None:
+    """Each sensor entry gets 'model_fit': whether its rows and width are ones the model takes."""
+    from forksense.contracts.modelcard import ModelCard, card_path
+    from forksense.lidar.ouster_io import RecordingError
+    from forksense.paths import SHIPPED_MODELS_DIR
+
+    if model is None:
+        found = sorted(p for p in SHIPPED_MODELS_DIR.glob("*.onnx") if not p.stem.endswith("_int8"))
+        if not found:
+            return
+        model = found[0]
+    try:
+        card = ModelCard.load(card_path(model))
+    except (OSError, ValueError) as exc:
+        raise RecordingError(
+            f"{card_path(model)}: model card cannot be read: {str(exc).splitlines()[0]}"
+        ) from None
+    for s in summary["sensors"]:
+        problem = card.input.shape_mismatch(s["rows"], s["columns"], "sensor")
+        s["model_fit"] = (
+            f"does not fit {model.name}: {problem}"
+            if problem
+            else f"fits {model.name} (takes {card.input.describe_shape()})"
+        )
 
 
 def _quiet_ouster() -> None:

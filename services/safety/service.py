@@ -372,7 +372,7 @@ def loop(svc, cfg, limits, subs, workers, io: LoopIO, receiver, sender) -> None:
         io.commands.put(command_message(decision, sender.counter, receiver.latest, header))
         publish_vehicle_state(io.states, receiver)
         deadline.check(sender)
-        svc.status = f"{decision.state.name} {decision.reason!r}{deadline.status()}"
+        svc.status = f"{decision.state.name} {_reason_names(int(decision.reason))}{deadline.status()}"
         next_t = max(next_t + period_s, time.monotonic() - period_s)  # no burst after a stall
         svc.wait(max(0.0, next_t - time.monotonic()))
 
@@ -413,6 +413,11 @@ def publish_vehicle_state(states: Any, receiver: VehicleStateReceiver) -> None:
             crc_ok=True,
         )
     )
+
+
+def _reason_names(bits: int) -> str:
+    """'NO_INPUT|SENSOR_UNCOVERED' of a reason bit field (readable in top and the logs); '' for none."""
+    return "|".join(r.name or str(int(r)) for r in dbc.Reason if int(r) and bits & int(r))
 
 
 CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs against it before starting

@@ -11,7 +11,9 @@ from forksense.contracts.modelcard import InputSpec
 H, W = 16, 64
 
 
-def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int = 0) -> Path:
+def export_tiny_model(
+    path: Path, spec: InputSpec, classes: int = 10, seed: int = 0, fixed_width: bool = False
+) -> Path:
     """A small conv net with a softmax attention (input "input" B x 8 x H x W, output "logits" B x K x H x W,
     dynamic batch)."""
     import torch
@@ -40,7 +42,8 @@ def export_tiny_model(path: Path, spec: InputSpec, classes: int = 10, seed: int 
         nn.ReLU(),
         nn.Conv2d(16, classes, 1),
     ).eval()
-    return export_with_card(net, path, spec, "tiny-conv")
+    # a card that takes several widths gets a dynamic width axis (fixed_width: a wrong graph for it)
+    return export_with_card(net, path, spec, "tiny-conv", dynamic_width=not fixed_width)
 
 
 @pytest.fixture(scope="session")
