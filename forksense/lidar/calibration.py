@@ -57,8 +57,10 @@ def _plane_lsq(pts: np.ndarray) -> tuple[np.ndarray, float]:
 
 def _ransac(
     pts: np.ndarray, threshold_m: float, iterations: int, rng: np.random.Generator, min_height_m: float
-):
-    best_n, best_d, best_count = None, 0.0, -1
+) -> tuple[np.ndarray | None, float]:
+    """The plane (n, d) with the most inliers among `iterations` random triples; (None, 0) if none."""
+    best_n: np.ndarray | None = None
+    best_d, best_count = 0.0, -1
     triples = rng.integers(0, len(pts), size=(iterations, 3))
     for i, j, k in triples:
         n = np.cross(pts[j] - pts[i], pts[k] - pts[i])
