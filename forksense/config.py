@@ -53,8 +53,11 @@ class HeapSettings(StrictModel):
     report_every_s: float = Field(0.0, ge=0)  # > 0: log glibc's heap account this often (a soak's probe)
 
 
+DEFAULT_VEHICLE = "fk1"  # the vehicle id where a config names none
+
+
 class ServiceSettings(StrictModel):
-    vehicle: str = Field("fk1", pattern=r"^[A-Za-z0-9_-]+$")
+    vehicle: str = Field(DEFAULT_VEHICLE, pattern=r"^[A-Za-z0-9_-]+$")  # every key starts fk/<vehicle>/
     zenoh: ZenohSettings = ZenohSettings()
     health_period_ms: int = Field(1000, gt=0)
     log_level: str = "INFO"

@@ -1,7 +1,9 @@
 """The stream table (docs/design.md, Streams): every key expression, its message, rate and QoS, in one place.
 
 Health checks, the recorder, `forksense top`, the budget tests and the README's table all read STREAMS;
-nothing else spells a key template.
+the keys that are not streams (the sensor metadata queryable, the CAN-over-Zenoh bus) are in KEYS.
+Nothing else spells a key template: every key of a vehicle starts `fk/<vehicle>/`, so two trucks on one
+Zenoh network share none (tests/common/test_vehicle_keys.py).
 """
 
 from __future__ import annotations
@@ -23,8 +25,34 @@ class Qos(enum.Enum):
     BEST_EFFORT = "best-effort"  # default QoS, small messages (health, ground truth)
 
 
+class _Template:
+    """A key template with {fields}; `format` fills them all or names the missing ones."""
+
+    name: str
+    key: str
+
+    @functools.cached_property
+    def fields(self) -> tuple[str, ...]:
+        return tuple(f for _, f, _, _ in string.Formatter().parse(self.key) if f)
+
+    def format(self, **values: str) -> str:
+        missing = [f for f in self.fields if f not in values]
+        if missing:
+            raise KeyError(f"{self.name!r} needs {missing} to form its key {self.key!r}")
+        return self.key.format(**{f: values[f] for f in self.fields})
+
+
 @dataclass(frozen=True)
-class Stream:
+class Key(_Template):
+    """A key that is not a stream of messages: a queryable, or the CAN bus's per-channel prefix."""
+
+    name: str
+    key: str  # template with {vehicle} and others
+    what: str
+
+
+@dataclass(frozen=True)
+class Stream(_Template):
     name: str
     key: str  # template with {vehicle}, {sensor}, {service}
     message: type[Message]
@@ -34,16 +62,6 @@ class Stream:
     record: bool
     shm: bool = False
     depth: int = 2  # ring-channel depth of each consumer
-
-    @functools.cached_property
-    def fields(self) -> tuple[str, ...]:
-        return tuple(f for _, f, _, _ in string.Formatter().parse(self.key) if f)
-
-    def format(self, **values: str) -> str:
-        missing = [f for f in self.fields if f not in values]
-        if missing:
-            raise KeyError(f"stream {self.name!r} needs {missing} to form its key {self.key!r}")
-        return self.key.format(**{f: values[f] for f in self.fields})
 
     def wildcard(self, vehicle: str = "*") -> str:
         """Key expression that matches this stream for every sensor/service of a vehicle."""
@@ -88,9 +106,15 @@ STREAMS: tuple[Stream, ...] = (
 
 BY_NAME: dict[str, Stream] = {s.name: s for s in STREAMS}
 
-# Keys that are not streams: the sensor metadata queryable, and the CAN-over-Zenoh bus of the simulator.
-SENSOR_INFO_KEY = "fk/{vehicle}/lidar/{sensor}/info"
-CAN_KEY_PREFIX = "fk/{vehicle}/can"
+KEYS: tuple[Key, ...] = (
+    Key("sensor_info", "fk/{vehicle}/lidar/{sensor}/info", "queryable: the sensor's metadata JSON (ingest)"),
+    # ZenohBus (node/can/zenoh_bus.py) puts each frame on `<this key>/<frame id in hex>`
+    Key("can", "fk/{vehicle}/can/{channel}", "CAN over Zenoh: one bus channel, one key per frame id below"),
+)
+KEY_BY_NAME: dict[str, Key] = {k.name: k for k in KEYS}
+
+SENSOR_INFO_KEY = KEY_BY_NAME["sensor_info"].key
+CAN_KEY_PREFIX = KEY_BY_NAME["can"].key.removesuffix("/{channel}")  # fk/{vehicle}/can
 
 
 def stream(name: str) -> Stream:
@@ -98,6 +122,19 @@ def stream(name: str) -> Stream:
         return BY_NAME[name]
     except KeyError:
         raise KeyError(f"unknown stream {name!r}; known: {sorted(BY_NAME)}") from None
+
+
+def key(name: str, **values: str) -> str:
+    """The concrete key of a stream or of a KEYS entry, e.g. key("sensor_info", vehicle=v, sensor=s)."""
+    template: _Template | None = BY_NAME.get(name) or KEY_BY_NAME.get(name)
+    if template is None:
+        raise KeyError(f"unknown key {name!r}; known: {sorted(BY_NAME) + sorted(KEY_BY_NAME)}")
+    return template.format(**values)
+
+
+def can_prefix(vehicle: str) -> str:
+    """The CAN-over-Zenoh prefix of a vehicle, `fk/<vehicle>/can`: a bus channel is one level below."""
+    return CAN_KEY_PREFIX.format(vehicle=vehicle)
 
 
 def match(key: str) -> tuple[Stream, dict[str, str]] | None:

@@ -13,6 +13,8 @@ import can
 from pydantic import BaseModel, ConfigDict, Field
 
 from forksense.can.allowlist import Allowlist, check_send
+from forksense.config import DEFAULT_VEHICLE
+from forksense.contracts import topics
 from node.can.log import FrameLog
 
 
@@ -24,12 +26,19 @@ class CanBusSettings(BaseModel):
     zenoh_connect: list[str] | None = None  # zenoh interface only
     zenoh_listen: list[str] | None = None
     zenoh_mode: Literal["peer", "client"] = "peer"
-    zenoh_key_prefix: str = Field("fk/fk1/can", pattern=r"^[A-Za-z0-9_/-]+$")
+    # None: the vehicle's own prefix from the key table, fk/<vehicle>/can (topics.can_prefix)
+    zenoh_key_prefix: str | None = Field(None, pattern=r"^[A-Za-z0-9_/-]+$")
     log_path: str | None = None  # candump .log of every frame sent and received
 
 
-def open_bus(settings: CanBusSettings, receive: Allowlist | None = None, session: Any = None) -> can.BusABC:
-    """The bus. `session` (zenoh only): share a service's Zenoh session when no endpoints are set."""
+def open_bus(
+    settings: CanBusSettings,
+    receive: Allowlist | None = None,
+    session: Any = None,
+    vehicle: str = DEFAULT_VEHICLE,
+) -> can.BusABC:
+    """The bus. `session` (zenoh only): share a service's Zenoh session when no endpoints are set;
+    `vehicle`: whose CAN keys (fk/<vehicle>/can/<channel>/<id>) unless the settings name a prefix."""
     kwargs: dict[str, Any] = {}
     if receive is not None:
         kwargs["can_filters"] = [
@@ -41,7 +50,7 @@ def open_bus(settings: CanBusSettings, receive: Allowlist | None = None, session
             connect=settings.zenoh_connect,
             listen=settings.zenoh_listen,
             mode=settings.zenoh_mode,
-            key_prefix=settings.zenoh_key_prefix,
+            key_prefix=settings.zenoh_key_prefix or topics.can_prefix(vehicle),
         )
         if session is not None and settings.zenoh_connect is None and settings.zenoh_listen is None:
             kwargs["session"] = session

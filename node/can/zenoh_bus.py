@@ -6,7 +6,8 @@ cantools. Usage: `can.Bus(interface="zenoh", channel="vcan0", connect=["tcp/127.
 
 Key expressions: one key per frame id under the channel prefix, `<prefix>/<id in hex>`, so a Zenoh
 access-control rule can restrict who may put which id. `channel` is either a full key prefix
-("fk/fk1/can/vcan0") or a bare name prefixed with `key_prefix` (default "fk/fk1/can"). Frames are put
+("fk/fk1/can/vcan0") or a bare name below `key_prefix`, by default the vehicle's own prefix from the key
+table (forksense.contracts.topics KEYS "can": `fk/<vehicle>/can/<channel>`). Frames are put
 with congestion control BLOCK, real-time priority, express. Session: multicast scouting off, explicit
 endpoints (node/session.py rules), no shared memory (frames are 16-80 bytes); `session=` reuses a
 service's open session instead (the bus then leaves it open).
@@ -24,6 +25,9 @@ import time
 from typing import Any
 
 import can
+
+from forksense.config import DEFAULT_VEHICLE
+from forksense.contracts import topics
 
 _HEADER = struct.Struct("<QdIBB")
 _EXT, _REMOTE, _ERROR, _FD, _BRS, _ESI = (1 << i for i in range(6))
@@ -73,7 +77,8 @@ class ZenohBus(can.BusABC):
         self,
         channel: str = "vcan0",
         *,
-        key_prefix: str = "fk/fk1/can",
+        key_prefix: str | None = None,
+        vehicle: str = DEFAULT_VEHICLE,
         connect: list[str] | None = None,
         listen: list[str] | None = None,
         mode: str = "peer",
@@ -89,7 +94,8 @@ class ZenohBus(can.BusABC):
 
         self.channel_info = f"zenoh {channel}"
         self.channel = str(channel)
-        self.key = self.channel if "/" in self.channel else f"{key_prefix}/{self.channel}"
+        prefix = key_prefix or topics.can_prefix(vehicle)
+        self.key = self.channel if "/" in self.channel else f"{prefix}/{self.channel}"
         self._zenoh = zenoh
         # a service passes its own session in (and closes it itself); a bare bus opens its own
         self._owns_session = session is None

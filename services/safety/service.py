@@ -297,7 +297,9 @@ def body(svc: Service, cfg: SafetySettings) -> None:
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
     limits = load_limits(cfg)
-    bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session)
+    bus = open_bus(
+        cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session, vehicle=svc.vehicle
+    )
     allow = allowlist.send_allowlist(db, dbc.SAFETY_NODE)
     sender = CyclicCommand(codec_, frame_log, cfg.decision_stale_ms, allow, svc.count)
     task = start_cyclic(bus, sender)

@@ -113,7 +113,9 @@ def body(svc: Service, cfg: VehicleSimSettings) -> None:
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
-    bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.VEHICLE_NODE), session=svc.session)
+    bus = open_bus(
+        cfg.can, allowlist.receive_allowlist(db, dbc.VEHICLE_NODE), session=svc.session, vehicle=svc.vehicle
+    )
     receiver = CommandReceiver(codec_, svc, frame_log, 1000.0 / cfg.rate_hz)
     notifier = can.Notifier(bus, [receiver])
     sender = GuardedSender(bus, allowlist.send_allowlist(db, dbc.VEHICLE_NODE), frame_log)
