@@ -49,6 +49,7 @@ from google.protobuf.message import Message
 from forksense.config import ConfigError, ServiceSettings, load, parse_override
 from forksense.contracts import topics
 from forksense.contracts.codec import PayloadError, Split, decode, encode, message_of
+from forksense.contracts.counters import RUNTIME, UNSPECIFIED, CounterTable
 from forksense.contracts.messages import Header, Health, StreamStats, now_ns
 from forksense.contracts.messages import derive_header as derive_header  # re-exported for the services
 from forksense.contracts.messages import stamp as stamp  # re-exported for the services
@@ -316,12 +317,19 @@ class _StageTimer:
 
 
 class Service:
-    def __init__(self, name: str, settings: ServiceSettings, instance: str | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        settings: ServiceSettings,
+        instance: str | None = None,
+        counters: CounterTable | None = None,
+    ) -> None:
         self.name = name
         self.service_id = f"{name}_{instance}" if instance else name
         self.settings = settings
         self.vehicle = settings.vehicle
         self.counters: Counter[str] = Counter()
+        self.counter_table = RUNTIME + counters if counters is not None else RUNTIME  # name -> kind
         self.ratelog = _RateLimitedLog()
         self.status = "starting"  # one line for Health; services keep it current
         self.ok = True  # a service sets it False while degraded (e.g. a silent sensor)
@@ -457,6 +465,10 @@ class Service:
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] += n
 
+    def declare(self, counters: CounterTable) -> None:
+        """Add counters to this service's table (their kinds go out in Health)."""
+        self.counter_table = self.counter_table + counters
+
     @contextlib.contextmanager
     def stage(self, name: str = "") -> Iterator[_StageTimer]:
         timer = _StageTimer()
@@ -483,6 +495,10 @@ class Service:
         h.header.stamp_ns, h.header.valid, h.header.frame_id = t, True, ""
         for k, v in self.counters.items():
             h.counters[k] = v
+            kind = self.counter_table.kind(k)
+            h.counter_kinds[k] = kind
+            if kind == UNSPECIFIED:  # a programming error, shown as a drop: never hidden
+                self.ratelog.warning(f"undeclared:{k}", f"counter {k!r} is not declared (counted as a drop)")
         return h
 
     def _health_loop(self) -> None:
@@ -538,6 +554,7 @@ def run_service(
     body: Callable[[Service, S], None],
     argv: list[str] | None = None,
     instance_field: str | None = None,
+    counters: CounterTable | None = None,
 ) -> int:
     args = _parse_args(name, argv)
     try:
@@ -546,7 +563,7 @@ def run_service(
         print(f"forksense {name}: {exc}", file=sys.stderr)
         return 2
     instance = getattr(cfg, instance_field) if instance_field else None
-    svc = Service(name, cfg, instance)
+    svc = Service(name, cfg, instance, counters)
     setup_logging(cfg.log_level, svc.service_id)
     log.info("effective config: %s", json.dumps(cfg.model_dump(mode="json"), sort_keys=True))
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -21,6 +21,7 @@ Health = pb.Health
 StreamStats = pb.StreamStats
 GroundTruth = pb.GroundTruth
 SafetyState = pb.SafetyState
+CounterKind = pb.CounterKind
 Direction = pb.Direction
 
 
@@ -65,5 +66,6 @@ __all__ = [
     "StreamStats",
     "GroundTruth",
     "SafetyState",
+    "CounterKind",
     "Direction",
 ]

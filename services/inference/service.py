@@ -25,6 +25,7 @@ from forksense.contracts.codec import PayloadError, Split, from_tensor, split
 from forksense.contracts.messages import Frame, Header, Segmentation
 from node.runtime import Publisher, Service, derive_header, now_ns, run_service, stamp
 from services.inference.config import InferenceConfig
+from services.inference.counters import COUNTERS
 from services.inference.pairing import Batch, Pairer
 from services.inference.postprocess import BatchOutcome, BatchRunner, SensorResult
 from services.inference.runtime import InferenceRuntime, ModelError
@@ -169,7 +170,7 @@ CONFIG_MODEL = InferenceConfig
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("inference", InferenceConfig, body, argv)
+    return run_service("inference", InferenceConfig, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -83,10 +83,11 @@ def _service(name: str, args: argparse.Namespace):
     from forksense.config import ServiceSettings
     from node.runtime import Service, setup_logging
     from node.session import ZenohSettings
+    from services.ingest.counters import COUNTERS
 
     zenoh = ZenohSettings(connect=args.zenoh_connect, listen=args.zenoh_listen)
     settings = ServiceSettings(zenoh=zenoh, **({"vehicle": args.vehicle} if args.vehicle else {}))
-    svc = Service(name, settings)
+    svc = Service(name, settings, counters=COUNTERS)
     setup_logging(settings.log_level, name)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, svc.stop)

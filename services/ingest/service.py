@@ -24,6 +24,7 @@ from forksense.lidar.kitti import KittiFormatError
 from node.runtime import Service, now_ns, run_service, stamp
 from services.ingest import convert
 from services.ingest.config import IngestSettings
+from services.ingest.counters import COUNTERS
 from services.ingest.sources import Clock, EndOfSource, Pose, ScanSource, SimSource, open_scan_source
 
 log = logging.getLogger("forksense.ingest")
@@ -109,7 +110,7 @@ CONFIG_MODEL = IngestSettings  # the launcher validates a graph's configs agains
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("ingest", CONFIG_MODEL, body, argv, instance_field="sensor")
+    return run_service("ingest", CONFIG_MODEL, body, argv, instance_field="sensor", counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forksense.contracts import topics
+from forksense.contracts.counters import LOSSES, UNSPECIFIED, kind_name
 from forksense.contracts.messages import Health, SafetyCommand, SafetyState
 from node.runtime import Service
 
 OWN_SESSIONS = ("launcher", "cli")
-# Health counters that name a drop (inference "skip_spec_mismatch:front", safety "bad_segmentation:front")
-DROP_WORDS = ("drop", "malformed", "skip", "rejected", "invalid", "bad_", "error")
 STATE_NAMES = {v: SafetyState.Name(v).removeprefix("SAFETY_STATE_") for v in SafetyState.values()}
 
 
@@ -85,6 +84,12 @@ def _output_count(h: Health, stream_name: str) -> int:
     return sum(o.received for o in h.outputs if s.pattern().match(o.key))
 
 
+def losses(h: Health) -> dict[str, int]:
+    """The counters of a Health that count losses (kind drop or reject, or undeclared), by name; the
+    kind comes with the Health (counter_kinds), whatever the name says."""
+    return {k: v for k, v in h.counters.items() if h.counter_kinds.get(k, UNSPECIFIED) in LOSSES}
+
+
 def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: str) -> dict:
     frames_in = {}
     for sensor in sensors:
@@ -99,9 +104,8 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
             hit = topics.match(i.key.replace("*", "x"))
             name = hit[0].name if hit else i.key
             drops[name] += i.dropped + i.errors
-        for k, v in h.counters.items():
-            if any(w in k for w in DROP_WORDS):
-                drops[f"{h.service}:{k}"] += v
+        for k, v in losses(h).items():
+            drops[f"{h.service}:{k}"] += v
     return {
         "frames_in": frames_in,
         "frames_segmented": _output_count(inference, "segmentation") if inference else 0,
@@ -119,6 +123,7 @@ def summarise(obs: Observed, sensors: list[str], can_frames_sent: int, model: st
                 "rss_mb": round(h.rss_bytes / 2**20, 1),
                 "stage_ms": {"p50": round(h.stage_p50_ms, 2), "p99": round(h.stage_p99_ms, 2)},
                 "counters": dict(h.counters),
+                "counter_kinds": {k: kind_name(h.counter_kinds.get(k, UNSPECIFIED)) for k in h.counters},
             }
             for name, h in sorted(obs.health.items())
             if name not in OWN_SESSIONS  # the launcher's own monitor is not a service of the graph

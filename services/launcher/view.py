@@ -13,7 +13,7 @@ from rich.table import Table
 from rich.text import Text
 
 from forksense.contracts import codec, topics
-from services.launcher.monitor import OWN_SESSIONS, STATE_NAMES, Observed
+from services.launcher.monitor import OWN_SESSIONS, STATE_NAMES, Observed, losses
 from services.launcher.supervisor import Supervisor
 
 STATE_STYLE = {"DRIVE": "bold green", "SLOW": "bold yellow", "STOP": "bold red", "FAULT": "bold magenta"}
@@ -48,7 +48,7 @@ def services_table(obs: Observed, sup: Supervisor | None) -> Table:
         rate_in = sum(i.rate_hz for i in h.inputs)
         rate_out = sum(o.rate_hz for o in h.outputs)
         lat = [i.latency_p50_ms for i in h.inputs if i.latency_p50_ms >= 0]
-        drops = sum(i.dropped + i.errors for i in h.inputs)
+        drops = sum(i.dropped + i.errors for i in h.inputs) + sum(losses(h).values())
         row += [
             f"{rate_in:.1f}",
             f"{rate_out:.1f}",

@@ -17,6 +17,7 @@ import sys
 from forksense.contracts import topics
 from node.runtime import Service, run_service, stamp
 from services.preprocess.config import PreprocessConfig, check_card
+from services.preprocess.counters import COUNTERS
 from services.preprocess.frames import FrameBuilder
 
 log = logging.getLogger("forksense")
@@ -67,7 +68,7 @@ CONFIG_MODEL = PreprocessConfig  # the launcher validates a graph's configs agai
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("preprocess", CONFIG_MODEL, body, argv, instance_field="sensor")
+    return run_service("preprocess", CONFIG_MODEL, body, argv, instance_field="sensor", counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from forksense.lidar.ouster_io import pixel_shifts as shifts_from_metadata
 from node.runtime import Service, Subscriber, run_service
 from services.recorder import blueprint, priority
 from services.recorder.config import RecorderConfig
+from services.recorder.counters import COUNTERS
 from services.recorder.dispatch import MessageLogger
 from services.recorder.sinks import SinkError, Sinks
 
@@ -154,7 +155,7 @@ CONFIG_MODEL = RecorderConfig  # the launcher validates a graph's configs agains
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("recorder", CONFIG_MODEL, body, argv)
+    return run_service("recorder", CONFIG_MODEL, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service, stamp
 from services.safety import policy
 from services.safety.config import SafetyLimits
+from services.safety.counters import COUNTERS
 
 log = logging.getLogger("forksense")
 
@@ -426,7 +427,7 @@ CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs agains
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("safety", CONFIG_MODEL, body, argv)
+    return run_service("safety", CONFIG_MODEL, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":

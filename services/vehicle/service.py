@@ -28,6 +28,7 @@ from node.can.interface import CanBusSettings, GuardedSender, open_bus
 from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service
 from services.vehicle import dynamics as D
+from services.vehicle.counters import COUNTERS
 
 log = logging.getLogger("forksense")
 
@@ -167,7 +168,7 @@ CONFIG_MODEL = VehicleSimSettings  # the launcher validates a graph's configs ag
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("vehicle_sim", CONFIG_MODEL, body, argv)
+    return run_service("vehicle_sim", CONFIG_MODEL, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from forksense.contracts.counters import INFO
 from forksense.contracts.messages import Health, SafetyCommand, StageStamp, StreamStats
+from services.inference.counters import COUNTERS as INFERENCE
 from services.launcher.demo import count_can_frames, judge
-from services.launcher.monitor import Observed, percentiles, reasons, summarise
+from services.launcher.monitor import Observed, losses, percentiles, reasons, summarise
+from services.preprocess.counters import COUNTERS as PREPROCESS
+from services.recorder.counters import COUNTERS as RECORDER
 
 NAMES = {1: "NO_INPUT", 2: "STALE_INPUT", 1024: "PERSON_STOP"}
 
@@ -44,10 +48,12 @@ def test_reasons_and_percentiles():
     assert percentiles([1.0, 2.0, 3.0])["p50"] == 2.0
 
 
-def _health(service: str, outputs=(), inputs=(), counters=None, status="running") -> Health:
+def _health(service: str, outputs=(), inputs=(), counters=None, status="running", table=None) -> Health:
+    """A Health as the runtime sends it: each counter with its kind from the service's table."""
     h = Health(service=service, outputs=list(outputs), inputs=list(inputs), status=status)
     for k, v in (counters or {}).items():
         h.counters[k] = v
+        h.counter_kinds[k] = (table or INFERENCE).kind(k)
     return h
 
 
@@ -63,7 +69,7 @@ def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_o
             StreamStats(key="fk/fk1/perception/rear_down/segmentation", received=6),
         ],
         [StreamStats(key="fk/fk1/lidar/front/frame", dropped=3, errors=1)],
-        {"skipped_invalid": 2, "batches": 9, "skip_spec_mismatch:front": 1},
+        {"skip_invalid:rear_down": 2, "pair:batches": 9, "skip_spec_mismatch:front": 1},
     )
     obs.health["launcher"] = _health(
         "launcher", inputs=[StreamStats(key="fk/fk1/sim/vehicle/pose", dropped=99)]
@@ -71,7 +77,11 @@ def test_summary_counts_frames_and_drops_from_health_and_ignores_the_launchers_o
     s = summarise(obs, ["front", "rear_down"], can_frames_sent=10, model="m.onnx")
     assert s["frames_in"] == {"front": 42, "rear_down": 0}
     assert s["frames_segmented"] == 13
-    assert s["drops"] == {"frame": 4, "inference:skip_spec_mismatch:front": 1, "inference:skipped_invalid": 2}
+    assert s["drops"] == {
+        "frame": 4,
+        "inference:skip_spec_mismatch:front": 1,
+        "inference:skip_invalid:rear_down": 2,
+    }
     assert s["can_frames_sent"] == 10 and s["model"] == "m.onnx"
     assert sorted(s["services"]) == ["inference", "ingest_front"]  # not the launcher's own session
 
@@ -141,3 +151,37 @@ def test_after_stopping_the_monitor_waits_for_each_services_final_health():
     assert not arriving  # it polled until the last one came
     mon.obs.health["safety"] = _health("safety")  # one that never sends its final Health
     assert mon.wait_stopped(["safety"], timeout_s=0.1) is False
+
+
+def test_drops_are_read_from_the_declared_kind_not_the_name():
+    """The recorder's shed and pause are losses; invalid (recorded all the same) is not; an undeclared
+    counter is shown as a loss; a counter called 'drop_...' of kind info is not one."""
+    obs = Observed()
+    counters = {
+        "shed:scan": 3,
+        "sink_paused": 2,
+        "invalid:frame": 5,
+        "received:scan": 40,
+        "sink:flush_errors": 1,
+    }
+    obs.health["recorder"] = _health("recorder", counters=counters, table=RECORDER)
+    obs.health["preprocess_front"] = _health(
+        "preprocess_front", counters={"drop_no_metadata": 1, "metadata_queries": 2}, table=PREPROCESS
+    )
+    weird = _health("odd", counters={"x": 1})
+    weird.counters["drop_but_info"] = 4
+    weird.counter_kinds["drop_but_info"] = INFO
+    weird.counters["never_declared"] = 7  # no kind sent: unspecified
+    obs.health["odd"] = weird
+    drops = summarise(obs, [], 0, "m")["drops"]
+    assert drops == {
+        "recorder:shed:scan": 3,
+        "recorder:sink_paused": 2,
+        "recorder:sink:flush_errors": 1,
+        "preprocess_front:drop_no_metadata": 1,
+        "odd:x": 1,  # undeclared in the inference table this helper defaults to
+        "odd:never_declared": 7,
+    }
+    kinds = summarise(obs, [], 0, "m")["services"]["recorder"]["counter_kinds"]
+    assert kinds["shed:scan"] == "drop" and kinds["invalid:frame"] == "info"
+    assert losses(obs.health["recorder"]) == {"shed:scan": 3, "sink_paused": 2, "sink:flush_errors": 1}

@@ -1,0 +1,16 @@
+"""The safety service's Health counters and their kinds (forksense/contracts/counters.py)."""
+
+from forksense.contracts.counters import DROP, REJECT, Counter, CounterTable
+
+CAN_RX = CounterTable(
+    Counter("can_rx_unknown_id", REJECT, "a received frame id outside the receive allowlist"),
+    Counter("can_rx_{e2e_status}", REJECT, "a received frame the E2E check refuses (crc, counter, length)"),
+    Counter("can_rx_out_of_range", REJECT, "a received frame with a signal outside its DBC range"),
+    Counter("can_rx_error", DROP, "a CAN receive error (the bus thread goes on)"),
+)
+
+COUNTERS = CAN_RX + CounterTable(
+    Counter("can_tx_encode_error", DROP, "a command that could not be encoded: not sent"),
+    Counter("can_tx_send_error", DROP, "a command the bus refused to send"),
+    Counter("bad_segmentation:{sensor}", REJECT, "a Segmentation that does not fit its frame: none"),
+)
