@@ -39,7 +39,7 @@ class ZenohSettings(StrictModel):
     # (the large ones go through the publishing pool below). Readers map it too: RSS counts its pages.
     shm_pool_mib: int = Field(32, ge=16)
     shm_enabled: bool = True
-    # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
+    # This process's own pool for publishing large payloads (node/pubsub.py, ShmOut): ~8 frames. Every process
     # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
     shm_publish_pool_mib: int = Field(48, ge=0)  # 0: publish as bytes
 

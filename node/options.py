@@ -38,13 +38,11 @@ def parse_args(name: str, argv: list[str] | None) -> argparse.Namespace:
 
 
 def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
-    """The config overrides the options carry: each --set KEY=VALUE (VALUE as YAML) and the endpoints."""
-    import yaml
+    """The config overrides the options carry: each --set KEY=VALUE (VALUE as YAML; a malformed one is a
+    one-line ConfigError) and the --zenoh-* endpoints."""
+    from forksense.config import parse_override
 
-    out: dict[str, Any] = {}
-    for item in args.set or []:
-        key, _, value = item.partition("=")
-        out[key] = yaml.safe_load(value)
+    out: dict[str, Any] = dict(parse_override(item) for item in args.set or [])
     if args.zenoh_connect:
         out["zenoh.connect"] = args.zenoh_connect
     if args.zenoh_listen:

@@ -73,7 +73,7 @@ def start_feeder(
     to `on_sample`: it waits in `recv()` without the GIL and ends when the subscriber is undeclared or
     its session closed (ZError). Any other failure, receiving or handling one sample, is `on_error` (a
     counted drop) and it goes on: a dead feeder would leave the subscription deaf. Used instead of a
-    zenoh-python callback, whose thread is fed by an unbounded queue (node/runtime.py, _Ring)."""
+    zenoh-python callback, whose thread is fed by an unbounded queue (node/pubsub.py, Ring)."""
 
     def run() -> None:
         while True:

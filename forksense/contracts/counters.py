@@ -70,7 +70,7 @@ class CounterTable:
         return UNSPECIFIED
 
 
-# The node runtime's own counters (node/runtime.py), part of every service's table.
+# The node runtime's own counters (node/pubsub.py, node/service.py), part of every service's table.
 RUNTIME = CounterTable(
     Counter("malformed:{stream}", REJECT, "a payload that does not decode as its stream's message"),
     Counter("receive_error:{stream}", DROP, "a sample the subscriber's feeder could not receive"),

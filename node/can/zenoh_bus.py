@@ -119,7 +119,7 @@ class ZenohBus(can.BusABC):
         self.malformed = 0  # payloads that were not frames
         # Zenoh's own ring channel (bounded, drops the oldest) and a feeder thread, not a Python callback:
         # zenoh-python feeds a callback's thread from an unbounded queue, so a starved process queued
-        # every frame (node/runtime.py, _Ring). Frames zenoh's ring drops are not counted.
+        # every frame (node/pubsub.py, Ring). Frames zenoh's ring drops are not counted.
         ring = zenoh.handlers.RingChannel(max(queue_depth, 1))
         self._subscriber = self._session.declare_subscriber(f"{self.key}/**", ring)
         self._feeder = start_feeder(

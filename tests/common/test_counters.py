@@ -74,5 +74,5 @@ def test_every_counter_a_service_counts_is_declared(area):
 
 
 def test_the_runtime_declares_its_own():
-    undeclared = [n for _, n in counted_names(REPO / "node" / "runtime.py") if RUNTIME.kind(n) == UNSPECIFIED]
-    assert not undeclared
+    names = [n for p in sorted((REPO / "node").glob("*.py")) for _, n in counted_names(p)]
+    assert names and not [n for n in names if RUNTIME.kind(n) == UNSPECIFIED]
