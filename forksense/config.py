@@ -39,7 +39,7 @@ class ZenohSettings(StrictModel):
     # (the large ones go through the publishing pool below). Readers map it too: RSS counts its pages.
     shm_pool_mib: int = Field(32, ge=16)
     shm_enabled: bool = True
-    # This process's own pool for publishing large payloads (runtime._ShmOut): ~8 frames. Every process
+    # This process's own pool for publishing large payloads (node/pubsub.py, ShmOut): ~8 frames. Every process
     # that reads them maps the pool, and its RSS counts the pages it has read (shared, not private).
     shm_publish_pool_mib: int = Field(48, ge=0)  # 0: publish as bytes
 
@@ -53,8 +53,11 @@ class HeapSettings(StrictModel):
     report_every_s: float = Field(0.0, ge=0)  # > 0: log glibc's heap account this often (a soak's probe)
 
 
+DEFAULT_VEHICLE = "fk1"  # the vehicle id where a config names none
+
+
 class ServiceSettings(StrictModel):
-    vehicle: str = Field("fk1", pattern=r"^[A-Za-z0-9_-]+$")
+    vehicle: str = Field(DEFAULT_VEHICLE, pattern=r"^[A-Za-z0-9_-]+$")  # every key starts fk/<vehicle>/
     zenoh: ZenohSettings = ZenohSettings()
     health_period_ms: int = Field(1000, gt=0)
     log_level: str = "INFO"

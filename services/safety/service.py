@@ -31,6 +31,7 @@ from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service, stamp
 from services.safety import policy
 from services.safety.config import SafetyLimits
+from services.safety.counters import COUNTERS
 
 log = logging.getLogger("forksense")
 
@@ -297,7 +298,9 @@ def body(svc: Service, cfg: SafetySettings) -> None:
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
     limits = load_limits(cfg)
-    bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session)
+    bus = open_bus(
+        cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session, vehicle=svc.vehicle
+    )
     allow = allowlist.send_allowlist(db, dbc.SAFETY_NODE)
     sender = CyclicCommand(codec_, frame_log, cfg.decision_stale_ms, allow, svc.count)
     task = start_cyclic(bus, sender)
@@ -424,7 +427,7 @@ CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs agains
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("safety", CONFIG_MODEL, body, argv)
+    return run_service("safety", CONFIG_MODEL, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from node.can.interface import CanBusSettings, GuardedSender, open_bus
 from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service
 from services.vehicle import dynamics as D
+from services.vehicle.counters import COUNTERS
 
 log = logging.getLogger("forksense")
 
@@ -113,7 +114,9 @@ def body(svc: Service, cfg: VehicleSimSettings) -> None:
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
-    bus = open_bus(cfg.can, allowlist.receive_allowlist(db, dbc.VEHICLE_NODE), session=svc.session)
+    bus = open_bus(
+        cfg.can, allowlist.receive_allowlist(db, dbc.VEHICLE_NODE), session=svc.session, vehicle=svc.vehicle
+    )
     receiver = CommandReceiver(codec_, svc, frame_log, 1000.0 / cfg.rate_hz)
     notifier = can.Notifier(bus, [receiver])
     sender = GuardedSender(bus, allowlist.send_allowlist(db, dbc.VEHICLE_NODE), frame_log)
@@ -165,7 +168,7 @@ CONFIG_MODEL = VehicleSimSettings  # the launcher validates a graph's configs ag
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("vehicle_sim", CONFIG_MODEL, body, argv)
+    return run_service("vehicle_sim", CONFIG_MODEL, body, argv, counters=COUNTERS)
 
 
 if __name__ == "__main__":
