@@ -1,10 +1,10 @@
-# Safety service, CPU-only unit (the 2-core demo box). Measured there with the shipped model
-# (tests/system, bench/latency_report.py): inference 0.6-2.5 s per dual batch, capture-to-command p50
-# 2.8 s, p99 4.4 s while the box was shared with other jobs. So: perception period 2 s, data up to
-# 2.5 x 2 s = 5 s old is accepted, T = 5 s + 20 + 10 + 50 + 200 ms = 5.28 s, and the speed cap drops to
-# 0.3 m/s: stop field (0.3 x 5.28 + 0.3^2 / 2) x 1.1 + 0.35 = 2.15 m, slowdown 2.6 m (person +0.8 m).
-# The demo drives, slowly, instead of sitting in a permanent stale-input STOP; a GPU unit at 10 Hz
-# uses safety_gpu.yaml (T 0.53 s, 2 m/s).
+# Safety service, CPU-only unit (the 2-core demo box). Inference there takes 0.6-2.5 s per dual batch,
+# so the labels are always older than the 300 ms semantic bound: every obstacle the geometric guard
+# finds counts as a possible person (SEMANTICS_STALE in every frame), and the labels cannot slow the
+# decisions. A sector is cleared by each sensor's Frame (preprocess + guard, 10 Hz) up to 300 ms old:
+# scan age 150 ms + processing 150 ms = the 300 ms stale bound, T = 0.3 s + 20 + 10 + 50 + 200 ms =
+# 0.58 s. Fields at 1.0 m/s: stop (1.0 x 0.58 + 1.0^2 / 2) x 1.1 + 0.35 = 1.54 m, slowdown 3.04 m,
+# persons +0.8 m long and +0.8 m each side.
 vehicle: fk1
 can:
   interface: zenoh
@@ -16,9 +16,9 @@ upstream_services: [inference]
 publish_vehicle_state: true  # the single producer of vehicle/state (from CAN); the simulator's pose is sim_pose
 policy:
   truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
-  reaction:                 # T = 5.28 s (scan age + inference = the 5 s accepted age)
-    scan_age_ms: 3000
-    inference_ms: 2000
+  reaction:                 # T = 0.58 s (scan age + processing = the 300 ms accepted age of a Frame)
+    scan_age_ms: 150
+    inference_ms: 150
     output_cycle_ms: 20
     can_ms: 10
     controller_ms: 50
@@ -31,7 +31,7 @@ policy:
     lateral_margin_m: 0.2
     person_lateral_margin_m: 0.8
     person_length_margin_m: 0.8
-    speed_bands_mps: [0.15, 0.3]
+    speed_bands_mps: [0.5, 1.0]
   detection:
     ground_z_m: 0.0
     obstacle_min_height_m: 0.10
@@ -41,15 +41,41 @@ policy:
     min_confidence: 0.5
     min_points_obstacle: 3
     min_points_person: 2
-  watchdog:                 # stale bound max(2.5 x 2000 ms, 250 ms) = 5000 ms
-    perception_period_ms: 2000
-    stale_periods: 2.5
-    stale_floor_ms: 250
+    min_segmentation_points: 1000  # a blinded sensor's segmentation is empty, not clear
+  watchdog:                 # stale bound max(3 x 100 ms, 300 ms) = 300 ms (Frames at 10 Hz)
+    perception_period_ms: 100
+    stale_periods: 3
+    stale_floor_ms: 300
     max_future_ms: 50
     vehicle_timeout_ms: 100
     standstill_speed_mps: 0.05
+    semantic_stale_ms: 300
   release: {hold_ms: 1000, hysteresis_m: 0.3}
-  speed: {max_speed_mps: 0.3, slow_speed_mps: 0.15}
+  speed: {max_speed_mps: 1.0, slow_speed_mps: 0.5}
+  guard:                    # services/safety/guard.py: ground per scan, obstacles by height above it
+    sectors: 360
+    bin_m: 0.25
+    range_m: 15.0
+    obstacle_height_m: 0.2
+    ground_tolerance_m: 0.08
+    max_slope: 0.15           # pitch + ramps: 15 % per metre
+    missing_run_m: 1.0
+    blind_groups: 8
+    min_seen_fraction: 0.5
   sensors:
-    front: {sectors: [forward]}
-    rear_down: {sectors: [forward, reverse]}
+    front:
+      sectors: [forward]
+      guard:
+        origin_xy_m: [1.3, 0.0]           # deploy/config/mounts.yaml (tests/deploy check they agree)
+        # the truck as the sensor sees it (body, mast, forks), 0.1 m larger: its returns are dropped
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        ground_range_m: [3.0, 8.0]        # roof sensor, 2.3 m up, -45 deg lowest beam: ground from 2.3 m
+        ground_azimuth_deg: [-70.0, 70.0]
+    rear_down:
+      # sees behind the truck; the body hides the ground ahead of the front face from it
+      sectors: [reverse]
+      guard:
+        origin_xy_m: [-0.7, 0.0]
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        ground_range_m: [1.5, 8.0]
+        ground_azimuth_deg: [120.0, 240.0]

@@ -1,8 +1,9 @@
-# Safety service, GPU unit: both sensors segmented at 10 Hz (~100 ms inference). The watchdog accepts
-# segmentations up to 250 ms old (capture to decision), so the reaction budget covers that whole age:
-# scan age 150 ms + inference 100 ms = 250 ms, T = 0.25 s + 20 + 10 + 50 + 200 ms = 0.53 s (REFERENCE
-# section 7's worked 0.48 s assumed 200 ms). Fields at 2 m/s: stop 3.72 m, slowdown 6.72 m (persons +0.8 m
-# long, +0.8 m each side).
+# Safety service, GPU unit: both sensors segmented at 10 Hz (~100 ms inference). A sector is cleared by
+# each sensor's Frame (the geometric guard) up to 250 ms old, capture to decision; segmentations up to
+# 250 ms old add what the labels say (persons), older ones make every obstacle a possible person. The
+# reaction budget covers the whole accepted age: scan age 150 ms + inference 100 ms = 250 ms, T = 0.25 s
+# + 20 + 10 + 50 + 200 ms = 0.53 s. Fields at 2 m/s: stop 3.72 m, slowdown 6.72 m (persons +0.8 m long,
+# +0.8 m each side).
 vehicle: fk1
 can:
   interface: zenoh          # socketcan on a truck (channel can0); zenoh for the simulated vehicle
@@ -39,6 +40,7 @@ policy:
     min_confidence: 0.5
     min_points_obstacle: 3
     min_points_person: 2
+    min_segmentation_points: 1000  # a blinded sensor's segmentation is empty, not clear
   watchdog:                 # stale bound max(2 x 100 ms, 250 ms) = 250 ms: 2 periods + one 20 ms cycle + jitter
     perception_period_ms: 100
     stale_periods: 2
@@ -46,8 +48,33 @@ policy:
     max_future_ms: 50
     vehicle_timeout_ms: 100
     standstill_speed_mps: 0.05
+    semantic_stale_ms: 250
   release: {hold_ms: 500, hysteresis_m: 0.3}
   speed: {max_speed_mps: 2.0, slow_speed_mps: 0.5}
+  guard:                    # services/safety/guard.py: ground per scan, obstacles by height above it
+    sectors: 360
+    bin_m: 0.25
+    range_m: 15.0
+    obstacle_height_m: 0.2
+    ground_tolerance_m: 0.08
+    max_slope: 0.15           # pitch + ramps: 15 % per metre
+    missing_run_m: 1.0
+    blind_groups: 8
+    min_seen_fraction: 0.5
   sensors:
-    front: {sectors: [forward]}
-    rear_down: {sectors: [forward, reverse]}
+    front:
+      sectors: [forward]
+      guard:
+        origin_xy_m: [1.3, 0.0]           # deploy/config/mounts.yaml (tests/deploy check they agree)
+        # the truck as the sensor sees it (body, mast, forks), 0.1 m larger: its returns are dropped
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        ground_range_m: [3.0, 8.0]        # roof sensor, 2.3 m up, -45 deg lowest beam: ground from 2.3 m
+        ground_azimuth_deg: [-70.0, 70.0]
+    rear_down:
+      # sees behind the truck; the body hides the ground ahead of the front face from it
+      sectors: [reverse]
+      guard:
+        origin_xy_m: [-0.7, 0.0]
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        ground_range_m: [1.5, 8.0]
+        ground_azimuth_deg: [120.0, 240.0]

@@ -52,7 +52,7 @@ class GuardScan:
 
 
 @numba.njit(cache=True, nogil=True)
-def _bin(xyz, valid, ox, oy, masks, n_sec, bin_m, n_bins, cell, minz, count):  # pragma: no cover
+def _bin(xyz, valid, ox, oy, masks, n_sec, bin_m, n_bins, cell, minz, count):
     """Cell index of every usable return (-1 otherwise); per cell the lowest z and the count."""
     h, w = valid.shape
     r_max = n_bins * bin_m
@@ -91,7 +91,7 @@ def _bin(xyz, valid, ox, oy, masks, n_sec, bin_m, n_bins, cell, minz, count):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _ground(minz, count, n_sec, n_bins, bin_m, tol, drop, max_slope, ground, state):  # pragma: no cover
+def _ground(minz, count, n_sec, n_bins, bin_m, tol, drop, max_slope, ground, state):
     """Walk each sector outwards from the truck's ground (z = 0): ground height and state per cell. Up
     by more than tol (+ slope): raised; down by more than drop (+ slope): a drop; else ground."""
     found = 0
@@ -119,7 +119,7 @@ def _ground(minz, count, n_sec, n_bins, bin_m, tol, drop, max_slope, ground, sta
 
 
 @numba.njit(cache=True, nogil=True)
-def _obstacles(xyz, cell, ground, low, high, flags):  # pragma: no cover
+def _obstacles(xyz, cell, ground, low, high, flags):
     """flags[k] = 1 for a return between low and high above its cell's ground."""
     w = xyz.shape[2]
     n = 0

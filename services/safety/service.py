@@ -35,14 +35,29 @@ from services.safety.config import SafetyLimits
 log = logging.getLogger("forksense")
 
 
-class SafetySettings(ServiceSettings):
-    policy: dict[str, Any] = Field(default_factory=dict)  # SafetyLimits, validated in the body
+class _SafetyService(ServiceSettings):
     can: CanBusSettings = CanBusSettings()
     rate_hz: float = Field(50.0, gt=0, le=200)
-    # the sender goes FAULT if no decision for this long (finite: an infinite bound repeats an old DRIVE)
+    # the sender goes STOP (DEADLINE_MISS) if no decision for this long (finite: an infinite bound
+    # repeats an old DRIVE)
     decision_stale_ms: float = Field(60.0, gt=0, allow_inf_nan=False)
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
-    publish_vehicle_state: bool = True  # the single producer of vehicle/state (DESIGN.md section 2)
+    publish_vehicle_state: bool = True  # the single producer of vehicle/state
+
+
+class SafetySettings(_SafetyService):
+    """The safety service's config, policy typed: what `forksense up` checks before any process starts
+    (services/launcher/graph.py check_service_configs), so a broken policy stops it with one line."""
+
+    policy: SafetyLimits = SafetyLimits()
+
+
+class SafetyProcessSettings(_SafetyService):
+    """What the running process loads: the same file with the policy still a mapping, validated in the
+    body, so that a policy broken after the launcher's check (or a standalone run) gives FAULT +
+    CONFIG_ERROR frames on CAN instead of no frames at all."""
+
+    policy: dict[str, Any] = Field(default_factory=dict)
 
 
 class Timeline:
@@ -192,7 +207,9 @@ def start_cyclic(bus: can.BusABC, sender: CyclicCommand) -> Any:
     return task
 
 
-def load_limits(cfg: SafetySettings) -> SafetyLimits | None:
+def load_limits(cfg: SafetySettings | SafetyProcessSettings) -> SafetyLimits | None:
+    if isinstance(cfg.policy, SafetyLimits):
+        return cfg.policy
     try:
         return validate(SafetyLimits, cfg.policy, "policy")
     except ConfigError as exc:
@@ -292,7 +309,7 @@ class FrameWorker(threading.Thread):
             self.latest, self.header = frame, msg.header
 
 
-def body(svc: Service, cfg: SafetySettings) -> None:
+def body(svc: Service, cfg: SafetyProcessSettings) -> None:
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
@@ -419,7 +436,7 @@ CONFIG_MODEL = SafetySettings  # the launcher validates a graph's configs agains
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("safety", CONFIG_MODEL, body, argv)
+    return run_service("safety", SafetyProcessSettings, body, argv)
 
 
 if __name__ == "__main__":

@@ -150,3 +150,29 @@ def test_unknown_service_module(tmp_path):
     p = write_graph(tmp_path, "name: t\nservices: [{name: a, module: services.nope.service}]\n")
     with pytest.raises(ConfigError, match="cannot import service module services.nope.service"):
         check_service_configs(load_graph(p), p)
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        ("  release: {hold_ms: 500, hysteresis_m: 0.3}", "  release: {hold_ms: 0, hysteresis_m: 0.3}"),
+        ("    scan_age_ms: 150", "    scan_age_ms: 50"),
+        ("    obstacle_height_m: 0.2", "    obstacle_height_m: -1"),
+    ],
+    ids=["hold_ms", "budget", "guard"],
+)
+def test_a_broken_safety_policy_stops_the_preflight_with_one_line(tmp_path, edit):
+    """`forksense up` checks every service config before any process starts: the safety policy is a typed
+    model there (SafetySettings), so a broken one is one line naming the file and the key."""
+    text = (REPO_ROOT / "deploy" / "config" / "safety_gpu.yaml").read_text()
+    assert edit[0] in text
+    cfg = tmp_path / "safety.yaml"
+    cfg.write_text(text.replace(edit[0], edit[1]))
+    graph = GRAPH.format(config=tmp_path / "ingest.yaml").replace(
+        "    module: services.safety.service\n", f"    module: services.safety.service\n    config: {cfg}\n"
+    )
+    p = write_graph(tmp_path, graph)
+    with pytest.raises(ConfigError) as exc:
+        check_service_configs(load_graph(p), p)
+    msg = str(exc.value)
+    assert "\n" not in msg and f"service safety: {cfg}: policy" in msg, msg

@@ -12,8 +12,10 @@ from forksense.can import allowlist, dbc, e2e
 from node.can.log import FrameLog
 from node.runtime import Service, now_ns
 from services.safety import policy
+from services.safety.config import SafetyLimits
 from services.safety.service import (
     CyclicCommand,
+    SafetyProcessSettings,
     SafetySettings,
     VehicleStateReceiver,
     load_limits,
@@ -115,9 +117,10 @@ def test_cyclic_sender_counts_up_and_goes_stop_deadline_miss_when_decisions_stop
 
 
 def test_bad_policy_section_gives_config_fault_not_a_crash():
-    assert load_limits(SafetySettings(policy={"speed": {"max_speed_mps": 9.0}})) is None
-    assert load_limits(SafetySettings(policy={"unknown_key": 1})) is None
-    assert load_limits(SafetySettings()) is not None
+    assert load_limits(SafetyProcessSettings(policy={"speed": {"max_speed_mps": 9.0}})) is None
+    assert load_limits(SafetyProcessSettings(policy={"unknown_key": 1})) is None
+    assert load_limits(SafetyProcessSettings()) is not None
+    assert load_limits(SafetySettings()) == SafetyLimits()
 
 
 def _drain(bus: can.BusABC, timeout_s: float = 2.0, frames: int = 5) -> list[can.Message]:

@@ -18,14 +18,17 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from guard_scenes import Scene, render, render_rear
 from helpers import endpoint, free_ports, open_test_session, port_open, stop_all, wait_for
 
 from forksense.can import dbc
 from forksense.contracts import codec, topics
-from forksense.contracts.messages import Header, Segmentation, VehicleState
+from forksense.contracts.messages import Frame, Header, Segmentation, VehicleState
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
+# what each sensor's Frame shows: the ground all around, nothing in the way (the geometric guard's input)
+CLEAR_YARD = {"front": render(Scene()), "rear_down": render_rear(Scene())}
 
 
 def start(args: list[str], log: Path) -> subprocess.Popen:
@@ -80,6 +83,11 @@ class Observer:
                     msg.point_confidence.CopyFrom(codec.to_tensor(empty[2]))
                     key = topics.stream("segmentation").format(vehicle="fk1", sensor=sensor)
                     self.session.put(key, msg.SerializeToString())
+                    frame = Frame(header=Header(stamp_ns=time.time_ns(), valid=True), sensor=sensor)
+                    frame.valid_mask.CopyFrom(codec.to_tensor(CLEAR_YARD[sensor][1]))
+                    frame.xyz_m.CopyFrom(codec.to_tensor(CLEAR_YARD[sensor][0]))
+                    key = topics.stream("frame").format(vehicle="fk1", sensor=sensor)
+                    self.session.put(key, frame.SerializeToString())
             time.sleep(0.1)
 
     def close(self) -> None:
