@@ -61,13 +61,36 @@ class ServiceSettings(StrictModel):
     heap: HeapSettings = HeapSettings()
 
 
-def format_validation_error(source: str, exc: ValidationError) -> str:
+def _named_loc(loc: tuple, data: Any) -> str:
+    """'services.safety.config' rather than 'services.7.config': list items with a name are named."""
+    parts, node = [], data
+    for p in loc:
+        if isinstance(p, int) and isinstance(node, list) and 0 <= p < len(node):
+            node = node[p]
+            name = node.get("name") if isinstance(node, dict) else None
+            parts.append(str(name) if isinstance(name, str) else str(p))
+            continue
+        node = node.get(p) if isinstance(node, dict) else None
+        parts.append(str(p))
+    return ".".join(parts) or "<root>"
+
+
+def format_validation_error(source: str, exc: ValidationError, data: Any = None) -> str:
     parts = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+        loc = _named_loc(tuple(err["loc"]), data)
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         parts.append(f"{loc}: {msg}")
     return f"{source}: " + "; ".join(parts)
+
+
+def _culprit(exc: ValidationError, overrides: dict[str, Any]) -> str | None:
+    """The --set key the first error is about (its location is the key, inside it, or above it)."""
+    loc = ".".join(str(p) for p in exc.errors()[0]["loc"])
+    for key in overrides:
+        if loc == key or loc.startswith(key + ".") or key.startswith(loc + "."):
+            return key
+    return None
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> str:
@@ -103,7 +126,7 @@ def validate(model: type[T], data: dict[str, Any], source: str, error: type[Valu
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise error(format_validation_error(source, exc)) from None
+        raise error(format_validation_error(source, exc, data)) from None
 
 
 def parse_override(item: str) -> tuple[str, Any]:
@@ -152,4 +175,9 @@ def load(
     source = str(path) if path else "<defaults>"
     for dotted, value in (overrides or {}).items():
         set_dotted(data, dotted, value, source)
-    return validate(model, data, source, error)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        key = _culprit(exc, overrides or {})  # a bad override is blamed on --set, not on the file
+        blame = f"--set {key}={overrides[key]!r}" if key is not None and overrides else source
+        raise error(format_validation_error(blame, exc, data)) from None

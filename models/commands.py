@@ -51,8 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_models)
 
 
-def _fail(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
+def _fail(msg: str, command: str) -> int:
+    print(f"forksense {command}: {msg}", file=sys.stderr)
     return 2
 
 
@@ -65,7 +65,7 @@ def _train(args) -> int:
         cfg = load_config(args.config)
         result = train(cfg, resume=args.resume, progress=not args.no_progress)
     except (ConfigError, DataError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return _fail(str(exc), "train")
     print(json.dumps(result))
     return 0
 
@@ -78,7 +78,7 @@ def _evaluate(args) -> int:
         model = load_model(args.model, args.threads)
         ev = evaluate(model, args.data, None if args.split == "all" else args.split, args.max_scans)
     except (ModelLoadError, DataError) as exc:
-        return _fail(str(exc))
+        return _fail(str(exc), "evaluate")
     result = ev.result(model.name)
     if args.out:
         write_plots(ev, args.out, model.name)
@@ -109,15 +109,15 @@ def _export(args) -> int:
             doc = json.loads(args.metrics.read_text())
             metrics = {"test_miou": doc["miou"], **{f"test_iou_{k}": v for k, v in doc["iou"].items()}}
         except (OSError, ValueError, KeyError) as exc:
-            return _fail(f"{args.metrics}: not an evaluate --json result ({type(exc).__name__})")
+            return _fail(f"{args.metrics}: not an evaluate --json result ({type(exc).__name__})", "export")
     try:
         widths = None if args.widths == "fixed" else tuple(int(w) for w in args.widths.split(",") if w)
     except ValueError:
-        return _fail(f"--widths {args.widths!r}: expected comma-separated integers or 'fixed'")
+        return _fail(f"--widths {args.widths!r}: expected comma-separated integers or 'fixed'", "export")
     try:
         onnx, card, diff = export(args.checkpoint, args.out, args.height, args.width, metrics, widths=widths)
     except (CheckpointError, ExportError) as exc:
-        return _fail(str(exc))
+        return _fail(str(exc), "export")
     print(f"wrote {onnx} and {card}; max |ORT - PyTorch| = {diff:.2e}")
     return 0
 

@@ -83,6 +83,13 @@ def test_bad_yaml(tmp_path, text):
     assert one_line(exc).startswith(f"{p}: cannot read YAML")
 
 
+def test_a_bad_set_is_blamed_on_set_not_the_file(tmp_path):
+    p = write(tmp_path, "")
+    with pytest.raises(ConfigError) as exc:
+        load(Settings, p, {"vehicle": "fk1", "no_such_key": 3})
+    assert one_line(exc).startswith("--set no_such_key=3: no_such_key: unknown key"), one_line(exc)
+
+
 @pytest.mark.parametrize("text", ["- a\n- b\n", "42\n", "just a string\n"])
 def test_top_level_must_be_a_mapping(tmp_path, text):
     with pytest.raises(ConfigError, match="mapping"):
@@ -105,7 +112,7 @@ def test_dotted_overrides(tmp_path):
 def test_override_of_unknown_key_is_rejected():
     with pytest.raises(ConfigError) as exc:
         load(Settings, None, {"inner.nope": 1})
-    assert one_line(exc) == "<defaults>: inner.nope: unknown key"
+    assert one_line(exc) == "--set inner.nope=1: inner.nope: unknown key"  # blamed on the override
 
 
 class Sink(StrictModel):
@@ -131,7 +138,7 @@ def test_override_of_an_unknown_key_under_a_null_mapping_is_one_line(tmp_path):
     p = write(tmp_path, "grpc: null\n")
     with pytest.raises(ConfigError) as exc:
         load(WithOptional, p, {"grpc.colour": "blue"})
-    assert one_line(exc) == f"{p}: grpc.colour: unknown key"
+    assert one_line(exc) == "--set grpc.colour='blue': grpc.colour: unknown key"
 
 
 @pytest.mark.parametrize(

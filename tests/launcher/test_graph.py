@@ -66,11 +66,14 @@ def test_default_unit(tmp_path):
     ("edit", "needle"),
     [
         (lambda t: t.replace("vehicle: fk7", "vehicle: fk7\ncolour: red"), "colour: unknown key"),
-        (lambda t: t.replace("unit: gpu", "unit: gpu\n    restrat: {}"), "services.1.restrat: unknown key"),
-        (lambda t: t.replace("policy: always", "policy: sometimes"), "services.1.restart.policy"),
+        (
+            lambda t: t.replace("unit: gpu", "unit: gpu\n    restrat: {}"),
+            "services.safety.restrat: unknown key",
+        ),
+        (lambda t: t.replace("policy: always", "policy: sometimes"), "services.safety.restart.policy"),
         (lambda t: t.replace("unit: gpu", "unit: tpu"), "unknown unit 'tpu'"),
         (lambda t: t.replace("name: safety", "name: ingest_front"), "unique: ['ingest_front']"),
-        (lambda t: t.replace("name: safety", "name: Safety-1"), "services.1.name"),
+        (lambda t: t.replace("name: safety", "name: Safety-1"), "services.Safety-1.name"),
         (lambda t: t.replace("name: test\n", ""), "name: Field required"),
     ],
     ids=[
