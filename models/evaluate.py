@@ -14,6 +14,7 @@ time per model call is reported for batch 2 (and batch 1 for an odd last scan).
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,14 +135,18 @@ def _score_pair(model, frames, spec: InputSpec, ev: Evaluation) -> None:
         ev.scans += 1
 
 
-def evaluate(model, data: str | Path, split: str | None = "test", max_scans: int | None = None) -> Evaluation:
+def evaluate(
+    model, data: str | Path, split: str | None = "test", max_scans: int | None = None, progress: bool = True
+) -> Evaluation:
     """Score the model on every scan of a split (or the first max_scans)."""
     ds = open_kitti(data, split)
     spec = model.spec
     ev = Evaluation(np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64))
     n = len(ds) if max_scans is None else min(max_scans, len(ds))
     pending = []
-    for i in range(n):
+    from tqdm import tqdm
+
+    for i in tqdm(range(n), desc="evaluate", unit="scan", file=sys.stderr, disable=not progress):
         frame = ds.read(i)
         problem = spec.shape_mismatch(*frame.reflectivity.shape)
         if problem is not None:

@@ -115,6 +115,10 @@ class Demo:
             }
             for st in self.sup.states
         }
+        for name, info in summary["services"].items():  # stopped by the demo and exited 0: a clean stop
+            st = next((st for st in self.sup.states if st.spec.name == name), None)
+            clean = st is not None and st.popen is not None and st.popen.returncode == 0
+            info["ok"] = info["ok"] or (info["status"] in ("stopped", "end of source") and clean)
         summary["problems"] = judge(summary, self.out)
         self.summary = summary
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -261,7 +261,11 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"forksense demo: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(demo.summary, indent=2) if args.no_live else f"summary: {d.out / 'summary.json'}")
-    lines, _ = outputs.report(d.graph, [d.out / "summary.json", d.out / "latency.json"])
+    from services.launcher.latency_plot import write_histogram
+
+    if (d.out / "latency.json").is_file():
+        write_histogram(d.out / "latency.json", d.out / "latency.png")
+    lines, _ = outputs.report(d.graph, [d.out / n for n in ("summary.json", "latency.json", "latency.png")])
     print("files written:", *lines, sep="\n")
     errors = d.sup.config_errors()
     for line in errors:
