@@ -232,9 +232,20 @@ class Recording:
             raise RecordingError(f"{self.path}: unreadable ({_one_line(exc)})") from None
         if self.complete_frames == 0:
             raise RecordingError(
-                f"{self.path}: no complete frame ({self.incomplete_frames} incomplete): truncated file, "
-                "or metadata of another sensor or mode"
+                f"{self.path}: no complete frame ({self.incomplete_frames} incomplete): {self._why()}"
             )
+
+    def _why(self) -> str:
+        """Why a recording gave no frame: an empty OSF, damaged OSF data, or (pcap) cut or other metadata."""
+        if self.kind == "osf" and self.incomplete_frames == 0:
+            try:
+                chunks = len(list(osf.Reader(str(self.path)).chunks()))
+            except Exception:  # the bindings raise plain RuntimeErrors on a damaged file
+                chunks = -1
+            if chunks == 0:
+                return "an empty recording (no data in it)"
+            return "its data cannot be read (damaged: a CRC error or a cut in the file)"
+        return "truncated file, or metadata of another sensor or mode"
 
     def close(self) -> None:
         self._source.close()

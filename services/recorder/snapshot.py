@@ -165,15 +165,24 @@ def _image_panel(ax, rows: list[Row] | None, title: str, kind: str, t0_ns: int) 
 
 
 def _series(ax, ent: dict[str, list[Row]]) -> None:
-    for path in ("/plots/speed/speed_mps", "/plots/speed/speed_cap_mps", "/plots/distance/nearest_person_m"):
-        rows = [r for r in ent.get(path, []) if r.capture_ns is not None]
+    paths = ("/plots/speed/speed_mps", "/plots/speed/speed_cap_mps", "/plots/distance/nearest_person_m")
+    series = {p: [r for r in ent.get(p, []) if r.capture_ns is not None] for p in paths}
+    events = [r for r in ent.get("/safety/log", []) if r.capture_ns is not None]
+    stamps = [r.capture_ns for rows in (*series.values(), events) for r in rows[:1]]
+    if not stamps:
+        return
+    t0 = min(stamps)  # one time axis for the series and the events
+    for path, rows in series.items():
         if rows:
-            t0 = rows[0].capture_ns
             t = [(r.capture_ns - t0) * 1e-9 for r in rows]
             ax.plot(t, [float(r.values["Scalars:scalars"][0]) for r in rows], label=path.rsplit("/", 1)[1])
-    log = [r.values["TextLog:text"][0] for r in ent.get("/safety/log", [])]
-    if log:  # the safety state changes, oldest first
-        ax.annotate("\n".join(log[-8:]), (0.02, 0.02), xycoords="axes fraction", va="bottom", fontsize=7)
+    for r in events[-12:]:  # each safety state change at its own time, not piled up at one edge
+        t = (r.capture_ns - t0) * 1e-9
+        ax.axvline(t, color="0.6", lw=0.8, ls=":")
+        text = str(r.values["TextLog:text"][0])
+        ax.annotate(
+            text[:40], (t, 0.98), xycoords=("data", "axes fraction"), rotation=90, va="top", fontsize=6
+        )
     ax.set(xlabel="capture time [s]", title="speed / cap / person distance")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)

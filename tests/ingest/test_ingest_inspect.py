@@ -113,3 +113,18 @@ def test_pcap_without_json_names_the_flag(tmp_path, capsys, synthetic_ouster):
     assert cli.main(["inspect", str(path)]) == 2
     assert "give it with --meta" in capsys.readouterr().err
     assert cli.main(["inspect", str(path), "--meta", str(tmp_path / "elsewhere.json")]) == 0
+
+
+def test_an_empty_osf_and_a_damaged_one_say_which(tmp_path, capsys, synthetic_ouster):
+    empty = tmp_path / "empty.osf"
+    with ouster_io.OsfWriter(empty, [synthetic_ouster.metadata(columns=512)]):
+        pass
+    good = synthetic_ouster.write_ground_recording(tmp_path / "good.osf", 512, 3, np.eye(4))
+    data = bytearray(good.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)  # a damaged chunk: its CRC no longer matches
+    damaged = tmp_path / "damaged.osf"
+    damaged.write_bytes(bytes(data))
+    assert cli.main(["inspect", str(empty)]) == 2
+    assert "an empty recording" in capsys.readouterr().err
+    assert cli.main(["inspect", str(damaged)]) == 2
+    assert "damaged" in capsys.readouterr().err

@@ -65,3 +65,22 @@ def test_unknown_key_is_a_one_line_error_naming_the_file(tmp_path):
     bad.write_text("file:\n  path: x.rrd\n  rotate_gb: 1\n")
     with pytest.raises(ConfigError, match=r"recorder.yaml: file.rotate_gb: unknown key"):
         load(RecorderConfig, bad)
+
+
+def test_safety_events_are_drawn_at_their_times():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from services.recorder.snapshot import Row, _series
+
+    s = 1_000_000_000
+    speed = [Row(k * s, k, {"Scalars:scalars": np.array([0.3])}) for k in range(10)]
+    events = [Row(2 * s, 0, {"TextLog:text": ["STOP person"]}), Row(7 * s, 1, {"TextLog:text": ["DRIVE"]})]
+    fig, ax = plt.subplots()
+    _series(ax, {"/plots/speed/speed_mps": speed, "/safety/log": events})
+    placed = {t.get_text(): t.xy[0] for t in ax.texts}
+    plt.close(fig)
+    assert placed == {"STOP person": 2.0, "DRIVE": 7.0}
