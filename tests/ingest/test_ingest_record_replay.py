@@ -93,3 +93,27 @@ def test_replay_of_a_broken_file_exits_2(tmp_path, free_port):
     proc = forksense("replay", str(bad), "--zenoh-listen", endpoint(free_port))
     code, _, err = stop_after(proc, 30)
     assert code == 2 and f"forksense replay: {bad}" in err
+
+
+def test_replay_publishes_under_the_given_sensor_name(tmp_path, synthetic_ouster):
+    """A recording of a sensor known by its serial is published as `front`: what preprocess reads."""
+    import zenoh
+
+    rec = tmp_path / "serial.osf"
+    meta = synthetic_ouster.metadata(columns=512, sn=992200000777)
+    with ouster_io.OsfWriter(rec, [meta]) as w:
+        for k in range(2):
+            w.write(0, synthetic_ouster.scan(meta, k, labels=False))
+    port = helpers.free_port()
+    session = open_test_session(listen=[port])
+    try:
+        got = session.declare_subscriber("fk/fk1/lidar/front/scan", zenoh.handlers.FifoChannel(16))
+        replay = forksense(
+            "replay", str(rec), "--loop", "--sensor", "front", "--zenoh-connect", endpoint(port)
+        )
+        msgs = collect(got, LidarScan, 3, 20)
+        code, stdout, err = stop(replay, 20)
+    finally:
+        session.close()
+    assert code == 0, err[-2000:]
+    assert len(msgs) == 3 and json.loads(stdout.strip().splitlines()[-1])["published"]["front"] >= 3
