@@ -37,7 +37,7 @@ from torch import nn
 
 META_CHANNELS = 6  # x, y, z, nx, ny, nz: the last six input channels
 INPUT_CHANNELS = 8
-ATTENTION_MODES = ("paper", "normalised", "residual")
+ATTENTION_MODES = ("paper", "normalised", "residual", "lite")
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,11 @@ class BackboneSpec:
     # the deepest level is stage 3's output itself (as the authors do for EfficientNet) instead of conv5.
     neck_widths: tuple[int, int, int, int] | None = None
     skip_conv5: bool = False
+    # Edge variants only: the first conv's stride (rows, columns) and depthwise-separable neck/head convs.
+    # An OS0-128 column spans 0.18 deg of azimuth and a row 0.7 deg of elevation: a column stride of 4
+    # makes the pixels about square and cuts every later layer's work by 4.
+    stem_stride: tuple[int, int] = (1, 1)
+    separable: bool = False
 
     def stage_channels(self) -> tuple[int, int, int, int]:
         """Output channels of the four backbone levels (H/2, H/4, H/8, deepest)."""
@@ -103,6 +108,20 @@ BACKBONES: dict[str, BackboneSpec] = {
         neck_widths=(16, 24, 32, 48),
         skip_conv5=True,
     ),
+    # Not a paper row: the same backbone for the 2-core edge CPU (models/README.md, "shufflenet_edge"):
+    # first conv strided 1 x 4, depthwise-separable neck and head, the "lite" attention.
+    "shufflenet_edge": BackboneSpec(
+        "shufflenet_v2_x0_5",
+        "shufflenet",
+        (192, 192, 96, 48, 24),
+        8,
+        "(ours, edge CPU)",
+        None,
+        neck_widths=(24, 32, 48, 64),
+        skip_conv5=True,
+        stem_stride=(1, 4),
+        separable=True,
+    ),
 }
 # The authors' class's counts (REFERENCE.md section 1), 20-class head, all parameters counted.
 AUTHORS_PARAMS_M = {
@@ -116,8 +135,9 @@ AUTHORS_PARAMS_M = {
     "efficientnet_m": 55.61,
     "efficientnet_l": 120.32,
     "shufflenet_xs": None,
+    "shufflenet_edge": None,
 }
-ALIASES = {spec.torchvision_name: name for name, spec in BACKBONES.items() if spec.paper_row != "(ours, CPU)"}
+ALIASES = {spec.torchvision_name: name for name, spec in BACKBONES.items() if spec.paper_params_m is not None}
 
 
 def resolve_backbone(name: str) -> str:
@@ -131,7 +151,11 @@ def resolve_backbone(name: str) -> str:
 
 
 class Attention(nn.Module):
-    """Additive single-map attention: softmax over H*W of 1x1(tanh(q + k)) weighting v."""
+    """Additive single-map attention: softmax over H*W of 1x1(tanh(q + k)) weighting v.
+
+    "lite" computes q + k with one 1x1 conv: (Wq x + bq) + (Wk x + bk) = (Wq + Wk) x + (bq + bk), so
+    it is the same function class as "normalised" with one conv less at every level.
+    """
 
     def __init__(self, channels: int, mode: str = "paper"):
         super().__init__()
@@ -139,30 +163,41 @@ class Attention(nn.Module):
             raise ValueError(f"attention must be one of {ATTENTION_MODES}, not {mode!r}")
         self.mode = mode
         self.query = nn.Conv2d(channels, channels, 1)
-        self.key = nn.Conv2d(channels, channels, 1)
+        if mode != "lite":
+            self.key = nn.Conv2d(channels, channels, 1)
         self.value = nn.Conv2d(channels, channels, 1)
         self.score = nn.Conv2d(channels, 1, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, _, h, w = x.shape
         value = self.value(x)
-        scores = self.score(torch.tanh(self.query(x) + self.key(x)))
-        weights = torch.softmax(scores.reshape(b, 1, h * w), dim=-1).reshape(b, 1, h, w)
-        if self.mode == "normalised":
-            # Mean weight 1: the same output scale at every resolution and inside fp16's range.
-            return value * (weights * float(h * w))
+        qk = self.query(x) if self.mode == "lite" else self.query(x) + self.key(x)
+        scores = self.score(torch.tanh(qk))
+        # flatten/view_as instead of reshape(b, 1, h * w): the ONNX graph keeps a dynamic width.
+        weights = torch.softmax(scores.flatten(2), dim=-1).view_as(scores)
+        if self.mode in ("normalised", "lite"):
+            # Mean weight 1 (weights / their mean = weights * H*W, without H*W as a constant in the
+            # graph): the same output scale at every resolution and inside fp16's range.
+            return value * (weights / weights.mean(dim=(2, 3), keepdim=True))
         if self.mode == "residual":
             return value * weights + value
         return value * weights
 
 
-def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
+def _conv_bn_relu(cin: int, cout: int, separable: bool = False) -> nn.Sequential:
+    if separable:  # depthwise 3x3 then pointwise 1x1: about 9 / cout + 1 / 9 of a full 3x3 conv's work
+        return nn.Sequential(
+            nn.Conv2d(cin, cin, 3, padding=1, groups=cin, bias=False),
+            nn.Conv2d(cin, cout, 1),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        )
     return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
-def _stride1_conv(old: nn.Conv2d) -> nn.Conv2d:
-    """The backbone's first conv as a stride-1 3x3 conv taking our 8 channels (same output width)."""
-    return nn.Conv2d(INPUT_CHANNELS, old.out_channels, 3, stride=1, padding=1, bias=old.bias is not None)
+def _stride1_conv(old: nn.Conv2d, stride: tuple[int, int] = (1, 1)) -> nn.Conv2d:
+    """The backbone's first conv as a 3x3 conv taking our 8 channels (same output width), stride 1
+    (the paper) or the edge variants' stem stride."""
+    return nn.Conv2d(INPUT_CHANNELS, old.out_channels, 3, stride=stride, padding=1, bias=old.bias is not None)
 
 
 def _build_torchvision(spec: BackboneSpec, weights_path: str | Path | None) -> nn.Module:
@@ -187,7 +222,7 @@ def _split_backbone(spec: BackboneSpec, tv: nn.Module) -> tuple[nn.Module, list[
         return stem, [tv.layer1, tv.layer2, tv.layer3, tv.layer4]
     if spec.family == "shufflenet":
         # No maxpool: the stem runs at H, stage2 at H/2, stage3 H/4, stage4 and conv5 at H/8.
-        tv.conv1[0] = _stride1_conv(tv.conv1[0])
+        tv.conv1[0] = _stride1_conv(tv.conv1[0], spec.stem_stride)
         deepest = nn.Identity() if spec.skip_conv5 else tv.conv5
         return tv.conv1, [tv.stage2, tv.stage3, tv.stage4, deepest]
     # EfficientNetV2: stem features[0], then features[2], [3], [4]; the deepest level is features[4]'s
@@ -201,9 +236,9 @@ def _inject(features: torch.Tensor, meta: torch.Tensor) -> torch.Tensor:
     return torch.cat([features[:, :-META_CHANNELS], meta], dim=1)
 
 
-def _downsample(meta: torch.Tensor, factor: int) -> torch.Tensor:
+def _downsample(meta: torch.Tensor, factor: int, stem: tuple[int, int] = (1, 1)) -> torch.Tensor:
     # Nearest with an integer factor is plain striding (what F.interpolate(mode="nearest") picks).
-    return meta[:, :, ::factor, ::factor]
+    return meta[:, :, :: factor * stem[0], :: factor * stem[1]]
 
 
 class SegmentationNet(nn.Module):
@@ -227,8 +262,9 @@ class SegmentationNet(nn.Module):
         self.stem = stem
         self.stages = nn.ModuleList(stages)
         necks = spec.neck_channels()
+        sep = spec.separable
         self.necks = nn.ModuleList(
-            [_conv_bn_relu(cin, cout) for cin, cout in zip(spec.stage_channels(), necks, strict=True)]
+            [_conv_bn_relu(cin, cout, sep) for cin, cout in zip(spec.stage_channels(), necks, strict=True)]
         )
         self.attentions = nn.ModuleList([Attention(c, attention) for c in necks])
         # Each coarser level to H/2 x W/2 with c // factor channels; level 1 (stride 2) is used as it is.
@@ -238,19 +274,24 @@ class SegmentationNet(nn.Module):
         )
         w1 = necks[0]
         fused = w1 + sum(c // f for c, f in zip(necks[1:], factors, strict=True))
+        # Back to H x W from the stride-2 level (times the stem stride): kernel 2s, stride s, padding s/2.
+        up = (2 * spec.stem_stride[0], 2 * spec.stem_stride[1])
         self.head = nn.Sequential(
-            _conv_bn_relu(fused, w1),
-            _conv_bn_relu(w1, w1),
-            nn.ConvTranspose2d(w1, num_classes, 4, stride=2, padding=1),
+            _conv_bn_relu(fused, w1, sep),
+            _conv_bn_relu(w1, w1, sep),
+            nn.ConvTranspose2d(
+                w1, num_classes, (2 * up[0], 2 * up[1]), stride=up, padding=(up[0] // 2, up[1] // 2)
+            ),
         )
 
     def encode(self, x: torch.Tensor) -> list[torch.Tensor]:
         """The four backbone levels (H/2, H/4, H/8, deepest) with meta re-injection between stages."""
         meta = x[:, -META_CHANNELS:]
+        s = self.spec.stem_stride
         x1 = self.stages[0](self.stem(x))
-        x2 = self.stages[1](_inject(x1, _downsample(meta, 2)))
-        x3 = self.stages[2](_inject(x2, _downsample(meta, 4)))
-        x4 = self.stages[3](_inject(x3, _downsample(meta, 8)))
+        x2 = self.stages[1](_inject(x1, _downsample(meta, 2, s)))
+        x3 = self.stages[2](_inject(x2, _downsample(meta, 4, s)))
+        x4 = self.stages[3](_inject(x3, _downsample(meta, 8, s)))
         return [x1, x2, x3, x4]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

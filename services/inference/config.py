@@ -34,8 +34,20 @@ class SessionTuning(Strict):
     allow_spinning: bool = False  # idle ORT threads spinning would starve the other services' cores
 
 
+class OpenVinoSettings(Strict):
+    """OpenVINO on the CPU unit (services/inference/openvino_backend.py)."""
+
+    # fp32; bf16 (AMX-BF16); int8: a QDQ model from `forksense quantize`, INT8 convs, bf16 elsewhere
+    precision: Literal["fp32", "bf16", "int8"] = "bf16"
+    threads: int = Field(0, ge=0)  # 0 = OpenVINO's choice (one per core)
+    pin_threads: bool = False  # the other services share the cores: a pinned thread cannot move
+
+
 class RuntimeConfig(Strict):
     model_path: Path | None = None  # None = the one model under models/shipped/
+    # onnxruntime: the providers below (TensorRT/CUDA on the GPU unit, CPU); openvino: the CPU unit
+    backend: Literal["onnxruntime", "openvino"] = "onnxruntime"
+    openvino: OpenVinoSettings = OpenVinoSettings()
     providers: tuple[str, ...] = DEFAULT_PROVIDERS
     provider_options: dict[str, dict[str, str]] = {}  # e.g. TensorRT: trt_fp16_enable, trt_engine_cache_path
     tuning: SessionTuning = SessionTuning()

@@ -191,28 +191,26 @@ class InferenceRuntime:
     """
 
     def __init__(self, config: RuntimeConfig, spec: InputSpec | None) -> None:
-        import onnxruntime as ort
-
         self.config = config
         path = resolve_model_path(config.model_path)
         card, sha = load_card(path, spec)
-        available = ort.get_available_providers()
-        chosen, skipped = choose_providers(config.providers, available)
-        log.info("onnxruntime %s providers available: %s", ort.__version__, ", ".join(available))
-        if skipped:
-            log.warning("requested providers not in this build, skipped: %s", ", ".join(skipped))
-        if not chosen:
-            raise ModelError(f"{path}: none of the requested providers {list(config.providers)} is available")
-        self.session = self._open(path, card, chosen, ort)
-        used = tuple(self.session.get_providers())
+        model = self._load(path, card)
+        self._ov = None
+        self.session = None
+        if config.backend == "openvino":
+            used = self._open_openvino(path, model)
+        else:
+            self.session = self._open_ort(path, model)
+            used = tuple(self.session.get_providers())
         log.info("model %s (sha256 %s) runs on %s", path.name, sha[:12], ", ".join(used))
         inp, out = self._ports
         self.info = ModelInfo(path, sha, card, inp.name, out.name, _dims(inp.shape), _dims(out.shape), used)
-        self._binding = self.session.io_binding() if config.io_binding else None
+        self._binding = self.session.io_binding() if config.io_binding and self.session else None
         self._outputs: dict[int, tuple[np.ndarray, ...]] = {}
         self.warm_up()
 
-    def _open(self, path: Path, card: ModelCard, chosen: list[str], ort):
+    def _load(self, path: Path, card: ModelCard):
+        """The ONNX model, checked against its card, with the postprocess fused in when configured."""
         import onnx
 
         try:
@@ -233,6 +231,19 @@ class InferenceRuntime:
         if self.config.fused_postprocess:
             first = 0 if self.config.predict_ignore_class else IGNORE_ID + 1
             model = fuse_postprocess(model, card.output_name, first)
+        return model
+
+    def _open_ort(self, path: Path, model):
+        import onnxruntime as ort
+
+        available = ort.get_available_providers()
+        chosen, skipped = choose_providers(self.config.providers, available)
+        log.info("onnxruntime %s providers available: %s", ort.__version__, ", ".join(available))
+        if skipped:
+            log.warning("requested providers not in this build, skipped: %s", ", ".join(skipped))
+        if not chosen:
+            wanted = list(self.config.providers)
+            raise ModelError(f"{path}: none of the requested providers {wanted} is available")
         options = [dict(self.config.provider_options.get(p, {})) for p in chosen]
         so = session_options(self.config.tuning)
         try:
@@ -241,6 +252,24 @@ class InferenceRuntime:
             )
         except Exception as exc:
             raise ModelError(f"{path}: cannot create a session: {str(exc).splitlines()[0][:200]}") from None
+
+    def _open_openvino(self, path: Path, model) -> tuple[str, ...]:
+        from services.inference.openvino_backend import OpenVinoError, OpenVinoSession, has_qdq
+
+        settings = self.config.openvino
+        if settings.precision == "int8" and not has_qdq(model):
+            raise ModelError(
+                f"{path}: openvino precision int8 needs a quantised (QDQ) model (forksense quantize)"
+            )
+        try:
+            self._ov = OpenVinoSession(model.SerializeToString(), self._ports[0].name, settings)
+        except ImportError:
+            raise ModelError(
+                f"{path}: backend openvino configured, the openvino package is not installed"
+            ) from None
+        except OpenVinoError as exc:
+            raise ModelError(f"{path}: {exc}") from None
+        return (f"OpenVINO {self._ov.version} CPU {settings.precision}",)
 
     @property
     def input_shape(self) -> tuple[int, int, int]:
@@ -263,9 +292,12 @@ class InferenceRuntime:
         fused = self.config.fused_postprocess
         step = 1 if self.config.split_batch else batch.shape[0]
         if self._binding is None:
+            if step == batch.shape[0]:
+                out = self._run_plain(batch)
+                return (out[0], out[1]) if fused else self._classify(out[0])
+            # copies: OpenVINO's outputs are its request's buffers, which the next part overwrites
             parts = [
-                self.session.run(None, {self.info.input_name: batch[i : i + step]})
-                for i in range(0, len(batch), step)
+                [a.copy() for a in self._run_plain(batch[i : i + step])] for i in range(0, len(batch), step)
             ]
             out = [np.concatenate(o) for o in zip(*parts, strict=True)]
             return (out[0], out[1]) if fused else self._classify(out[0])
@@ -274,6 +306,11 @@ class InferenceRuntime:
         for i in range(0, batch.shape[0], step):
             self._bound_run(batch[i : i + step], [buf[i : i + step] for buf in bufs])
         return (bufs[0], bufs[1]) if fused else self._classify(bufs[0])
+
+    def _run_plain(self, batch: np.ndarray) -> list[np.ndarray]:
+        if self._ov is not None:
+            return self._ov.run(np.ascontiguousarray(batch))
+        return self.session.run(None, {self.info.input_name: batch})
 
     def _bound_run(self, batch: np.ndarray, outs: list[np.ndarray]) -> None:
         # Outputs are written straight into (slices of) the preallocated buffers.

@@ -96,3 +96,36 @@ def test_attention_modes_output_scale():
         assert paper < value / (h * w) * 10
         assert normalised == pytest.approx(float(paper) * h * w, rel=1e-4)
         assert 0.1 < normalised / value < 10
+
+
+def test_lite_attention_is_normalised_with_query_and_key_summed():
+    """q(x) + k(x) is one 1x1 conv with summed weights: 'lite' computes exactly 'normalised'."""
+    torch.manual_seed(0)
+    norm = Attention(8, "normalised").eval()
+    lite = Attention(8, "lite").eval()
+    assert not hasattr(lite, "key")
+    with torch.no_grad():
+        lite.query.weight.copy_(norm.query.weight + norm.key.weight)
+        lite.query.bias.copy_(norm.query.bias + norm.key.bias)
+        for name in ("value", "score"):
+            getattr(lite, name).load_state_dict(getattr(norm, name).state_dict())
+        x = torch.randn(2, 8, 16, 64)
+        torch.testing.assert_close(lite(x), norm(x), rtol=1e-5, atol=1e-5)
+
+
+def test_edge_variant_strides_columns_and_reinjects_meta_at_its_resolutions():
+    model = SegmentationNet("shufflenet_edge").eval()
+    first = next(m for m in model.modules() if isinstance(m, torch.nn.Conv2d))
+    assert first.stride == (1, 4)
+    seen = []
+    for stage in model.stages[1:]:
+        stage.register_forward_hook(lambda m, i, o: seen.append(i[0][:, -6:].clone()))
+    x = torch.randn(1, 8, 32, 256)
+    with torch.no_grad():
+        out = model(x)
+    assert out.shape == (1, 10, 32, 256)
+    for k, meta_in in zip((2, 4, 8), seen, strict=True):
+        assert torch.equal(meta_in, x[:, 2:, ::k, :: 4 * k])
+    # fewer parameters used than the xs variant, and depthwise convs in neck and head
+    assert used_parameter_count(model) < used_parameter_count(SegmentationNet("shufflenet_xs"))
+    assert any(isinstance(m, torch.nn.Conv2d) and m.groups > 1 for m in model.head.modules())
