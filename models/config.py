@@ -25,6 +25,21 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class RandomiseSection(Strict):
+    """Domain randomisation (models/randomise.py); every field as in its RandomiseConfig."""
+
+    probability: float = Field(0.8, ge=0, le=1)
+    gain_min: float = Field(0.25, gt=0)
+    gain_max: float = Field(1.5, gt=0)
+    gamma_min: float = Field(0.7, gt=0)
+    gamma_max: float = Field(1.5, gt=0)
+    mount_deg: float = Field(2.0, ge=0)
+    mount_height_m: float = Field(0.1, ge=0)
+    range_noise_m: float = Field(0.03, ge=0)
+    pixel_dropout: float = Field(0.1, ge=0, lt=1)
+    beam_dropout: float = Field(0.02, ge=0, lt=1)
+
+
 class DataConfig(Strict):
     root: Path  # SemanticKITTI-layout folder (dataset.yaml with a split)
     train_split: str = "train"
@@ -38,6 +53,9 @@ class DataConfig(Strict):
     focus_probability: float = Field(0.0, ge=0, le=1)
     stats_frames: int = Field(64, gt=0)  # frames used for the input mean/std
     valid_max_frames: int | None = Field(None, gt=0)  # cap on validation frames per epoch
+    randomise: RandomiseSection | None = None  # domain randomisation of training items; None: off
+    # Sampling weight of a training frame that holds person pixels (1: uniform); drawn with replacement
+    person_frame_weight: float = Field(1.0, ge=1)
 
 
 class LossConfig(Strict):
@@ -58,6 +76,10 @@ class OptimConfig(Strict):
     plateau_patience: int = Field(3, ge=0)
     plateau_factor: float = Field(0.5, gt=0, lt=1)
     weight_decay: float = Field(0.0, ge=0)
+    # bf16 autocast of the forward pass (CPU AMX / CUDA); loss and optimizer stay fp32. Measured on the
+    # 2-core CPU before use: see models/README.md (it can be slower, e.g. for depthwise convs).
+    autocast: Literal["none", "bf16"] = "none"
+    max_minutes: float | None = Field(None, gt=0)  # stop after the epoch that passes this wall time
 
 
 class InitConfig(Strict):

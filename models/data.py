@@ -28,6 +28,7 @@ from forksense.lidar.preprocessing import (
     preprocess_points,
 )
 from models.augment import AugmentConfig, augment, azimuth_direction
+from models.randomise import RandomiseConfig, randomise
 
 CACHE_VERSION = 1
 
@@ -142,6 +143,11 @@ def stats_for(entries: list[CachedFrame], spec: InputSpec, max_frames: int, seed
     return spec.model_copy(update={"mean": mean, "std": std})
 
 
+def frames_with(entries: list[CachedFrame], class_id: int) -> np.ndarray:
+    """Bool per frame: does its label image hold class_id (read from the cached label files)."""
+    return np.array([bool((np.load(e.labels_path) == class_id).any()) for e in entries])
+
+
 class SegmentationDataset:
     """torch-style dataset of (input (C, H, w) float32, labels (H, w) int64) pairs.
 
@@ -156,10 +162,12 @@ class SegmentationDataset:
         spec: InputSpec,
         augment_cfg: AugmentConfig | None = None,
         seed: int = 0,
+        randomise_cfg: RandomiseConfig | None = None,
     ):
         self.entries = entries
         self.spec = spec
         self.augment_cfg = augment_cfg
+        self.randomise_cfg = randomise_cfg
         self.seed = seed
         self.epoch = 0
 
@@ -174,6 +182,8 @@ class SegmentationDataset:
         if self.augment_cfg is not None:
             rng = np.random.default_rng([self.seed, self.epoch, i])
             p, labels = augment(p, labels, self.augment_cfg, rng, entry.direction)
+            if self.randomise_cfg is not None:
+                p, labels = randomise(p, labels, self.randomise_cfg, rng)
         h, w = p.shape
         spec = self.spec.model_copy(update={"height": h, "width": w})
         x = pack(p, spec)

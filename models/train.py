@@ -22,10 +22,11 @@ from forksense.contracts.classes import BY_NAME, CLASSES, IGNORE_ID
 from forksense.contracts.modelcard import InputSpec
 from models.augment import AugmentConfig
 from models.config import TrainConfig, save_config
-from models.data import SegmentationDataset, build_cache, stats_for
+from models.data import SegmentationDataset, build_cache, frames_with, stats_for
 from models.losses import SegmentationLoss
 from models.metrics import confusion, scores
 from models.network import SegmentationNet
+from models.randomise import RandomiseConfig
 
 CHECKPOINT_KEYS = ("model", "backbone", "attention", "num_classes", "input_spec")
 
@@ -196,17 +197,30 @@ class Trainer:
         self.class_weights = cfg.loss.class_weights
         if self.class_weights == "auto":
             self.class_weights = auto_class_weights(train, cfg.num_classes)
-        self.train_set = SegmentationDataset(train, self.spec, aug, cfg.seed)
+        rand = RandomiseConfig(**cfg.data.randomise.model_dump()) if cfg.data.randomise else None
+        self.train_set = SegmentationDataset(train, self.spec, aug, cfg.seed, rand)
         self.valid_set = SegmentationDataset(valid, self.spec, None)
         g = torch.Generator().manual_seed(cfg.seed)
+        sampler = self._sampler(train, g)
         self.train_loader = torch.utils.data.DataLoader(
             self.train_set,
             batch_size=cfg.optim.batch_size,
-            shuffle=True,
+            shuffle=sampler is None,
+            sampler=sampler,
             drop_last=len(train) > cfg.optim.batch_size,
-            generator=g,
+            generator=None if sampler is not None else g,
         )
         self.valid_loader = torch.utils.data.DataLoader(self.valid_set, batch_size=2)
+
+    def _sampler(self, train, g: torch.Generator):
+        """Frames with persons drawn person_frame_weight times as often (with replacement), or None."""
+        weight = self.cfg.data.person_frame_weight
+        if weight <= 1.0:
+            return None
+        has_person = frames_with(train, BY_NAME["person"].id)
+        self.person_frames = int(has_person.sum())
+        weights = torch.from_numpy(np.where(has_person, weight, 1.0))
+        return torch.utils.data.WeightedRandomSampler(weights, len(train), replacement=True, generator=g)
 
     def _restore(self, ckpt: dict) -> None:
         self.model.load_state_dict(ckpt["model"])
@@ -227,7 +241,10 @@ class Trainer:
         for step, (x, y) in enumerate(self.train_loader):
             if step >= limit:
                 break
-            loss = self.loss_fn(self.model(x.to(self.device)), y.to(self.device))
+            bf16 = self.cfg.optim.autocast == "bf16"
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
+                logits = self.model(x.to(self.device))
+            loss = self.loss_fn(logits.float(), y.to(self.device))
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -242,7 +259,12 @@ class Trainer:
     def run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
         save_config(self.cfg, self.out / "config.yaml")
+        started = time.monotonic()
         for epoch in range(self.start_epoch, self.cfg.optim.epochs):
+            budget = self.cfg.optim.max_minutes
+            if budget is not None and time.monotonic() - started > 60 * budget:
+                print(f"stopping before epoch {epoch}: max_minutes {budget} reached", flush=True)
+                break
             t0 = time.monotonic()
             train_loss = self.train_epoch(epoch)
             val = validate(self.model, self.valid_loader, self.loss_fn, self.device, self.cfg.num_classes)
