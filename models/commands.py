@@ -24,7 +24,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--model", type=Path, default=None, help=".onnx (with card) or .pt; default: the shipped one"
     )
-    p.add_argument("--data", type=Path, required=True, help="SemanticKITTI-layout folder")
+    p.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        default=[],
+        help="SemanticKITTI-layout folder(s); several (one per test seed): each scored, then mean and worst",
+    )
+    p.add_argument(
+        "--real",
+        type=Path,
+        default=None,
+        help="label-free checks on every .osf/.pcap recording in this folder (models/realcheck.py)",
+    )
+    p.add_argument("--real-frames", type=int, default=20, help="frames per sensor for --real")
     p.add_argument("--split", default="test", help="train / valid / test, or 'all' (default: test)")
     p.add_argument("--max-scans", type=int, default=None)
     p.add_argument("--out", type=Path, default=None, help="write confusion.png, iou.png, result.json here")
@@ -66,26 +79,62 @@ def _train(args) -> int:
 
 def _evaluate(args) -> int:
     from models.data import DataError
-    from models.evaluate import ModelLoadError, evaluate, load_model, write_plots
+    from models.evaluate import ModelLoadError, evaluate, load_model, seed_summary, write_plots
 
+    if not args.data and args.real is None:
+        return _fail("evaluate needs --data and/or --real")
     try:
         model = load_model(args.model, args.threads)
-        ev = evaluate(model, args.data, None if args.split == "all" else args.split, args.max_scans)
+        results = []
+        for i, data in enumerate(args.data):
+            ev = evaluate(model, data, None if args.split == "all" else args.split, args.max_scans)
+            result = {"data": str(data), **ev.result(model.name)}
+            results.append(result)
+            if args.out:
+                out = args.out if len(args.data) == 1 else args.out / f"{i}_{data.name}"
+                write_plots(ev, out, f"{model.name} on {data.name}")
+                (out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
     except (ModelLoadError, DataError) as exc:
         return _fail(str(exc))
-    result = ev.result(model.name)
-    if args.out:
-        write_plots(ev, args.out, model.name)
-        (args.out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
+    doc = results[0] if len(results) == 1 else {"model": model.name, "per_data": results}
+    if len(results) > 1:
+        doc["summary"] = seed_summary(results)
+    if args.real is not None:
+        doc = {**(doc if results else {"model": model.name}), "real": _real(model, args)}
+    if args.out and (len(results) != 1 or args.real is not None):
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "result.json").write_text(json.dumps(doc, indent=1) + "\n")
     if args.json:
-        print(json.dumps(result))
-    else:
+        print(json.dumps(doc))
+        return 0
+    for result in results:
         _print_result(result)
+    if len(results) > 1:
+        _print_summary(doc["summary"])
+    if args.real is not None:
+        from models.realcheck import format_checks
+
+        print(format_checks(doc["real"]))
     return 0
 
 
+def _real(model, args) -> list[dict]:
+    from models.realcheck import check_all
+
+    return check_all(model, args.real, args.real_frames)
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"over {summary['datasets']} datasets:")
+    for key in ("miou", *summary["iou_mean"]):
+        mean = summary["miou_mean"] if key == "miou" else summary["iou_mean"][key]
+        worst = summary["miou_worst"] if key == "miou" else summary["iou_worst"][key]
+        print(f"  {key:<18} mean {mean:7.2f} %   worst {worst:7.2f} %")
+
+
 def _print_result(result: dict) -> None:
-    print(f"model {result['model']}: {result['scans']} scans, {result['points']} points scored")
+    where = f" on {result['data']}" if "data" in result else ""
+    print(f"model {result['model']}{where}: {result['scans']} scans, {result['points']} points scored")
     for name, iou in result["iou"].items():
         print(f"  {name:<18}{iou:7.2f} %")
     print(f"  {'mIoU':<18}{result['miou']:7.2f} %   accuracy {result['accuracy']:.2f} %")

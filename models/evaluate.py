@@ -160,6 +160,19 @@ def evaluate(model, data: str | Path, split: str | None = "test", max_scans: int
     return ev
 
 
+def seed_summary(results: list[dict]) -> dict:
+    """Mean and worst mIoU and per-class IoU over several test sets (one per seed), in percent."""
+    names = list(results[0]["iou"])
+    mious = [r["miou"] for r in results]
+    return {
+        "datasets": len(results),
+        "miou_mean": round(float(np.mean(mious)), 3),
+        "miou_worst": round(float(np.min(mious)), 3),
+        "iou_mean": {n: round(float(np.mean([r["iou"][n] for r in results])), 3) for n in names},
+        "iou_worst": {n: round(float(np.min([r["iou"][n] for r in results])), 3) for n in names},
+    }
+
+
 def write_plots(ev: Evaluation, out_dir: Path, title: str) -> list[Path]:
     """confusion.png (row-normalised over ground truth, ignored class left out) and iou.png."""
     import matplotlib
