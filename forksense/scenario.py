@@ -33,7 +33,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ActorKind = Literal[
-    "person",  # walking person (legs and arms swing when moving), optional hi-vis vest tape
+    "person",  # articulated person (walks when moving; `pose` for others), optional hi-vis vest
     "forklift",
     "car",
     "rack",  # one outdoor pallet rack row, 4 bays along the heading
@@ -42,6 +42,9 @@ ActorKind = Literal[
     "test_piece_lying",  # the same cylinder lying on the ground, axis across the heading
     "test_piece_leg",  # ISO 3691-4 cylinder 70 mm x 400 mm, upright
 ]
+
+
+PersonPose = Literal["stand", "walk", "crouch", "carry", "bend", "kneel", "sit"]
 
 
 class ScenarioError(ValueError):
@@ -131,6 +134,7 @@ class ActorSpec(_Strict):
     yaw_deg: float | None = None  # heading while standing; default: along the path (or the route)
     loop: bool = False
     vest: bool = False  # persons: retroreflective vest tape
+    pose: PersonPose | None = None  # persons: default walk when moving, else stand
 
 
 class Scenario(_Strict):

@@ -73,6 +73,9 @@ class SimSource(StrictModel):
     rows: Literal[32, 64, 128] = 128
     metadata_path: str | None = None
     backend: Literal["embree", "numpy"] = "embree"
+    # Returns of the truck's own body (deploy/config/self_mask.yaml, labelled forklift). Off for the live
+    # demo until the safety stage drops self-mask points; training data (`forksense sim generate`) has them.
+    ego_returns: bool = False
     period_ms: float = Field(100.0, gt=0.0)
     mounts_file: Path = DEFAULT_MOUNTS_FILE  # the one file of extrinsics (relative: from the repo root)
     # Capture on the clock's period grid, as Ouster sensors phase-locked to PTP time do: simulated
@@ -273,6 +276,7 @@ class _Sim:
             metadata_path=cfg.metadata_path,
             backend=cfg.backend,
             sensors=default_mounts(cfg.mounts_file),
+            ego_returns=cfg.ego_returns,
         )
         self.sim = YardSimulator(sim_cfg, cfg.seed, scenario=scenario)
         if sensor not in self.sim.sensor_ids:

@@ -79,26 +79,29 @@ def test_person_pixels_lie_on_person_primitives(exact):
     assert total > 20
 
 
-def test_ground_and_lane_marking_pixels_lie_on_the_ground_plane(exact):
+def test_ground_and_lane_marking_pixels_lie_on_the_terrain(exact):
+    """Ground returns lie on the height field plus the material's texture (a few mm on asphalt)."""
     sim, scans = exact
+    g = sim.yard.ground
     for scan in scans.values():
         pts = _yard_points(sim, scan)
         labels = scan.labels.reshape(-1)
         for name in ("driveable_ground", "lane_marking"):
-            z = pts[labels == class_id(name), 2]
-            assert z.size > 10, name
-            assert np.abs(z).max() < 1e-3, name
-        kerbed = pts[labels == class_id("other_ground"), 2]  # gravel at 0, raised grass up to a kerb
-        assert kerbed.min() > -1e-3 and kerbed.max() < 0.17
+            p = pts[labels == class_id(name)]
+            ground = p[:, 2] < 0.2  # ramps and dock tops are primitives (not the height field)
+            assert ground.sum() > 10, name
+            h = g.height(p[ground, 0], p[ground, 1])[0]
+            assert np.abs(p[ground, 2] - h).max() < 0.012, name
+            assert np.abs(h).max() < 0.1  # gentle: a few cm of undulation, potholes under 10 cm
 
 
-def test_lane_paint_is_only_bright_in_reflectivity():
+def test_lane_paint_reads_brighter_than_asphalt():
     scan = _sim(noise=True).render("front", truck_pose=POSE, t_s=2.0)
     lane = scan.labels == class_id("lane_marking")
     asphalt = scan.labels == class_id("driveable_ground")
     assert lane.sum() > 10 and asphalt.sum() > 100
-    assert scan.reflectivity[lane].min() > 100
-    assert scan.reflectivity[asphalt].max() <= 100
+    assert np.median(scan.reflectivity[lane]) > 2 * np.median(scan.reflectivity[asphalt])
+    assert np.percentile(scan.reflectivity[asphalt], 99) <= 100  # diffuse: never retroreflective
 
 
 def test_no_return_under_half_a_metre_and_labels_only_on_returns():
@@ -156,9 +159,10 @@ def test_scan_layout_and_time():
 def test_walking_person_moves_and_swings_its_legs():
     sim = _sim()
     walker = next(a for a in sim.yard.actors if a.path.points[0] == (-16.0, 2.5))
+    assert walker.pose_kind == "walk"
     p0, p1 = walker.prims_at(0.0), walker.prims_at(1.0)
-    moved = np.linalg.norm(p1[0].pose[:2, 3] - p0[0].pose[:2, 3])
-    assert moved == pytest.approx(1.4, abs=1e-6)
-    legs0 = [p.pose[:3, :3] for p in p0 if p.half[0] < 0.09 and p.half[2] > 0.38]
-    legs1 = [p.pose[:3, :3] for p in p1 if p.half[0] < 0.09 and p.half[2] > 0.38]
-    assert len(legs0) == 2 and not np.allclose(legs0[0], legs1[0])
+    moved = np.linalg.norm(p1[0].pose[:2, 3] - p0[0].pose[:2, 3])  # the torso
+    assert moved == pytest.approx(1.4, abs=0.05)  # the pelvis bobs a little with the gait
+    thighs0 = [p.pose[:3, :3] for p in p0 if p.kind == "cyl" and 0.065 < p.half[0] < 0.09]
+    thighs1 = [p.pose[:3, :3] for p in p1 if p.kind == "cyl" and 0.065 < p.half[0] < 0.09]
+    assert len(thighs0) == 2 and not np.allclose(thighs0[0], thighs1[0])

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,7 +36,7 @@ class Prim:
     material: Material
 
     def moved(self, transform: np.ndarray) -> Prim:
-        return replace(self, pose=transform @ self.pose)
+        return Prim(self.kind, transform @ self.pose, self.half, self.cls, self.inst, self.material)
 
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
         if self.kind == "box":
@@ -54,13 +54,15 @@ def pose(x: float, y: float, z: float, yaw: float = 0.0, pitch: float = 0.0, rol
         math.cos(yaw),
         math.sin(yaw),
     )
-    out = np.eye(4)
-    out[:3, :3] = (
-        np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-        @ np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-        @ np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    # R = Rz(yaw) Ry(pitch) Rx(roll), written out
+    out = np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, x],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, y],
+            [-sp, cp * sr, cp * cr, z],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
     )
-    out[:3, 3] = (x, y, z)
     return out
 
 
@@ -72,6 +74,31 @@ def box(x, y, z0, sx, sy, sz, cls, inst, mat, yaw=0.0) -> Prim:
 def cyl(x, y, z0, r, h, cls, inst, mat) -> Prim:
     """An upright cylinder standing on height z0."""
     return Prim("cyl", pose(x, y, z0 + h / 2), (r, r, h / 2), cls, inst, mat)
+
+
+def frame_along(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """4x4 centred between points a and b whose local z axis points from a to b."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    z = b - a
+    z = z / max(float(np.linalg.norm(z)), 1e-9)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    out = np.eye(4)
+    out[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    out[:3, 3] = (a + b) / 2
+    return out
+
+
+def segment(a, b, radius: float, cls: int, inst: int, mat: Material) -> Prim:
+    """A cylinder of the given radius from point a to point b (limbs, branches, wires, rails)."""
+    length = float(np.linalg.norm(np.asarray(b, float) - np.asarray(a, float)))
+    return Prim("cyl", frame_along(a, b), (radius, radius, max(length, 1e-3) / 2), cls, inst, mat)
+
+
+def oriented_box(p: np.ndarray, sx: float, sy: float, sz: float, cls: int, inst: int, mat: Material) -> Prim:
+    """A box of full sizes sx, sy, sz centred on the pose p (4x4)."""
+    return Prim("box", p, (sx / 2, sy / 2, sz / 2), cls, inst, mat)
 
 
 # ---------------------------------------------------------------- tessellation (embree)

@@ -1,10 +1,13 @@
 """The OS0 return model: which rays give a return, with what range noise, reflectivity and signal.
 
-REFERENCE.md section 8: signal ~ albedo cos(incidence) / r^2 against a detection threshold set so that a
-10 % target fades out around 35 m; no return under 0.5 m; range noise 1.5 cm at high SNR growing to
-10 cm near the threshold; random dropouts; reflectivity about 100 x albedo for diffuse surfaces and
-101-255 for retroreflective paint and tape (which also return far more signal). Foliage returns from
-inside the crown and drops out often. Vectorised over all pixels of a frame.
+Constants come from calibration.yaml (each with the real recording and statistic it was fitted to).
+Signal ~ albedo cos(incidence) / r^2 against a detection threshold set so that a 10 % target fades out
+around 35 m (OS0-128 datasheet); no return under 0.5 m and fewer, darker ones up to 0.9 m (near-range
+blindness); returns fade out at grazing incidence; range noise 1.5 cm at high SNR growing to 10 cm near
+the threshold; random dropouts. Reflectivity is 100 x albedo x cos(incidence) with a lognormal speckle
+for diffuse surfaces (Ouster reflectivity is range- but not incidence-compensated) and 101-255 for
+retroreflective paint and tape (which also return far more signal). Foliage returns from inside the clump,
+reads darker (the leaves only partly fill the beam) and drops out often. Vectorised over a frame.
 """
 
 from __future__ import annotations
@@ -13,11 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MIN_RANGE_M = 0.5
-FADE_ALBEDO, FADE_RANGE_M = 0.10, 35.0
-THRESHOLD = FADE_ALBEDO / FADE_RANGE_M**2  # signal at which half of the returns are detected
-RETRO_GAIN = 30.0  # retroreflectors return as a diffuse target of albedo ~ 30 x their albedo would
-DROPOUT = 0.003
+from services.ingest.sim.materials import calibration
+
+_C = calibration()
+_DET, _REF, _NOISE = _C["detection"], _C["reflectivity"], _C["range_noise"]
+MIN_RANGE_M = float(_DET["min_range_m"])
+NEAR_BLIND_M = float(_DET["near_blind_m"])
+THRESHOLD = float(_DET["fade_albedo"]) / float(_DET["fade_range_m"]) ** 2  # half the returns detected here
+RETRO_GAIN = float(_DET["retro_gain"])
+DROPOUT = float(_DET["dropout"])
+GRAZING_COS = float(_DET["grazing_cos"])
 
 
 @dataclass(frozen=True)
@@ -39,39 +47,60 @@ class Returns:
     signal: np.ndarray  # uint16 (photon-count-like)
 
 
+def snr_of(s: SurfaceSamples, t: np.ndarray) -> np.ndarray:
+    strength = np.where(s.retro > 0, RETRO_GAIN * s.albedo, s.albedo) * np.maximum(s.cos_incidence, 0.02)
+    return (strength / (t * t) / THRESHOLD).astype(np.float32)
+
+
 def detect(s: SurfaceSamples, rng: np.random.Generator | None) -> Returns:
     """Apply the detection threshold, noise and dropouts; rng None gives the noise-free model."""
-    n = s.t_m.shape[0]
     finite = np.isfinite(s.t_m)
     t = np.where(finite, s.t_m, 1.0).astype(np.float32)  # float32 is ample for mm and twice as fast
-    strength = np.where(s.retro > 0, RETRO_GAIN * s.albedo, s.albedo) * np.maximum(s.cos_incidence, 0.02)
-    snr = strength / (t * t) / THRESHOLD
-    log_snr = np.log(np.maximum(snr, 1e-12))
+    snr = snr_of(s, t)
     if rng is None:
         valid = finite & (snr >= 1.0)
-        noise = np.zeros(n, np.float32)
+        noise = np.zeros(t.shape[0], np.float32)
     else:
-        p_detect = 1.0 / (1.0 + np.exp(np.clip(-log_snr / 0.25, -60.0, 60.0)))
-        p_detect = np.where(s.leafy, p_detect * 0.7, p_detect) * (1.0 - DROPOUT)
-        valid = finite & (rng.random(n, dtype=np.float32) < p_detect)
-        sigma = np.float32(0.015) + np.float32(0.085) / np.maximum(snr, np.float32(1.0))
-        noise = rng.standard_normal(n, dtype=np.float32) * sigma
-        leafy = np.flatnonzero(s.leafy)
-        noise[leafy] += rng.exponential(0.15, leafy.size).astype(np.float32)  # beams enter the foliage
+        valid = finite & (rng.random(t.shape[0], dtype=np.float32) < _p_detect(s, t, snr))
+        noise = _range_noise(s, snr, rng)
     range_m = t + noise
     valid &= range_m >= MIN_RANGE_M
-    refl = _reflectivity(s, valid, rng)
+    refl = _reflectivity(s, t, valid, rng)
     signal = np.clip(snr * 40.0, 0, 65535).astype(np.uint16)
     return Returns(valid, np.where(valid, range_m, 0.0), refl, np.where(valid, signal, 0).astype(np.uint16))
 
 
-def _reflectivity(s: SurfaceSamples, valid: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-    diffuse = 100.0 * s.albedo
-    jitter_d = 1.0 if rng is None else 1.0 + 0.06 * rng.standard_normal(valid.shape[0], dtype=np.float32)
-    jitter_r = 0.0 if rng is None else 12.0 * rng.standard_normal(valid.shape[0], dtype=np.float32)
-    value = np.where(
-        s.retro > 0,
-        np.clip(s.retro + jitter_r, 101, 255),
-        np.clip(diffuse * jitter_d, 0, 100),
-    )
+def _p_detect(s: SurfaceSamples, t: np.ndarray, snr: np.ndarray) -> np.ndarray:
+    """Probability of a return: a logistic in log SNR, less in foliage, at grazing incidence and near."""
+    log_snr = np.log(np.maximum(snr, np.float32(1e-12)))
+    p = 1.0 / (1.0 + np.exp(np.clip(-log_snr / 0.25, -60.0, 60.0)))
+    p = np.where(s.leafy, p * np.float32(_DET["leafy_detect"]), p) * np.float32(1.0 - DROPOUT)
+    graze = np.clip(s.cos_incidence / np.float32(GRAZING_COS), 0.0, 1.0)
+    p = np.where(s.retro > 0, p, p * graze * graze)  # retroreflectors return at any angle
+    return np.where(t < NEAR_BLIND_M, p * np.float32(0.6), p)
+
+
+def _range_noise(s: SurfaceSamples, snr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    floor, low = np.float32(_NOISE["sigma_floor_m"]), np.float32(_NOISE["sigma_low_snr_m"])
+    sigma = floor + low / np.maximum(snr, np.float32(1.0))
+    noise = rng.standard_normal(snr.shape[0], dtype=np.float32) * sigma
+    leafy = np.flatnonzero(s.leafy)  # beams enter the foliage
+    noise[leafy] += rng.exponential(float(_DET["leafy_depth_m"]), leafy.size).astype(np.float32)
+    return noise
+
+
+def _reflectivity(s: SurfaceSamples, t: np.ndarray, valid: np.ndarray, rng) -> np.ndarray:
+    n = valid.shape[0]
+    cos = np.clip(s.cos_incidence, 0.0, 1.0) ** np.float32(_REF["cos_exponent"])
+    diffuse = np.float32(100.0) * s.albedo * cos
+    diffuse = np.where(s.leafy, diffuse * np.float32(_REF["partial_fill"]), diffuse)
+    diffuse = np.where(t < NEAR_BLIND_M, diffuse * np.float32(0.3), diffuse)
+    if rng is not None:
+        diffuse = diffuse * np.exp(
+            np.float32(_REF["speckle_sigma"]) * rng.standard_normal(n, dtype=np.float32)
+        )
+        retro = s.retro + np.float32(_REF["retro_sigma"]) * rng.standard_normal(n, dtype=np.float32)
+    else:
+        retro = s.retro
+    value = np.where(s.retro > 0, np.clip(retro, 101, 255), np.clip(diffuse, 1, 100))
     return np.where(valid, np.rint(value), 0).astype(np.uint8)

@@ -4,10 +4,13 @@
     scan = sim.render("front", truck_pose=(x_m, y_m, yaw_rad), t_s=1.2)  # -> RawScan (staggered)
 
 A frame is: rays of the sensor (XYZLut, staggered) moved by the mount pose and the truck pose; the
-static yard's BVH (built once) and the moving actors at t (built per frame, cast only with the rays of
-their azimuth sectors) and the ground plane; the truck's own body masked; the return model. The
-per-pixel class and instance ids are those of the surface the ray hit (0 where there is no return).
-Deterministic: the same (seed, sensor, t_s, pose) gives the same scan, whatever the call order.
+uneven ground (terrain.py), the static yard's BVH (built once) and the moving actors at t (built per
+frame, cast only with the rays of their azimuth sectors); the truck's own body (deploy/config/
+self_mask.yaml, cast once per sensor in the vehicle frame: labelled forklift, instance EGO_INSTANCE);
+the return model (returns.py); then, in the image, mixed pixels at depth edges and dust / rain specks
+(label 0, unlabeled). The per-pixel class and instance ids are those of the surface the ray hit (0 where
+there is no return). Deterministic: the same (seed, sensor, t_s, pose) gives the same scan, whatever
+the call order.
 """
 
 from __future__ import annotations
@@ -19,18 +22,15 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from forksense.contracts.classes import class_id
 from forksense.lidar.mounts import DEFAULT_MOUNTS_FILE, Mount, load_mounts
 from forksense.lidar.scan import RawScan
+from forksense.lidar.self_mask import DEFAULT_SELF_MASK_FILE, EGO_INSTANCE, SelfMask, load_self_mask
 from forksense.scenario import Scenario, YardSpec
+from services.ingest.sim.effects import edge_effects, specks
+from services.ingest.sim.materials import mid
 from services.ingest.sim.prims import Prim, box
-from services.ingest.sim.raycast import (
-    Hits,
-    NumpyCaster,
-    RayAzimuths,
-    actor_sphere,
-    cast_ground,
-    make_caster,
-)
+from services.ingest.sim.raycast import Hits, NumpyCaster, RayAzimuths, actor_sphere, cast_ground, make_caster
 from services.ingest.sim.returns import SurfaceSamples, detect
 from services.ingest.sim.sensor import (
     SensorRays,
@@ -64,14 +64,11 @@ class SimConfig(BaseModel):
     metadata_path: str | None = None  # a real Ouster metadata JSON instead of the nominal OS0
     sensors: tuple[MountSpec, ...] = Field(default_factory=default_mounts)
     backend: Literal["embree", "numpy"] = "embree"
-    noise: bool = True  # False: noise-free ranges, no dropouts (geometry checks)
-    # The truck's own body (vehicle frame boxes: x0, x1, half width, height): its returns are masked.
-    # Overhead guard and body, mast, forks: the sensors sit 0.2-0.3 m above them on brackets.
-    ego_boxes_m: tuple[tuple[float, float, float, float], ...] = (
-        (-0.8, 1.2, 0.6, 2.1),
-        (1.2, 1.45, 0.45, 2.0),
-        (1.45, 2.7, 0.45, 0.15),
-    )
+    noise: bool = True  # False: noise-free ranges, no dropouts, mixed pixels or specks (geometry checks)
+    # The truck's own body (vehicle-frame boxes, the self mask). ego_returns False: rays that end on it
+    # give no return (as if the body were masked in the sensor), True: labelled returns of it.
+    self_mask_path: str = str(DEFAULT_SELF_MASK_FILE)
+    ego_returns: bool = True
     stamp0_ns: int = Field(default=1_800_000_000_000_000_000, ge=0)
 
 
@@ -82,11 +79,11 @@ class _Sensor:
     extrinsics: np.ndarray
     rays: SensorRays
     metadata_json: str
-    live: np.ndarray  # flat pixel index of the rays that do not end on the truck's own body
-    origin_v: np.ndarray  # (3, L) float32 beam origins of the live rays, vehicle frame (planar: fast)
-    direction_v: np.ndarray  # (3, L) float32 unit directions of the live rays, vehicle frame
+    origin_v: np.ndarray  # (3, N) float32 beam origins, vehicle frame (planar: fast)
+    direction_v: np.ndarray  # (3, N) float32 unit directions, vehicle frame
     azimuths_v: RayAzimuths
     centre_v: np.ndarray  # mean beam origin in the vehicle frame (float64)
+    ego: Hits  # each ray's hit on the truck's own body (vehicle frame; inf where it misses the body)
 
 
 class YardSimulator:
@@ -99,24 +96,22 @@ class YardSimulator:
         # One metadata per sensor (distinct serial numbers); the same beam table, so the same rays.
         self.metadata = {m.sensor_id: _metadata(config, i) for i, m in enumerate(config.sensors)}
         rays = sensor_rays(next(iter(self.metadata.values())))
+        self.self_mask: SelfMask = load_self_mask(config.self_mask_path)
+        self.ego_prims = ego_body(self.self_mask)
         self.sensors = {m.sensor_id: self._sensor(i, m, rays) for i, m in enumerate(config.sensors)}
         self.static_caster = make_caster(config.backend, self.yard.static)
 
     def _sensor(self, index: int, mount: MountSpec, rays: SensorRays) -> _Sensor:
         ext = mount.transform()
         o, d = rays.in_frame(ext)
-        ego = [
-            box((x0 + x1) / 2, 0, 0, x1 - x0, 2 * hw, h, 0, 0, None)
-            for x0, x1, hw, h in self.config.ego_boxes_m
-        ]
-        # Rays that end on the truck's own body never give a return: they are not cast at all.
-        live = np.flatnonzero(~np.isfinite(NumpyCaster(ego).cast(o, d).t_m))
-        o32, d32 = o[live].astype(np.float32), d[live].astype(np.float32)
+        # The body is fixed in the vehicle frame: its hits are cast once, exactly.
+        ego = NumpyCaster(self.ego_prims).cast(o, d)
+        o32, d32 = o.astype(np.float32), d.astype(np.float32)
         # Sorted once in the vehicle frame: a truck yaw only shifts every azimuth by the same angle.
         az = RayAzimuths(o32, d32)
         meta = self.metadata[mount.sensor_id]
         planar = (np.ascontiguousarray(o32.T), np.ascontiguousarray(d32.T))
-        return _Sensor(index, mount, ext, rays, meta, live, planar[0], planar[1], az, o.mean(0))
+        return _Sensor(index, mount, ext, rays, meta, planar[0], planar[1], az, o.mean(0), ego)
 
     @property
     def sensor_ids(self) -> list[str]:
@@ -139,25 +134,31 @@ class YardSimulator:
         origins, directions = _to_yard(sensor.origin_v, pose, True), _to_yard(sensor.direction_v, pose, False)
         centre = pose2d_transform(*pose)[:3, :3] @ sensor.centre_v + (pose[0], pose[1], 0.0)
         azimuths = sensor.azimuths_v.turned(pose[2], centre)
-        hits, prims = self._cast(origins, directions, azimuths, t_s)
+        hits, prims, ground_mat = self._cast(sensor, origins, directions, azimuths, pose[2], t_s)
         idx = np.flatnonzero(np.isfinite(hits.t_m))  # the return model runs on rays that hit
-        samples, cls, inst = self._surfaces(hits, idx, prims, origins[idx], directions[idx])
-        ret = detect(samples, self._rng(sensor.index, t_s) if self.config.noise else None)
-        return self._scan(sensor, idx, ret, cls, inst, t_s)
+        samples, cls, inst = self._surfaces(hits, idx, prims, ground_mat, directions[idx])
+        rng = self._rng(sensor.index, t_s) if self.config.noise else None
+        ret = detect(samples, rng)
+        return self._scan(sensor, idx, ret, cls, inst, t_s, rng)
 
     def _rng(self, sensor_index: int, t_s: float) -> np.random.Generator:
         """Noise depends on (seed, sensor, time) only, so frames can be rendered in any order."""
         return np.random.default_rng([self.seed, sensor_index, int(round(t_s * 1e3)) % (1 << 32)])
 
-    def _cast(self, origins, directions, az: RayAzimuths, t_s) -> tuple[Hits, list[Prim]]:
-        """Nearest hit over the ground (prim index -2), the static yard and the actors at t_s.
+    def _cast(self, sensor: _Sensor, origins, directions, az: RayAzimuths, yaw: float, t_s):
+        """Nearest hit over the ground (prim -2), the truck's own body, the static yard and the actors.
 
-        The ground goes first: its distance bounds every ray's search in the casters.
+        The ground and the body go first: their distance bounds every ray's search in the casters.
+        Primitive indices: static yard, then the actors at t_s, then the body's parts.
         """
         hits = Hits.empty(len(origins))
         hits.t_m = cast_ground(origins, directions)
         hits.prim[np.isfinite(hits.t_m)] = -2
         hits.normal[:, 2] = 1.0
+        on_body = np.flatnonzero(sensor.ego.t_m < hits.t_m)
+        hits.t_m[on_body] = sensor.ego.t_m[on_body]
+        hits.prim[on_body] = -3
+        hits.normal[on_body] = _turn(sensor.ego.normal[on_body], yaw)
         hits.take_nearer(self.static_caster.cast(origins, directions, az, tmax=hits.t_m))
         prims = list(self.yard.static)
         groups, moving, dyn = self._actors_at(t_s)
@@ -167,7 +168,15 @@ class YardSimulator:
                 found = dyn.cast(origins[idx], directions[idx], tmax=hits.t_m[idx])
                 hits.take_nearer(found, idx, offset=len(prims))
             prims += moving
-        return hits, prims
+        ground = np.flatnonzero(hits.prim == -2)
+        t, n, ground_mat = self.yard.ground.refine(origins[ground], directions[ground], hits.t_m[ground])
+        hits.t_m[ground], hits.normal[ground] = t, n
+        body = hits.prim == -3
+        if self.config.ego_returns:
+            hits.prim[body] = len(prims) + sensor.ego.prim[body]
+        else:
+            hits.t_m[body], hits.prim[body] = np.inf, -1
+        return hits, prims + self.ego_prims, ground_mat
 
     def _actors_at(self, t_s: float):
         """The moving actors' primitives and caster at t_s, shared by the sensors of one frame."""
@@ -189,8 +198,9 @@ class YardSimulator:
             mask[w] = True
         return np.flatnonzero(mask)
 
-    def _surfaces(self, hits: Hits, idx: np.ndarray, prims: list[Prim], origins, directions):
-        """Distance, incidence and material of the rays idx (origins/directions already taken)."""
+    def _surfaces(self, hits: Hits, idx: np.ndarray, prims: list[Prim], ground_mat, directions):
+        """Distance, incidence and material of the rays idx (directions already taken); ground_mat:
+        the ground material of the rays that end on the ground, in ray order."""
         n, prim, t_m = len(idx), hits.prim[idx], hits.t_m[idx]
         albedo, retro = np.zeros(n, np.float32), np.zeros(n, np.float32)
         leafy = np.zeros(n, bool)
@@ -200,10 +210,8 @@ class YardSimulator:
         k = prim[on_prim]
         albedo[on_prim], retro[on_prim] = table["albedo"][k], table["retro"][k]
         leafy[on_prim], cls[on_prim], inst[on_prim] = table["leafy"][k], table["cls"][k], table["inst"][k]
-        on_ground = ~on_prim
-        hit_xy = origins[on_ground, :2] + t_m[on_ground, None] * directions[on_ground, :2]
-        g = self.yard.ground
-        mat = g.lookup(hit_xy[:, 0], hit_xy[:, 1])
+        on_ground = ~on_prim  # in ray order, as refine() gave their materials
+        g, mat = self.yard.ground, ground_mat
         albedo[on_ground], retro[on_ground], cls[on_ground] = g.albedo[mat], g.retro[mat], g.cls[mat]
         cos = np.abs(np.einsum("ij,ij->i", hits.normal[idx], directions))
         return SurfaceSamples(t_m, cos, albedo, retro, leafy), cls, inst
@@ -216,27 +224,56 @@ class YardSimulator:
         dyn = _material_table(prims[n_static:])
         return {k: np.concatenate([v[:n_static], dyn[k]]) for k, v in self._static_table.items()}
 
-    def _scan(self, sensor: _Sensor, idx: np.ndarray, ret, cls, inst, t_s: float) -> RawScan:
+    def _scan(self, sensor: _Sensor, idx: np.ndarray, ret, cls, inst, t_s: float, rng) -> RawScan:
         h, w = sensor.rays.h, sensor.rays.w
         stamp = self.config.stamp0_ns + int(round(t_s * 1e9))
-        keep = sensor.live[idx[ret.valid]]
+        keep = idx[ret.valid]
 
         def image(values: np.ndarray, dtype) -> np.ndarray:
             out = np.zeros(h * w, dtype)
             out[keep] = values[ret.valid]
             return out.reshape(h, w)
 
+        img = {
+            "range_m": image(ret.range_m.astype(np.float32), np.float32),
+            "reflectivity": image(ret.reflectivity, np.uint8),
+            "signal": image(ret.signal, np.uint16),
+            "labels": image(cls, np.uint8),
+            "instances": image(inst, np.uint16),
+        }
+        if rng is not None:
+            edge_effects(img, rng)
+            specks(img, rng, rain=self.yard.rain)
         return RawScan(
             sensor=sensor.mount.sensor_id,
             frame_counter=int(round(t_s * 1e9)) // FRAME_PERIOD_NS,
             stamp_ns=stamp,
-            reflectivity=image(ret.reflectivity, np.uint8),
+            reflectivity=img["reflectivity"],
             column_timestamp_ns=stamp + np.arange(w, dtype=np.uint64) * np.uint64(FRAME_PERIOD_NS // w),
-            range_mm=image(np.rint(ret.range_m * 1000.0).astype(np.uint32), np.uint32),
-            signal=image(ret.signal, np.uint16),
-            labels=image(cls, np.uint8),
-            instances=image(inst, np.uint16),
+            range_mm=np.rint(img["range_m"] * 1000.0).astype(np.uint32),
+            signal=img["signal"],
+            labels=img["labels"],
+            instances=img["instances"],
         )
+
+
+def ego_body(mask: SelfMask) -> list[Prim]:
+    """The truck's own body parts as primitives (vehicle frame), labelled forklift / EGO_INSTANCE."""
+    cls = class_id("forklift")
+    out = []
+    for part in mask.parts.values():
+        x0, x1, y0, y1, z0, z1 = part.box
+        mat = mid(part.material)
+        out.append(box((x0 + x1) / 2, (y0 + y1) / 2, z0, x1 - x0, y1 - y0, z1 - z0, cls, EGO_INSTANCE, mat))
+    return out
+
+
+def _turn(v: np.ndarray, yaw: float) -> np.ndarray:
+    """Vehicle-frame vectors (N, 3) turned by the truck's yaw (float32)."""
+    c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
+    out = np.asarray(v, np.float32).copy()
+    out[:, 0], out[:, 1] = c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]
+    return out
 
 
 def _to_yard(v: np.ndarray, pose: tuple[float, float, float], translate: bool) -> np.ndarray:

@@ -1,10 +1,14 @@
-"""The procedural outdoor yard: ground materials, perimeter, blocks of racks / parking / grass, actors.
+"""The procedural outdoor yard: ground and terrain, perimeter, blocks of racks / parking / grass, actors.
 
 Layout (yard frame, metres): the yard spans size_m around the origin; a main aisle of asphalt runs
 along x at y in [-4.5, 4.5] with painted edge lines, a dashed centre line and a zebra crossing; 2-3
-cross aisles run along y. Between the aisles lie blocks, each one of: rack rows with pallets, a car
-park with painted stalls, a raised grass island behind a kerb (with trees and bushes), pallet storage
-on gravel, or a warehouse. Buildings and walls close the perimeter. The same seed gives the same yard.
+cross aisles run along y, with lamp posts and bollards. The ground undulates by a few cm and has
+potholes, puddles and patches (terrain.py). Between the aisles lie blocks, each one of: rack rows with
+pallets, a car park with painted stalls, a raised grass island behind a kerb (trees, bushes, hedges),
+storage on gravel (pallets, pallet stacks, drums, a container), or a warehouse (sometimes with a loading
+dock and its ramp). Warehouses, walls and fences close the perimeter; beyond the south wall a tree line
+stands on a grassed embankment. One yard in five is rainy (wet ground, rain specks). The same seed gives
+the same yard.
 """
 
 from __future__ import annotations
@@ -17,60 +21,16 @@ import numpy as np
 
 from forksense.contracts.classes import class_id
 from forksense.scenario import ActorSpec, Place, RouteSpec, Scenario
+from services.ingest.sim import scenery
 from services.ingest.sim.actors import Actor, Path2D, make_actor, rack_parts
-from services.ingest.sim.prims import Material, Prim, box, cyl
+from services.ingest.sim.materials import calibration, material
+from services.ingest.sim.prims import Material, Prim, box
+from services.ingest.sim.terrain import GROUND_MATERIALS, MAT, GroundMap, pothole, undulation
+
+__all__ = ["GROUND_MATERIALS", "MAT", "GroundMap", "Yard", "build_yard"]
 
 AISLE_HALF_M = 4.5
 CROSS_HALF_M = 3.5
-GROUND_RES_M = 0.05
-
-
-@dataclass(frozen=True)
-class GroundMaterial:
-    name: str
-    cls: int
-    albedo: float
-    retro: int = 0
-
-
-GROUND_MATERIALS: tuple[GroundMaterial, ...] = (
-    GroundMaterial("asphalt", class_id("driveable_ground"), 0.10),
-    GroundMaterial("asphalt_patch", class_id("driveable_ground"), 0.16),
-    GroundMaterial("gravel", class_id("other_ground"), 0.22),
-    GroundMaterial("grass", class_id("other_ground"), 0.45),
-    GroundMaterial("paint_white", class_id("lane_marking"), 0.55, 170),
-    GroundMaterial("paint_yellow", class_id("lane_marking"), 0.45, 140),
-    GroundMaterial("concrete", class_id("driveable_ground"), 0.28),
-)
-MAT = {m.name: i for i, m in enumerate(GROUND_MATERIALS)}
-
-
-class GroundMap:
-    """Material index per 5 cm cell of the plane z = 0; outside the raster the ground is gravel."""
-
-    def __init__(self, size_m: tuple[float, float], margin_m: float = 60.0) -> None:
-        self.x0 = -size_m[0] / 2 - margin_m
-        self.y0 = -size_m[1] / 2 - margin_m
-        nx = int(math.ceil((size_m[0] + 2 * margin_m) / GROUND_RES_M))
-        ny = int(math.ceil((size_m[1] + 2 * margin_m) / GROUND_RES_M))
-        self.grid = np.full((ny, nx), MAT["gravel"], np.uint8)
-        self.cls = np.array([m.cls for m in GROUND_MATERIALS], np.uint8)
-        self.albedo = np.array([m.albedo for m in GROUND_MATERIALS], np.float32)
-        self.retro = np.array([m.retro for m in GROUND_MATERIALS], np.float32)
-
-    def fill(self, material: str, x0: float, x1: float, y0: float, y1: float) -> None:
-        """Paint an axis-aligned rectangle."""
-        i0, i1 = (int(round((v - self.x0) / GROUND_RES_M)) for v in (min(x0, x1), max(x0, x1)))
-        j0, j1 = (int(round((v - self.y0) / GROUND_RES_M)) for v in (min(y0, y1), max(y0, y1)))
-        self.grid[max(j0, 0) : max(j1, 0), max(i0, 0) : max(i1, 0)] = MAT[material]
-
-    def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        i = np.floor((x - self.x0) / GROUND_RES_M).astype(np.int64)
-        j = np.floor((y - self.y0) / GROUND_RES_M).astype(np.int64)
-        inside = (i >= 0) & (j >= 0) & (i < self.grid.shape[1]) & (j < self.grid.shape[0])
-        out = np.full(x.shape, MAT["gravel"], np.uint8)
-        out[inside] = self.grid[j[inside], i[inside]]
-        return out
 
 
 @dataclass
@@ -81,6 +41,7 @@ class Yard:
     actors: list[Actor]  # moving things; static ones are folded into `static`
     route: RouteSpec
     cross_x_m: list[float]
+    rain: bool = False  # wet ground and rain specks
 
 
 class _Builder:
@@ -88,7 +49,11 @@ class _Builder:
         self.spec = scenario.yard
         self.rng = np.random.default_rng(self.spec.seed)
         self.L, self.W = self.spec.size_m
-        self.ground = GroundMap(self.spec.size_m)
+        self.ground = GroundMap(self.spec.size_m, self.rng)
+        specks = calibration()["specks"]
+        self.rain = bool(self.rng.random() < specks["rain_share_of_yards"])
+        if self.rain:
+            self.ground.wet(float(specks["wet_ground"]))
         self._inst = itertools.count(1)
         self.static: list[Prim] = []
         self.actors: list[Actor] = []
@@ -104,11 +69,13 @@ def build_yard(scenario: Scenario) -> Yard:
     """The yard of a scenario (its yard.seed fixes every random choice)."""
     b = _Builder(scenario)
     cross = _lay_ground(b)
+    _terrain(b)
     _perimeter(b)
     route = scenario.route or _procedural_route(b, cross)
     if scenario.yard.procedural:
         for rect in _blocks(b, cross):
             _fill_block(b, rect)
+        _street_furniture(b, cross)
         _random_actors(b, cross, route)
     _keep_route_clear(b, route)
     procedural = list(b.actors)
@@ -119,7 +86,7 @@ def build_yard(scenario: Scenario) -> Yard:
     moving = []
     for actor in b.actors:
         (moving.append(actor) if actor.moving else static.extend(actor.prims_at(0.0)))
-    return Yard(scenario.yard.size_m, b.ground, static, moving, route, cross)
+    return Yard(scenario.yard.size_m, b.ground, static, moving, route, cross, b.rain)
 
 
 # ---------------------------------------------------------------- ground and markings
@@ -131,6 +98,9 @@ def _lay_ground(b: _Builder) -> list[float]:
     for _ in range(int(b.rng.integers(2, 6))):  # repaired patches: same class, other albedo
         x, y = b.uniform(-L / 2, L / 2), b.uniform(-W / 2, W / 2)
         g.fill("asphalt_patch", x, x + b.uniform(2, 8), y, y + b.uniform(1, 4))
+    for _ in range(int(b.rng.integers(0, 4))):  # worn lines repainted with retroreflective beads
+        x = b.uniform(-L / 3, L / 3)
+        g.fill("paint_beaded", x, x + b.uniform(3, 10), -AISLE_HALF_M + 0.19, -AISLE_HALF_M + 0.31)
     n_cross = int(b.rng.integers(2, 4))
     span = L - 24
     cross = [-span / 2 + span * (k + 0.5) / n_cross + b.uniform(-3, 3) for k in range(n_cross)]
@@ -171,6 +141,24 @@ def _paint_main_aisle(b: _Builder, cross: list[float]) -> None:
         g.fill("paint_yellow", xc - CROSS_HALF_M - 0.8, xc - CROSS_HALF_M - 0.5, -AISLE_HALF_M + 0.4, -0.2)
 
 
+def _terrain(b: _Builder) -> None:
+    """Gentle undulation everywhere, potholes and puddles on the asphalt (none on the main aisle's
+    right-hand lane, y in [-4, 0], where routes run and the truck is taken to stand level)."""
+    g = b.ground
+    g.add_heights(undulation(b.rng, b.uniform(0.01, 0.04)))
+    for _ in range(int(b.rng.integers(2, 10))):
+        x, y = (
+            b.uniform(-b.L / 2 + 3, b.L / 2 - 3),
+            b.uniform(0.5, b.W / 2 - 3) * (1 if b.rng.random() < 0.6 else -1),
+        )
+        if -4.5 < y < 0.5:
+            continue
+        r = b.uniform(0.25, 0.7)
+        g.add_heights(pothole(x, y, r, b.uniform(0.03, 0.09)), (x - r, x + r, y - r, y + r))
+        if b.rain or b.rng.random() < 0.3:  # water in the pothole: a dark, specular patch
+            g.fill("puddle", x - 0.6 * r, x + 0.6 * r, y - 0.6 * r, y + 0.6 * r)
+
+
 # ---------------------------------------------------------------- perimeter
 
 
@@ -181,16 +169,34 @@ def _perimeter(b: _Builder) -> None:
         length = min(b.uniform(15, 35), L / 2 - x)
         if b.rng.random() < 0.8:
             height = b.uniform(6, 14)
-            mat = Material(b.uniform(0.2, 0.6))
-            b.static += _long_box(x, x + length, W / 2, W / 2 + 12, height, bld, mat)
+            b.static += _long_box(x, x + length, W / 2, W / 2 + 12, height, bld, material("building", b.rng))
         x += length + b.uniform(0, 5)
-    wall = Material(b.uniform(0.2, 0.5))
-    b.static += _long_box(-L / 2, L / 2, -W / 2 - 0.3, -W / 2, b.uniform(2.0, 3.0), bld, wall)
+    wall = material("wall", b.rng)
+    _south_edge(b, wall)
     for xs in (-L / 2, L / 2):
         b.static += _long_box(xs - 0.15, xs + 0.15, -W / 2, W / 2, b.uniform(2.0, 3.0), bld, wall)
-    veg = class_id("vegetation")
-    for x in np.arange(-L / 2, L / 2, b.uniform(6, 10)):  # a tree line outside the south wall
-        _tree(b, x + b.uniform(-2, 2), -W / 2 - b.uniform(3, 8), veg)
+    # beyond the south edge: a grassed embankment with a tree line and bushes on it
+    rise, run = b.uniform(0.5, 3.0), b.uniform(6.0, 14.0)
+    b.static.append(
+        scenery.embankment(-L / 2 - 20, L / 2 + 20, -W / 2 - 1.0, -1, rise, run, material("grass", b.rng))
+    )
+    for x in np.arange(-L / 2, L / 2, b.uniform(5, 9)):
+        d = b.uniform(2.5, run)
+        z0 = rise * (d - 1.0) / run
+        b.static += scenery.tree(b.rng, x + b.uniform(-2, 2), -W / 2 - d, z0)
+        if b.rng.random() < 0.5:
+            b.static += scenery.bush(b.rng, x + b.uniform(-3, 3), -W / 2 - d + 1.5, max(z0 - 0.2, 0.0))
+
+
+def _south_edge(b: _Builder, wall: Material) -> None:
+    """The south boundary: wall sections and wire-mesh fence sections (the trees show through)."""
+    L, W, bld = b.L, b.W, class_id("building")
+    cuts = np.linspace(-L / 2, L / 2, int(b.rng.integers(2, 6)) + 1)
+    for x0, x1 in zip(cuts[:-1], cuts[1:], strict=True):
+        if b.rng.random() < 0.5:
+            b.static += scenery.fence(b.rng, (float(x0), -W / 2 - 0.15), (float(x1), -W / 2 - 0.15))
+        else:
+            b.static += _long_box(x0, x1, -W / 2 - 0.3, -W / 2, b.uniform(2.0, 3.0), bld, wall)
 
 
 def _long_box(x0, x1, y0, y1, height, cls, mat, piece_m: float = 8.0) -> list[Prim]:
@@ -207,16 +213,6 @@ def _long_box(x0, x1, y0, y1, height, cls, mat, piece_m: float = 8.0) -> list[Pr
         else:
             out.append(box((x0 + x1) / 2, (lo + hi) / 2, 0, x1 - x0, hi - lo, height, cls, 0, mat))
     return out
-
-
-def _tree(b: _Builder, x: float, y: float, veg: int, into: list[Prim] | None = None) -> None:
-    into = b.static if into is None else into
-    trunk_h = b.uniform(1.5, 3.0)
-    leaves = Material(b.uniform(0.35, 0.55), leafy=True)
-    into.append(cyl(x, y, 0, b.uniform(0.1, 0.25), trunk_h + 0.5, veg, 0, Material(0.2)))
-    r = b.uniform(1.2, 2.8)
-    into.append(cyl(x, y, trunk_h, r, b.uniform(1.5, 3.0), veg, 0, leaves))
-    into.append(cyl(x, y, trunk_h + 2.0, r * 0.6, b.uniform(1.0, 2.0), veg, 0, leaves))
 
 
 # ---------------------------------------------------------------- blocks
@@ -277,23 +273,24 @@ def _parking_block(b: _Builder, rect) -> None:
 
 def _grass_block(b: _Builder, rect) -> None:
     x0, x1, y0, y1 = rect
-    other, veg = class_id("other_ground"), class_id("vegetation")
+    other = class_id("other_ground")
     kerb_h = b.uniform(0.1, 0.16)
     # raised island: its top is grass, its sides are the kerb (both other_ground)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-    parts = [box(cx, cy, 0, x1 - x0 - 1, y1 - y0 - 1, kerb_h, other, 0, Material(0.42))]
+    parts = [box(cx, cy, 0, x1 - x0 - 1, y1 - y0 - 1, kerb_h, other, 0, material("kerb", b.rng))]
     for _ in range(int(b.rng.integers(1, 5))):
-        _tree(b, b.uniform(x0 + 2, x1 - 2), b.uniform(y0 + 2, y1 - 2), veg, parts)
-    for _ in range(int(b.rng.integers(2, 8))):
-        x, y, r = b.uniform(x0 + 1.5, x1 - 1.5), b.uniform(y0 + 1.5, y1 - 1.5), b.uniform(0.4, 1.2)
-        leaves = Material(b.uniform(0.35, 0.55), leafy=True)
-        parts.append(cyl(x, y, kerb_h, r, b.uniform(0.5, 1.3), veg, 0, leaves))
+        parts += scenery.tree(b.rng, b.uniform(x0 + 2, x1 - 2), b.uniform(y0 + 2, y1 - 2), kerb_h)
+    for _ in range(int(b.rng.integers(2, 9))):
+        parts += scenery.bush(b.rng, b.uniform(x0 + 1.5, x1 - 1.5), b.uniform(y0 + 1.5, y1 - 1.5), kerb_h)
+    if b.rng.random() < 0.5:  # a hedge along the island's far edge
+        yh = y1 - 1.2 if y0 > 0 else y0 + 1.2
+        parts += scenery.hedge(b.rng, (x0 + 1.0, yh), (x1 - 1.0, yh), kerb_h)
     _fixed_group(b, "grass_island", parts)
 
 
-def _fixed_group(b: _Builder, kind: str, parts_in_yard: list[Prim]) -> None:
+def _fixed_group(b: _Builder, kind: str, parts_in_yard: list[Prim], inst: int = 0) -> None:
     """Procedural scenery as a standing actor (identity pose), so it can be cleared off routes."""
-    b.actors.append(Actor(kind, 0, parts_in_yard, Path2D([(0.0, 0.0)], yaw_rad=0.0)))
+    b.actors.append(Actor(kind, inst, parts_in_yard, Path2D([(0.0, 0.0)], yaw_rad=0.0)))
 
 
 def _storage_block(b: _Builder, rect) -> None:
@@ -302,21 +299,52 @@ def _storage_block(b: _Builder, rect) -> None:
     for _ in range(int(b.rng.integers(4, 14))):
         x, y = b.uniform(x0 + 1, x1 - 1), b.uniform(y0 + 1, y1 - 1)
         _parked(b, "pallet", x, y, b.uniform(0, math.pi))
+    for _ in range(int(b.rng.integers(0, 4))):
+        inst = b.inst()
+        x, y = b.uniform(x0 + 1, x1 - 1), b.uniform(y0 + 1, y1 - 1)
+        _fixed_group(b, "pallet_stack", scenery.pallet_stack(b.rng, x, y, b.uniform(0, math.pi), inst), inst)
+    if b.rng.random() < 0.6:
+        x, y = b.uniform(x0 + 1, x1 - 3), b.uniform(y0 + 1, y1 - 3)
+        _fixed_group(b, "barrels", scenery.barrels(b.rng, x, y, b.inst))
     if b.rng.random() < 0.5:  # a shipping container
-        inst, mat = b.inst(), Material(b.uniform(0.2, 0.6))
-        prim = box(0, 0, 0, 6.06, 2.44, 2.59, class_id("object"), inst, mat)
+        inst = b.inst()
+        prim = box(0, 0, 0, 6.06, 2.44, 2.59, class_id("object"), inst, material("painted_steel", b.rng))
         path = Path2D([((x0 + x1) / 2, (y0 + y1) / 2)], yaw_rad=b.uniform(0, 0.3))
         b.actors.append(Actor("container", inst, [prim], path))
 
 
 def _warehouse_block(b: _Builder, rect) -> None:
+    """A warehouse; on a wide block, a loading dock with its ramp in front of the aisle-side face."""
     x0, x1, y0, y1 = rect
     b.ground.fill("concrete", x0, x1, y0, y1)
-    cx, cy, height = (x0 + x1) / 2, (y0 + y1) / 2, b.uniform(5, 12)
-    mat = Material(b.uniform(0.2, 0.6))
-    _fixed_group(
-        b, "warehouse", [box(cx, cy, 0, x1 - x0 - 2, y1 - y0 - 2, height, class_id("building"), 0, mat)]
-    )
+    side = 1 if y0 > 0 else -1  # +1: the block lies north of the main aisle
+    dock = x1 - x0 > 24 and b.rng.random() < 0.6
+    face = (y0 + 5.0 if side > 0 else y1 - 5.0) if dock else (y0 + 1.0 if side > 0 else y1 - 1.0)
+    far = y1 - 1.0 if side > 0 else y0 + 1.0
+    cx, height = (x0 + x1) / 2, b.uniform(5, 12)
+    mat = material("building", b.rng)
+    parts = [box(cx, (face + far) / 2, 0, x1 - x0 - 2, abs(far - face), height, class_id("building"), 0, mat)]
+    if dock:
+        parts += scenery.loading_dock(b.rng, x0 + 14.0, x1 - 1.0, face, side)
+    _fixed_group(b, "warehouse", parts)
+
+
+def _street_furniture(b: _Builder, cross: list[float]) -> None:
+    """Lamp posts along the main aisle and bollards at the corners of the cross aisles."""
+    for side in (-1, 1):
+        x = -b.L / 2 + b.uniform(4, 12)
+        while x < b.L / 2 - 4:
+            if all(abs(x - xc) > CROSS_HALF_M + 1.0 for xc in cross):
+                facing = -side * math.pi / 2
+                _fixed_group(b, "pole", scenery.light_pole(b.rng, x, side * (AISLE_HALF_M + 0.6), facing))
+            x += b.uniform(18, 30)
+    for xc in cross:
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                if b.rng.random() < 0.5:
+                    inst = b.inst()
+                    pos = (xc + sx * (CROSS_HALF_M + 0.4), sy * (AISLE_HALF_M + 0.4))
+                    _fixed_group(b, "bollard", scenery.bollard(b.rng, *pos, inst), inst)
 
 
 # ---------------------------------------------------------------- route and actors
@@ -352,21 +380,29 @@ def _near_route_things(b: _Builder, route: RouteSpec) -> None:
 
 def _is_free(b: _Builder, actor: Actor, margin_m: float = 0.3) -> bool:
     """No overlap (bounding circles of the parts) with standing things already placed."""
-    mine = [p.bounding_sphere() for p in actor.prims_at(0.0)]
+    mine = _circles(actor)
     for other in b.actors:
         if other.moving:
             continue
-        for p in other.prims_at(0.0):
-            c, r = p.bounding_sphere()
-            for c2, r2 in mine:
-                if math.dist(c[:2], c2[:2]) < r + r2 + margin_m and min(r, r2) < 3.0 or _inside(c2, p):
-                    return False
+        theirs = _circles(other)
+        d = np.linalg.norm(mine[:, None, :2] - theirs[None, :, :2], axis=2)
+        r1, r2 = mine[:, None, 2], theirs[None, :, 2]
+        if np.any((d < r1 + r2 + margin_m) & (np.minimum(r1, r2) < 3.0)):
+            return False
+        big = [p for p, r in zip(other.prims_at(0.0), theirs[:, 2], strict=True) if r >= 3.0]
+        if any(_footprint_distance(mine[:, :2], p) <= 0.0 for p in big):  # inside a warehouse, an island
+            return False
     return True
 
 
-def _inside(c: np.ndarray, p: Prim) -> bool:
-    """Whether a point's footprint falls inside a large primitive's footprint (warehouses, islands)."""
-    return _footprint_distance(np.asarray([c[:2]]), p) <= 0.0
+def _circles(a: Actor) -> np.ndarray:
+    """(N, 3) ground-plane bounding circles [x, y, r] of a standing actor's parts, cached on it."""
+    cached = getattr(a, "_circles", None)
+    if cached is None:
+        spheres = [p.bounding_sphere() for p in a.prims_at(0.0)]
+        cached = np.array([[c[0], c[1], r] for c, r in spheres]).reshape(-1, 3)
+        a._circles = cached  # type: ignore[attr-defined]
+    return cached
 
 
 def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
@@ -396,10 +432,13 @@ def _random_actors(b: _Builder, cross: list[float], route: RouteSpec) -> None:
 
 
 def _random_person(b: _Builder, cross: list[float], route: RouteSpec) -> Actor:
-    modes = ["near_route"] * 3 + ["cross_main", "along_main", "cross_aisle", "standing"]
+    modes = ["near_route"] * 3 + ["cross_main", "along_main", "cross_aisle", "standing", "occluded"]
     mode = b.rng.choice(modes)
     x = b.uniform(-b.L / 2 + 5, b.L / 2 - 5)
-    if mode == "near_route":  # where the truck will be soon: most frames see these up close
+    cover = [a for a in b.actors if not a.moving and a.kind in ("car", "pallet", "forklift", "container")]
+    if mode == "occluded" and cover:  # just behind a parked thing, seen from the aisle
+        pts = [_behind(b, cover[int(b.rng.integers(len(cover)))])]
+    elif mode == "near_route":  # where the truck will be soon: most frames see these up close
         s = b.uniform(4.0, min(60.0, route.length_m()))
         a, c = b.uniform(1.5, 7.0) * (1 if b.rng.random() < 0.5 else -1), b.uniform(-7.0, 7.0)
         pts = [
@@ -420,7 +459,18 @@ def _random_person(b: _Builder, cross: list[float], route: RouteSpec) -> Actor:
         pts = pts[::-1]
     speed = b.uniform(0.8, 1.8) if len(pts) > 1 else 0.0
     path = Path2D(pts, speed, b.uniform(-10, 5), loop=True, yaw_rad=None if speed else b.uniform(0, 6.28))
-    return make_actor("person", b.inst(), path, b.rng, b.inst, vest=b.rng.random() < 0.5)
+    if speed:
+        kind = "carry" if b.rng.random() < 0.2 else "walk"
+    else:
+        kind = str(b.rng.choice(["stand", "stand", "crouch", "bend", "kneel", "carry"]))
+    return make_actor("person", b.inst(), path, b.rng, b.inst, vest=b.rng.random() < 0.5, pose_kind=kind)
+
+
+def _behind(b: _Builder, a: Actor) -> tuple[float, float]:
+    """A spot just beyond a standing thing, on its side away from the main aisle."""
+    cx, cy = a.path.points[0]
+    away = 1.0 if cy >= 0 else -1.0
+    return (cx + b.uniform(-0.8, 0.8), cy + away * (_actor_radius(a) * 0.6 + b.uniform(0.5, 1.0)))
 
 
 def _keep_route_clear(b: _Builder, route: RouteSpec) -> None:
@@ -430,7 +480,7 @@ def _keep_route_clear(b: _Builder, route: RouteSpec) -> None:
     def keep(a: Actor) -> bool:
         if a.moving or a.kind.startswith("test_piece"):
             return True
-        return _route_distance(pts, a.prims_at(0.0)) >= b.spec.clear_route_m
+        return _route_distance(pts, a.prims_at(0.0), _circles(a)) >= b.spec.clear_route_m
 
     b.actors = [a for a in b.actors if keep(a)]
 
@@ -444,24 +494,36 @@ def _clear_around_scripted(b: _Builder, procedural: list[Actor], margin_m: float
     def blocked(a: Actor) -> bool:
         if a.moving:
             return False
-        parts = a.prims_at(0.0)
-        return any(_route_distance(pts, parts) < r + margin_m for pts, r in zip(paths, reach, strict=True))
+        parts, circles = a.prims_at(0.0), _circles(a)
+        return any(
+            _route_distance(pts, parts, circles) < r + margin_m for pts, r in zip(paths, reach, strict=True)
+        )
 
     b.actors = [a for a in b.actors if all(a is not p for p in procedural) or not blocked(a)]
 
 
 def _actor_radius(a: Actor) -> float:
-    return max(float(np.linalg.norm(p.pose[:2, 3])) + p.bounding_sphere()[1] for p in a.parts)
+    return max(float(np.linalg.norm(p.pose[:2, 3])) + p.bounding_sphere()[1] for p in a.local_prims())
 
 
-def _route_distance(pts: np.ndarray, parts: list[Prim]) -> float:
+def _route_distance(pts: np.ndarray, parts: list[Prim], circles: np.ndarray | None = None) -> float:
     """Smallest ground-plane distance from a polyline to the footprints of some primitives."""
     samples = [pts[:1]]
     for a, c in zip(pts[:-1], pts[1:], strict=True):
         n = max(2, int(np.ceil(np.linalg.norm(c - a) / 0.25)) + 1)
         samples.append(a + np.linspace(0, 1, n)[:, None] * (c - a))
     xy = np.concatenate(samples)
-    return min(_footprint_distance(xy, p) for p in parts)
+    # A bounding circle is never farther than its part's footprint: exact distances only for the parts
+    # whose circle is nearer than the best exact distance found so far.
+    if circles is None:
+        circles = np.array([[*p.bounding_sphere()[0][:2], p.bounding_sphere()[1]] for p in parts])
+    lower = np.min(np.linalg.norm(xy[None, :, :] - circles[:, None, :2], axis=2), axis=1) - circles[:, 2]
+    best = math.inf
+    for i in np.argsort(lower):
+        if lower[i] >= best:
+            break
+        best = min(best, _footprint_distance(xy, parts[i]))
+    return best
 
 
 def _footprint_distance(xy: np.ndarray, p: Prim) -> float:
@@ -478,4 +540,4 @@ def _scripted_actor(b: _Builder, spec: ActorSpec, route: RouteSpec) -> None:
     if yaw is None and len(pts) == 1:
         yaw = route.pose_at(spec.path[0].route_s_m or 0.0)[2]
     path = Path2D(pts, spec.speed_mps, spec.start_t_s, spec.loop, yaw)
-    b.actors.append(make_actor(spec.kind, b.inst(), path, b.rng, b.inst, vest=spec.vest))
+    b.actors.append(make_actor(spec.kind, b.inst(), path, b.rng, b.inst, vest=spec.vest, pose_kind=spec.pose))
