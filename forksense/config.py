@@ -64,7 +64,7 @@ class ServiceSettings(StrictModel):
     heap: HeapSettings = HeapSettings()
 
 
-def _named_loc(loc: tuple, data: Any) -> str:
+def _named_loc(loc: tuple[int | str, ...], data: Any) -> str:
     """'services.safety.config' rather than 'services.7.config': list items with a name are named."""
     parts, node = [], data
     for p in loc:

@@ -29,7 +29,7 @@ LOSSES = frozenset({DROP, REJECT, UNSPECIFIED})  # what summary.json's "drops" a
 
 def kind_name(kind: int) -> str:
     """'drop', 'reject', 'info' or 'unspecified'."""
-    return CounterKind.Name(kind).removeprefix("COUNTER_KIND_").lower()
+    return str(CounterKind.Name(kind)).removeprefix("COUNTER_KIND_").lower()
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class CounterTable:
         return CounterTable(self.counters, other.counters)
 
     def declared(self, name: str) -> bool:
-        return self.kind(name) != UNSPECIFIED
+        return bool(self.kind(name) != UNSPECIFIED)
 
     @functools.lru_cache(maxsize=1024)  # noqa: B019 - a table lives as long as its service
     def kind(self, name: str) -> int:
@@ -67,7 +67,7 @@ class CounterTable:
         for c in self._templates:
             if c.pattern.match(name):
                 return c.kind
-        return UNSPECIFIED
+        return int(UNSPECIFIED)
 
 
 # The node runtime's own counters (node/pubsub.py, node/service.py), part of every service's table.
