@@ -1,37 +1,58 @@
-# One image for every CPU service of forksense (ingest, preprocess, safety, recorder, vehicle-sim): the same
-# tree and virtualenv as a systemd install (/opt/forksense/.venv), so a container runs exactly the command
-# line of the launcher's graph: `python -m services.<name>.service --config ... --set ... --zenoh-connect ...`.
-# Build from the repository root: docker build -f deploy/docker/Dockerfile -t forksense:cpu .
-# Certificates and private keys are never part of an image (Dockerfile.dockerignore, and deploy/certs is not
-# copied): compose mounts each unit's certificate directory at run time.
-FROM python:3.11-slim-bookworm
+# forksense:edge - every service of every compute unit on a CPU (routers, ingest, preprocess, inference on
+# the CPU provider, safety, the simulated vehicle, recorder): the same tree and virtualenv as a systemd
+# install (/opt/forksense, /opt/forksense/.venv), so a container runs exactly the launcher's command line,
+# `python -m services.<name>.service --config ... --set ... --zenoh-connect ...`. No PyTorch (train extra).
+# Made by deploy/images.sh, which first makes the two images this file starts from, without any registry:
+#   BASE    forksense-base:bookworm, a debootstrapped Debian 12 (python3.11)
+#   WHEELS  forksense-wheels:<lock>, the hash-checked wheels of deploy/docker/requirements-edge.txt
+# The legacy builder (docker-compose 1.29, docker 20.10) and BuildKit both build it. Layers are ordered by
+# how often they change: system, dependencies (the lock), project metadata (pyproject.toml), then the code,
+# so a code change rebuilds only the last layers.
+# Certificates and private keys are never part of an image (.dockerignore; deploy/certs is not copied):
+# compose mounts each unit's own files at run time.
+ARG BASE=forksense-base:bookworm
+ARG WHEELS=forksense-wheels:latest
+FROM ${WHEELS} AS wheels
 
+FROM ${BASE} AS venv
+COPY --from=wheels /wheels /tmp/wheels
+COPY deploy/docker/requirements-edge.txt /tmp/requirements-edge.txt
+# --no-index: nothing but the wheelhouse; --require-hashes: only the files the lock names.
+RUN python3.11 -m venv /opt/forksense/.venv \
+    && /opt/forksense/.venv/bin/pip install --no-cache-dir --disable-pip-version-check --no-index \
+       --find-links /tmp/wheels --require-hashes --no-deps -r /tmp/requirements-edge.txt \
+    && /opt/forksense/.venv/bin/pip check
+# The project's metadata only (its entry points: python-can finds the `zenoh` CAN interface there); the
+# code itself is found on PYTHONPATH=/opt/forksense, where the launcher and systemd keep it too.
+COPY pyproject.toml /tmp/meta/pyproject.toml
+RUN touch /tmp/meta/README.md \
+    && /opt/forksense/.venv/bin/pip install --no-cache-dir --disable-pip-version-check --no-index \
+       --no-deps --no-build-isolation /tmp/meta \
+    && /opt/forksense/.venv/bin/python -c "import importlib.metadata as m; \
+assert any(e.name == 'zenoh' for e in m.entry_points(group='can.interface'))"
+
+FROM ${BASE}
 ENV PYTHONUNBUFFERED=1 \
-    PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PYTHONPATH=/opt/forksense
-
-# libgomp: OpenMP of onnxruntime and embree; iproute2: `ip -details link show can0` when debugging CAN.
-RUN apt-get update \
-    && apt-get install -y --no-install-recommends libgomp1 iproute2 \
-    && rm -rf /var/lib/apt/lists/* \
-    && useradd --system --uid 10001 --home-dir /opt/forksense --shell /usr/sbin/nologin forksense \
+    PYTHONPATH=/opt/forksense \
+    PATH=/opt/forksense/.venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+RUN useradd --system --uid 10001 --user-group --home-dir /opt/forksense --shell /usr/sbin/nologin forksense \
     && install -d -o forksense -g forksense /var/lib/forksense
-
+COPY --from=venv /opt/forksense/.venv /opt/forksense/.venv
 WORKDIR /opt/forksense
-# Dependencies first (pinned in pyproject.toml), so that a code change does not reinstall them.
-COPY pyproject.toml README.md ./
-COPY services ./services
-COPY models ./models
+# Only what the services read at run time (never deploy/certs).
 COPY proto ./proto
-RUN python -m venv .venv && .venv/bin/pip install -e .
-# Only the files the services read at run time (not deploy/certs).
+COPY models ./models
 COPY deploy/config ./deploy/config
 COPY deploy/scenarios ./deploy/scenarios
 COPY deploy/zenoh ./deploy/zenoh
 COPY deploy/graphs ./deploy/graphs
-# Compile the numba preprocessing kernels into the image (the first start would otherwise take ~5 s).
-RUN .venv/bin/python -c "from forksense.lidar import kernels; kernels.warm_up()"
+COPY forksense ./forksense
+COPY node ./node
+COPY services ./services
+# Byte-compile the tree and compile the numba preprocessing kernels into it (a first start would take
+# ~5 s more; the cache sits next to the sources, which are read-only for the services' user).
+RUN python -m compileall -q forksense node services models \
+    && python -c "from forksense.lidar import kernels; kernels.warm_up()"
 
 USER forksense
 ENTRYPOINT ["/opt/forksense/.venv/bin/python"]

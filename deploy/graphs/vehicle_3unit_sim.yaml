@@ -1,7 +1,8 @@
 # The three-unit layout of vehicle_3unit.yaml in closed-loop simulation: the yard simulator instead of the
 # live sensors, and the simulated truck controller on the safety unit's CAN bus (the project's CAN over
-# Zenoh, keys fk/fk1/can/**, which the routers let only the safety unit publish). Runs on one machine;
-# needs the certificates (deploy/certs/make_certs.sh). The CPU profiles, so that it also runs without a GPU.
+# Zenoh, keys fk/fk1/can/**, which the routers let only the safety unit publish), and the recorder on the
+# sensor unit. Runs on one machine; needs the certificates (deploy/certs/make_certs.sh). The CPU profiles,
+# so that it also runs without a GPU. compose.yaml runs this graph as containers.
 name: vehicle_3unit_sim
 description: three compute units in simulation (yard simulator, simulated truck), mTLS, access control
 vehicle: fk1
@@ -39,3 +40,5 @@ services:
      set: {zenoh.mode: client}, unit: safety}
   - {name: vehicle_sim, module: services.vehicle.service, config: deploy/config/vehicle_sim.yaml,
      set: {zenoh.mode: client}, unit: safety}
+  - {name: recorder, module: services.recorder.service, config: deploy/config/recorder.yaml,
+     set: {zenoh.mode: client, file.keep_mb: 2000}, unit: sensor}  # a 2 GB ring of .rrd files

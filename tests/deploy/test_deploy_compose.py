@@ -1,11 +1,16 @@
-"""compose.yaml and the systemd units run the processes of deploy/graphs/vehicle_3unit.yaml: the same
-services with the same command lines as the launcher's (services.launcher.graph.service_argv), the GPU
-reservation on inference, the CAN bus (host network, socketcan) on safety, and one router per unit with its
-own key only. No Docker engine or systemd runs here: the files are parsed."""
+"""compose.yaml, deploy/compose.vehicle.yaml, the Dockerfiles and the systemd units run the processes of
+the graphs: compose.yaml is deploy/graphs/vehicle_3unit_sim.yaml (what deploy/check_compose.sh runs),
+compose.yaml with compose.vehicle.yaml on top is deploy/graphs/vehicle_3unit.yaml, so are the systemd
+units; every command line is the launcher's (services.launcher.graph.service_argv). Each router gets its
+own unit's key only, the images carry no key and no PyTorch. The files are parsed here;
+deploy/check_compose.sh runs them on a Docker engine."""
 
 from __future__ import annotations
 
 import configparser
+import re
+import tomllib
+from typing import Any
 
 import pytest
 import yaml
@@ -14,18 +19,47 @@ from forksense.paths import REPO_ROOT
 from services.launcher.graph import Graph, load_graph, service_argv
 
 INSTALL = "/opt/forksense"
-GRAPH_PATH = REPO_ROOT / "deploy" / "graphs" / "vehicle_3unit.yaml"
+GRAPHS = REPO_ROOT / "deploy" / "graphs"
+DOCKER = REPO_ROOT / "deploy" / "docker"
 SYSTEMD = REPO_ROOT / "deploy" / "systemd"
+CERTS = "${FORKSENSE_CERTS:-./deploy/certs/generated}"
 
 
 @pytest.fixture(scope="module")
 def graph() -> Graph:
-    return load_graph(GRAPH_PATH)
+    return load_graph(GRAPHS / "vehicle_3unit.yaml")
 
 
 @pytest.fixture(scope="module")
-def compose() -> dict:
-    return yaml.safe_load((REPO_ROOT / "compose.yaml").read_text())["services"]
+def sim_graph() -> Graph:
+    return load_graph(GRAPHS / "vehicle_3unit_sim.yaml")
+
+
+def read_compose(name: str) -> dict[str, Any]:
+    return yaml.safe_load((REPO_ROOT / name).read_text())
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict[str, Any]:
+    return read_compose("compose.yaml")["services"]
+
+
+def merge(base: Any, over: Any, key: str = "") -> Any:
+    """compose's merge of an override file: mappings merge, `volumes` merge by container path, other
+    sequences and scalars are replaced."""
+    if isinstance(base, dict) and isinstance(over, dict):
+        return {k: merge(base.get(k), over[k], k) if k in over else base[k] for k in base | over}
+    if key == "volumes" and isinstance(base, list) and isinstance(over, list):
+        target = {v.split(":")[1]: v for v in base} | {v.split(":")[1]: v for v in over}
+        return list(target.values())
+    return over
+
+
+@pytest.fixture(scope="module")
+def vehicle() -> dict[str, Any]:
+    """compose.yaml with deploy/compose.vehicle.yaml on top, the services a plain `up` starts."""
+    merged = merge(read_compose("compose.yaml"), read_compose("deploy/compose.vehicle.yaml"))["services"]
+    return {name: s for name, s in merged.items() if not s.get("profiles")}
 
 
 def installed_argv(graph: Graph, name: str) -> list[str]:
@@ -34,57 +68,102 @@ def installed_argv(graph: Graph, name: str) -> list[str]:
     return [a.replace(str(REPO_ROOT), INSTALL) for a in service_argv(graph, spec)]
 
 
-def test_compose_runs_every_graph_service_and_one_router_per_unit(graph: Graph, compose: dict) -> None:
-    expected = {s.name for s in graph.services} | {f"router_{u.name}" for u in graph.units}
-    assert set(compose) == expected
-
-
-def test_compose_commands_are_the_launchers(graph: Graph, compose: dict) -> None:
+def check_layout(graph: Graph, services: dict[str, Any]) -> None:
+    assert set(services) == {s.name for s in graph.services} | {f"router_{u.name}" for u in graph.units}
     for spec in graph.services:
-        svc = compose[spec.name]
+        svc = services[spec.name]
         assert svc["command"] == installed_argv(graph, spec.name), spec.name
         assert svc["network_mode"] == "host", f"{spec.name}: the shipped endpoints are loopback"
-        assert f"router_{spec.unit}" in svc["depends_on"]
-        dockerfile = REPO_ROOT / svc["build"]["dockerfile"]
-        assert dockerfile.is_file() and dockerfile.parent == REPO_ROOT / "deploy" / "docker"
-
-
-def test_compose_routers_use_the_unit_configs_and_only_their_own_key(graph: Graph, compose: dict) -> None:
+        assert svc["depends_on"] == [f"router_{spec.unit}"], spec.name
     for unit in graph.units:
-        router = compose[f"router_{unit.name}"]
-        assert router["image"].startswith("eclipse/zenoh:")
-        assert router["command"] == ["-c", f"{INSTALL}/{unit.router.config}"]
-        assert router["working_dir"] == INSTALL  # the configs' certificate paths are relative to it
-        keys = [v for v in router["volumes"] if ".key:" in v]
-        assert keys == [
-            f"./deploy/certs/generated/{unit.name}.key:{INSTALL}/deploy/certs/generated/{unit.name}.key:ro"
+        router = services[f"router_{unit.name}"]
+        assert router["command"] == [
+            "-m",
+            "services.launcher.router",
+            "--config",
+            f"{INSTALL}/{unit.router.config}",
         ]
+        assert router["working_dir"] == INSTALL  # the configs' certificate paths are relative to it
+        assert router["network_mode"] == "host" and router["restart"] == "always"
 
 
-def test_compose_inference_reserves_the_gpu(compose: dict) -> None:
-    devices = compose["inference"]["deploy"]["resources"]["reservations"]["devices"]
+def test_compose_is_the_simulated_three_unit_graph(sim_graph: Graph, compose: dict) -> None:
+    check_layout(sim_graph, compose)
+    assert {s["image"] for s in compose.values()} == {"forksense:edge"}  # every unit on the CPU image
+    assert not [name for name, s in compose.items() if "deploy" in s], "no GPU reservation in the CPU layout"
+
+
+def test_compose_with_the_vehicle_file_is_the_vehicle_graph(graph: Graph, vehicle: dict) -> None:
+    check_layout(graph, vehicle)
+    devices = vehicle["inference"]["deploy"]["resources"]["reservations"]["devices"]
     assert any(d["driver"] == "nvidia" and "gpu" in d["capabilities"] for d in devices)
-    assert compose["inference"]["build"]["dockerfile"].endswith("Dockerfile.gpu")
-    assert not [s for s, v in compose.items() if s != "inference" and "deploy" in v], (
+    assert vehicle["inference"]["image"] == "forksense:gpu"
+    assert not [s for s, v in vehicle.items() if s != "inference" and "deploy" in v], (
         "only inference has a GPU"
     )
-
-
-def test_compose_safety_has_the_can_bus(compose: dict) -> None:
-    safety = compose["safety"]
-    assert safety["network_mode"] == "host"  # socketcan can0 lives in the host's network namespace
-    command = safety["command"]
+    command = vehicle["safety"]["command"]  # socketcan can0 lives in the host's network namespace
     assert 'can.interface="socketcan"' in command and 'can.channel="can0"' in command
+    for name in ("ingest_front", "ingest_rear_down"):  # the sensors' metadata files
+        assert "/etc/forksense:/etc/forksense:ro" in vehicle[name]["volumes"]
 
 
-def test_images_never_contain_certificates() -> None:
-    for dockerfile in (REPO_ROOT / "deploy" / "docker").glob("Dockerfile*"):
-        if dockerfile.suffix == ".dockerignore":
+def test_each_router_gets_its_own_units_files_and_nothing_else(compose: dict) -> None:
+    """The unit's key pair and the CA certificate, read-only; never the CA's key, never another unit's."""
+    for name, svc in compose.items():
+        mounts = [v for v in svc.get("volumes", []) if v.startswith(CERTS)]
+        if not name.startswith("router_"):
+            assert not mounts, f"{name} must not see any certificate"
             continue
-        text = dockerfile.read_text()
-        assert "COPY deploy/certs" not in text and "COPY deploy " not in text and "COPY . " not in text
-        ignore = (dockerfile.parent / f"{dockerfile.name}.dockerignore").read_text().split()
-        assert "**/*.key" in ignore and "deploy/certs/" in ignore
+        unit, target = name.removeprefix("router_"), f"{INSTALL}/deploy/certs/generated"
+        assert sorted(mounts) == sorted(
+            f"{CERTS}/{f}:{target}/{f}:ro" for f in ("ca.pem", f"{unit}.pem", f"{unit}.key")
+        ), name
+
+
+def test_the_recorder_writes_to_a_volume(compose: dict) -> None:
+    recorder = compose["recorder"]
+    volume, target = recorder["volumes"][0].split(":")
+    assert volume in read_compose("compose.yaml")["volumes"] and recorder["working_dir"] == target
+
+
+def dockerfiles() -> list:
+    return sorted(p for p in DOCKER.glob("Dockerfile*") if p.suffix != ".dockerignore")
+
+
+@pytest.mark.parametrize("dockerfile", dockerfiles(), ids=lambda p: p.name)
+def test_images_never_contain_certificates(dockerfile) -> None:
+    text = dockerfile.read_text()
+    assert "COPY deploy/certs" not in text and "COPY deploy " not in text and "COPY . " not in text
+    for ignore in (DOCKER / f"{dockerfile.name}.dockerignore", REPO_ROOT / ".dockerignore"):
+        patterns = ignore.read_text().split()  # the root file: the legacy builder of docker-compose 1.29
+        assert "**/*.key" in patterns and "deploy/certs/" in patterns, ignore
+
+
+@pytest.mark.parametrize("dockerfile", dockerfiles(), ids=lambda p: p.name)
+def test_images_copy_every_package_of_the_project(dockerfile) -> None:
+    """The Dockerfiles list the tree's directories one by one: a package added to pyproject.toml must be
+    copied too, else the image fails at its first import."""
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
+    copied = set(re.findall(r"^COPY (\S+) \./\1$", dockerfile.read_text(), re.M))
+    assert packages <= copied, f"{dockerfile.name} does not copy {sorted(packages - copied)}"
+
+
+def test_the_edge_lock_pins_every_dependency_and_no_pytorch() -> None:
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    lines = [x for x in (DOCKER / "requirements-edge.txt").read_text().splitlines() if x and x[0] != "#"]
+    pins = {}
+    for line in lines:
+        pin, sha = line.split(" --hash=sha256:")  # one hash per file: pip --require-hashes
+        name, version = pin.split("==")
+        assert re.fullmatch(r"[0-9a-f]{64}", sha), line
+        pins[re.sub(r"[-_.]+", "-", name.lower())] = version
+    for dep in project["project"]["dependencies"] + project["build-system"]["requires"]:
+        name = re.sub(r"[-_.]+", "-", re.split(r"[=<>!~ ]", dep)[0].lower())
+        assert name in pins, f"{dep} missing: deploy/images.sh lock"
+        if "==" in dep:
+            assert pins[name] == dep.split("==")[1], f"{dep}: deploy/images.sh lock"
+    assert not {"torch", "torchvision"} & set(pins), "PyTorch belongs to the train extra, not the edge image"
 
 
 def unit_file(name: str) -> configparser.ConfigParser:
