@@ -111,10 +111,6 @@ services:
     <<: *edge
     restart: always
     depends_on: [router_safety]
-    # SYS_NICE + rtprio: the 50 Hz cyclic sender may run at real-time priority.
-    cap_add: [SYS_NICE]
-    ulimits:
-      rtprio: 50
     command: ["-m", "services.safety.service", "--config", "/opt/forksense/deploy/config/safety_cpu.yaml",
               "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"",
               "--zenoh-connect", "tcp/127.0.0.1:7449"]

@@ -48,6 +48,11 @@ services:
   safety:
     # socketcan can0 is an interface of the host's network namespace: host networking gives the container
     # the bus. A CAN_RAW socket needs no capability (NET_ADMIN only configures the link, which the host does).
+    # SYS_NICE + rtprio: the 50 Hz cyclic sender may run at real-time priority (SCHED_FIFO 50, as under
+    # systemd); a host that refuses RLIMIT_RTPRIO to containers (some sandboxes) cannot start it.
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 50
     command: ["-m", "services.safety.service", "--config", "/opt/forksense/deploy/config/safety_gpu.yaml",
               "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "can.interface=\"socketcan\"",
               "--set", "can.channel=\"can0\"", "--zenoh-connect", "tcp/127.0.0.1:7449"]

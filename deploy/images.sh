@@ -16,6 +16,7 @@
 #      http://deb.debian.org/debian), PYTHON (host Python 3.11 with pip, default python3), FORKSENSE_REBUILD_BASE=1.
 # Needs: root (debootstrap), docker, debootstrap, a host Python with pip. Long steps run under nice.
 set -euo pipefail
+shopt -s inherit_errexit  # a failing step inside $(...) stops the build too
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cache="${FORKSENSE_BUILD_CACHE:-/var/cache/forksense-build}"
@@ -27,7 +28,10 @@ lock="$repo/deploy/docker/requirements-edge.txt"
 # The base system: the interpreter of the pinned wheels (cp311), OpenMP of onnxruntime/embree, TLS roots,
 # iproute2 for `ip link show can0` on a truck. python3-distutils provides python3.11-distutils, which
 # python3.11-venv needs and debootstrap does not resolve through a virtual package by itself.
-base_packages=python3.11,python3.11-venv,python3-distutils,libgomp1,ca-certificates,iproute2
+# libgl1: ouster-sdk's compiled bindings link it.
+base_packages=python3.11,python3.11-venv,python3-distutils,libgomp1,ca-certificates,iproute2,libgl1
+gl_drivers="libglx-mesa0 libgl1-mesa-dri libllvm15 libz3-4 libglapi-mesa libsensors5 libsensors-config"
+gl_drivers+=" libdrm-amdgpu1 libdrm-intel1 libdrm-nouveau2 libdrm-radeon1 libpciaccess0"
 export SOURCE_DATE_EPOCH="${SOURCE_DATE_EPOCH:-$(git -C "$repo" log -1 --format=%ct 2>/dev/null || date +%s)}"
 
 log() { printf '[images.sh %(%H:%M:%S)T] %s\n' -1 "$*" >&2; }
@@ -41,13 +45,18 @@ make_base_tar() {
   log "debootstrap $suite ($base_packages) from $mirror"
   nice -n 10 debootstrap --variant=minbase --include="$base_packages" "$suite" "$root" "$mirror" \
     >"$cache/debootstrap.log" 2>&1 || { tail -20 "$cache/debootstrap.log" >&2; exit 1; }
+  # ouster-sdk's bindings link libGL (for its viewer); no service draws, so the GL dispatch libraries stay
+  # and the Mesa drivers a GL context would load (LLVM among them, ~165 MB) go.
+  local mesa
+  mesa="$(chroot "$root" dpkg-query -W -f '${Package}\n' $gl_drivers 2>/dev/null || true)"
+  [ -z "$mesa" ] || chroot "$root" dpkg --purge --force-depends $mesa >>"$cache/debootstrap.log" 2>&1
   # What an image does not need: package lists and caches, logs, docs, man pages, locales but C.
   rm -rf "$root"/var/lib/apt/lists/* "$root"/var/cache/apt/* "$root"/var/log/* "$root"/tmp/* \
     "$root"/usr/share/doc/* "$root"/usr/share/man/* "$root"/usr/share/info/*
   find "$root/usr/share/locale" -mindepth 1 -maxdepth 1 ! -name 'locale.alias' -exec rm -rf {} +
   chroot "$root" dpkg-query -W -f '${Package}=${Version}\n' >"$cache/base-$suite.packages"
   # Fixed order, owners and times: the same packages give the same tar.
-  tar --sort=name --numeric-owners --mtime="@$SOURCE_DATE_EPOCH" --clamp-mtime -C "$root" -cf "$tar.tmp" .
+  tar --sort=name --numeric-owner --mtime="@$SOURCE_DATE_EPOCH" --clamp-mtime -C "$root" -cf "$tar.tmp" .
   mv "$tar.tmp" "$tar" && rm -rf "$root"
 }
 
@@ -62,8 +71,11 @@ build_base() {
 }
 
 build_wheels() {
-  local id tag dir
-  id="$(lock_id)" tag="forksense-wheels:$(lock_id)" dir="$cache/wheels-$(lock_id)"
+  local tag dir platforms=()
+  tag="forksense-wheels:$(lock_id)" dir="$cache/wheels-$(lock_id)"
+  # Every glibc the base's 2.36 runs: pip matches --platform tags as given, without the older ones.
+  for v in $(seq 36 -1 5); do platforms+=(--platform "manylinux_2_${v}_x86_64"); done
+  platforms+=(--platform manylinux2014_x86_64 --platform manylinux2010_x86_64 --platform manylinux1_x86_64)
   have_image "$tag" && { log "$tag: present"; echo "$tag"; return; }
   if [ ! -d "$dir" ]; then
     log "wheelhouse for cp311 manylinux x86_64 from $lock"
@@ -71,25 +83,25 @@ build_wheels() {
     # --require-hashes: every file must be the one the lock names. --no-deps: the lock is the closure.
     nice -n 10 "$python" -m pip download --quiet --dest "$dir.tmp" --no-deps --require-hashes \
       --only-binary=:all: --python-version 3.11 --implementation cp --abi cp311 \
-      --platform manylinux_2_36_x86_64 -r "$lock"
+      "${platforms[@]}" -r "$lock"
     mv "$dir.tmp" "$dir"
   fi
   log "files-only image $tag ($(du -sh "$dir" | cut -f1))"
-  printf 'FROM scratch\nCOPY . /wheels/\n' | docker build --quiet -t "$tag" -f - "$dir" >/dev/null
+  printf 'FROM scratch\nCOPY . /wheels/\n' | docker build --quiet --force-rm -t "$tag" -f - "$dir" >/dev/null
   echo "$tag"
 }
 
 build_edge() {
   local wheels="$1"
   log "forksense:edge from $repo (deploy/docker/Dockerfile)"
-  nice -n 10 docker build --quiet -f "$repo/deploy/docker/Dockerfile" \
+  nice -n 10 docker build --quiet --force-rm -f "$repo/deploy/docker/Dockerfile" \
     --build-arg "BASE=$base_tag" --build-arg "WHEELS=$wheels" -t forksense:edge "$repo" >/dev/null
 }
 
 build_gpu() {
   local wheels="$1"
   log "forksense:gpu from $repo (deploy/docker/Dockerfile.gpu)"
-  nice -n 10 docker build --quiet -f "$repo/deploy/docker/Dockerfile.gpu" --build-arg "WHEELS=$wheels" \
+  nice -n 10 docker build --quiet --force-rm -f "$repo/deploy/docker/Dockerfile.gpu" --build-arg "WHEELS=$wheels" \
     -t forksense:gpu "$repo" >/dev/null
 }
 

@@ -21,7 +21,10 @@ COPY deploy/docker/requirements-edge.txt /tmp/requirements-edge.txt
 RUN python3.11 -m venv /opt/forksense/.venv \
     && /opt/forksense/.venv/bin/pip install --no-cache-dir --disable-pip-version-check --no-index \
        --find-links /tmp/wheels --require-hashes --no-deps -r /tmp/requirements-edge.txt \
-    && /opt/forksense/.venv/bin/pip check
+    && /opt/forksense/.venv/bin/pip check \
+    && rm -rf /opt/forksense/.venv/lib/python3.11/site-packages/rerun_sdk/rerun_cli /opt/forksense/.venv/bin/rerun
+# The rerun viewer executable (211 MB) is left out: the recorder writes .rrd files and can stream to a
+# viewer elsewhere (grpc.mode: connect) with the SDK alone; grpc.mode: serve needs the full rerun-sdk.
 # The project's metadata only (its entry points: python-can finds the `zenoh` CAN interface there); the
 # code itself is found on PYTHONPATH=/opt/forksense, where the launcher and systemd keep it too.
 COPY pyproject.toml /tmp/meta/pyproject.toml
@@ -32,11 +35,14 @@ RUN touch /tmp/meta/README.md \
 assert any(e.name == 'zenoh' for e in m.entry_points(group='can.interface'))"
 
 FROM ${BASE}
+# NUMBA_CACHE_DIR: numba keeps compiled kernels only where it may write; the tree is read-only for the
+# services' user, so the cache lives in a folder of its own, filled at build time by that user.
 ENV PYTHONUNBUFFERED=1 \
     PYTHONPATH=/opt/forksense \
+    NUMBA_CACHE_DIR=/var/cache/forksense/numba \
     PATH=/opt/forksense/.venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 RUN useradd --system --uid 10001 --user-group --home-dir /opt/forksense --shell /usr/sbin/nologin forksense \
-    && install -d -o forksense -g forksense /var/lib/forksense
+    && install -d -o forksense -g forksense /var/lib/forksense /var/cache/forksense/numba
 COPY --from=venv /opt/forksense/.venv /opt/forksense/.venv
 WORKDIR /opt/forksense
 # Only what the services read at run time (never deploy/certs).
@@ -49,11 +55,10 @@ COPY deploy/graphs ./deploy/graphs
 COPY forksense ./forksense
 COPY node ./node
 COPY services ./services
-# Byte-compile the tree and compile the numba preprocessing kernels into it (a first start would take
-# ~5 s more; the cache sits next to the sources, which are read-only for the services' user).
-RUN python -m compileall -q forksense node services models \
-    && python -c "from forksense.lidar import kernels; kernels.warm_up()"
-
+# Byte-compile the tree, and compile the numba preprocessing kernels into the image (a first start would
+# take ~5 s more).
+RUN python -m compileall -q forksense node services models
 USER forksense
+RUN python -c "from forksense.lidar import kernels; kernels.warm_up()"
 ENTRYPOINT ["/opt/forksense/.venv/bin/python"]
 CMD ["-m", "services.cli", "--help"]
