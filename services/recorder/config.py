@@ -140,6 +140,7 @@ class TruckGeometry(StrictModel):
     front_x_m: float = 2.3
     rear_x_m: float = -0.6
     wheelbase_m: float = Field(1.6, gt=0)
+    width_m: float = Field(1.2, gt=0)  # of the outline drawn in the 3D view
 
 
 class RecorderConfig(ServiceSettings):

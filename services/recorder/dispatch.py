@@ -80,6 +80,7 @@ class MessageLogger:
         self._last_state: int | None = None
         self._reversing = False
         self._drawn_fields: tuple | None = None  # what log_fields drew last (geometry and active field)
+        self._drawn_markers: tuple | None = None  # what log_markers drew last (distances, path)
         self._last_seq: dict[tuple[str, str], int] = {}
         self._skipped: Counter[str] = Counter()  # per key: decimated by admit() since its last message
         self.shedding = False  # set by the service while rerun's writer is behind (sinks.Sinks.behind)
@@ -98,7 +99,10 @@ class MessageLogger:
         """Class table and extrinsics; called again for every new file (sinks.Sinks.on_new_file)."""
         self._drawn_fields = None  # a new file gets the fields again with the next command
         poses = {s: np.asarray(p) for s, p in self.cfg.extrinsics.items()}
-        rr_log.log_static(self.rec, poses, self.cfg.model_dump_json(indent=2))
+        t = self.cfg.truck
+        outline = (t.rear_x_m, t.front_x_m, t.width_m)
+        rr_log.log_static(self.rec, poses, self.cfg.model_dump_json(indent=2), outline)
+        self._drawn_markers = None
 
     def note(self, text: str, level: str = "WARN") -> None:
         rr_log.log_event(self.rec, text, level)
@@ -269,7 +273,29 @@ class MessageLogger:
             }
             rr_log.log_fields(self.rec, fields_xy, active)
             self._drawn_fields = drawn
+        self._markers(msg, reverse)
         self._latency("safety_command", msg.header)
+
+    def _markers(self, msg: m.SafetyCommand, reverse: bool) -> None:
+        """The nearest person / obstacle on the path, drawn again only when it moves by 0.1 m or more."""
+        truck = self.cfg.truck
+        distances = {"person": msg.nearest_person_m, "obstacle": msg.nearest_obstacle_m}
+        drawn = (
+            *(round(float(d), 1) for d in distances.values()),
+            round(float(msg.steering_angle_rad), 2),
+            reverse,
+        )
+        if drawn == self._drawn_markers:
+            return
+        start = truck.rear_x_m if reverse else truck.front_x_m
+        where = {
+            name: None
+            if d < 0
+            else rr_log.path_point(d, msg.steering_angle_rad, start, truck.wheelbase_m, reverse)
+            for name, d in distances.items()  # negative: none in the message
+        }
+        rr_log.log_markers(self.rec, where, distances)
+        self._drawn_markers = drawn
 
     def _vehicle(self, msg: m.VehicleState, fields: dict[str, str]) -> None:
         self._reversing = msg.direction == m.Direction.DIRECTION_REVERSE  # fields are drawn behind

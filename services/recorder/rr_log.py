@@ -4,8 +4,11 @@ Entity tree (the blueprint in blueprint.py shows it):
   /                                   AnnotationContext of the class table (static, once)
   vehicle                             ISO 8855 vehicle frame (x forward, y left, z up), static
   vehicle/sensors/<sensor>            sensor extrinsics, Transform3D (static)
-  vehicle/points/<sensor>             labelled points (class ids), vehicle frame
-  vehicle/fields/{stop,slow}          active safety fields, LineStrips3D polygons in the vehicle frame
+  vehicle/truck                       the truck's outline (Boxes3D, static)
+  vehicle/points/<sensor>             labelled points (class ids) but the ground, sized by range
+  vehicle/ground/<sensor>             the ground classes' points, small and in dimmed colours
+  vehicle/fields/{stop,slow}          safety fields, thick LineStrips3D above the ground, one height each
+  vehicle/markers/{person,obstacle}   the safety stage's nearest person / obstacle on the path, labelled
   images/<sensor>/{labels,truth,range,reflectivity,normals}
   safety/log, recorder/log            TextLog
   plots/...                           Scalars time series (speed, speed cap, latency per stage, ...)
@@ -21,28 +24,60 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 import rerun as rr
 
-from forksense.contracts.classes import CLASSES
+from forksense.contracts.classes import CLASSES, SafetyRole, ids_with_role
 
 STATE_COLORS = {"DRIVE": (0, 200, 0), "SLOW": (255, 200, 0), "STOP": (255, 0, 0), "FAULT": (255, 0, 255)}
-FIELD_COLORS = {"stop": (255, 40, 40), "slow": (255, 200, 0)}
+# crimson and yellow: apart from every class colour (a person is red, a forklift orange), so that a
+# field never reads as points of a class, on screen or in bench/check_viewer.py's pixel count
+FIELD_COLORS = {"stop": (235, 20, 110), "slow": (255, 225, 0)}
+# Each field at a height of its own above the ground points (z = 0): where the stop and slow outlines
+# share an edge (the truck's face, the sides) they no longer z-fight, and the stop field is drawn on top.
+FIELD_HEIGHT_M = {"stop": 0.30, "slow": 0.15}
+FIELD_RADIUS_M = {"idle": 0.06, "active": 0.12}  # thick enough to see from the default camera
+MARKER_COLORS = {"person": (255, 90, 200), "obstacle": (255, 255, 255)}  # apart from the classes too
+MARKER_HEIGHT_M = 1.2
+GROUND_IDS = np.zeros(256, dtype=bool)  # class id -> drawn as ground (small, dimmed)
+GROUND_IDS[ids_with_role(SafetyRole.FREE, SafetyRole.NOT_DRIVEABLE, SafetyRole.IGNORED)] = True
+GROUND_DIM = 0.45  # ground colours at this share of their brightness: the rest stands out
+# point radius = POINT_RADIUS_M + POINT_RADIUS_PER_M * horizontal range: far points stay visible
+POINT_RADIUS_M, POINT_RADIUS_PER_M, GROUND_RADIUS_M = 0.03, 0.005, 0.03
 TIMELINE = "capture"
 SEQ_TIMELINE = "seq"
 
 
-def class_annotation() -> rr.AnnotationContext:
-    """The AnnotationContext of the class table (forksense/contracts/classes.py), the only class list."""
-    return rr.AnnotationContext([rr.AnnotationInfo(id=c.id, label=c.name, color=c.color) for c in CLASSES])
+def class_annotation(dim: float = 1.0) -> rr.AnnotationContext:
+    """The AnnotationContext of the class table (forksense/contracts/classes.py), the only class list;
+    `dim` < 1 darkens the colours (the ground's subtree)."""
+    return rr.AnnotationContext(
+        [
+            rr.AnnotationInfo(id=c.id, label=c.name, color=tuple(int(v * dim) for v in c.color))
+            for c in CLASSES
+        ]
+    )
 
 
 def log_static(
-    rec: rr.RecordingStream, extrinsics: Mapping[str, np.ndarray], config_json: str | None = None
+    rec: rr.RecordingStream,
+    extrinsics: Mapping[str, np.ndarray],
+    config_json: str | None = None,
+    truck: tuple[float, float, float] | None = None,
 ) -> None:
-    """Class table, vehicle frame axes, sensor mounting poses and the effective recorder config:
-    logged once per file, static."""
+    """Class table, vehicle frame axes, sensor mounting poses, the truck's outline (rear x, front x,
+    width) and the effective recorder config: logged once per file, static."""
     rec.log("/", class_annotation(), static=True)
+    rec.log("vehicle/ground", class_annotation(GROUND_DIM), static=True)
     if config_json is not None:
         rec.log("recorder/config", rr.TextDocument(config_json, media_type="text/plain"), static=True)
     rec.log("vehicle", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    if truck is not None:
+        rear, front, width = truck
+        box = rr.Boxes3D(
+            centers=[[(rear + front) / 2, 0.0, 1.0]],
+            half_sizes=[[(front - rear) / 2, width / 2, 1.0]],
+            colors=[(170, 170, 170)],
+            radii=0.02,
+        )
+        rec.log("vehicle/truck", box, static=True)
     for sensor, pose in extrinsics.items():
         log_extrinsics(rec, sensor, pose)
 
@@ -54,7 +89,8 @@ def log_extrinsics(rec: rr.RecordingStream, sensor: str, pose: np.ndarray) -> No
         raise ValueError(f"extrinsics of {sensor!r} must be 4 x 4, got {pose.shape}")
     path = f"vehicle/sensors/{sensor}"
     rec.log(path, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]), static=True)
-    rec.log(f"{path}/origin", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.08, labels=[sensor]), static=True)
+    origin = rr.Points3D([[0.0, 0.0, 0.0]], radii=0.08, colors=[(230, 230, 230)], labels=[sensor])
+    rec.log(f"{path}/origin", origin, static=True)
 
 
 def set_time(rec: rr.RecordingStream, stamp_ns: int, seq: int) -> None:
@@ -77,11 +113,22 @@ def decimate_points(xyz_m: np.ndarray, labels: np.ndarray, every_nth: int) -> tu
 def log_points(
     rec: rr.RecordingStream, sensor: str, xyz_m: np.ndarray, labels: np.ndarray, every_nth: int = 1
 ) -> int:
-    """Labelled points in the vehicle frame, coloured by the AnnotationContext. Returns points logged."""
+    """Labelled points in the vehicle frame, coloured by the AnnotationContext: the ground classes on
+    vehicle/ground/<sensor> (small, dimmed: one radius for all), the rest on vehicle/points/<sensor>
+    with radii growing with range (a far person is as visible as a near one). Returns points logged."""
     xyz, ids = decimate_points(np.asarray(xyz_m), np.asarray(labels), every_nth)
+    xyz = xyz.astype(np.float32, copy=False)
+    ground = GROUND_IDS[ids.astype(np.uint8, copy=False)]
+    rest = ~ground
+    above = xyz[rest]
+    radii = POINT_RADIUS_M + POINT_RADIUS_PER_M * np.hypot(above[:, 0], above[:, 1])
     rec.log(
         f"vehicle/points/{sensor}",
-        rr.Points3D(xyz.astype(np.float32, copy=False), class_ids=ids.astype(np.uint16), radii=0.03),
+        rr.Points3D(above, class_ids=ids[rest].astype(np.uint16), radii=radii.astype(np.float32)),
+    )
+    rec.log(
+        f"vehicle/ground/{sensor}",
+        rr.Points3D(xyz[ground], class_ids=ids[ground].astype(np.uint16), radii=GROUND_RADIUS_M),
     )
     return len(xyz)
 
@@ -157,12 +204,43 @@ def field_polygon(
 
 
 def log_fields(rec: rr.RecordingStream, fields: Mapping[str, np.ndarray], active: str | None = None) -> None:
-    """Field polygons (name -> N x 3, vehicle frame); the active one (the one that fired) drawn thicker."""
+    """Field polygons (name -> N x 3, vehicle frame), each lifted to its own height above the ground
+    and in one colour; the active one (the one that fired) drawn thicker."""
     for name, poly in fields.items():
         color = FIELD_COLORS.get(name, (200, 200, 200))
-        radius = 0.05 if name == active else 0.02
-        strips = [np.asarray(poly, dtype=np.float32)] if len(poly) else []
+        radius = FIELD_RADIUS_M["active" if name == active else "idle"]
+        strips = []
+        if len(poly):
+            lifted = np.array(poly, dtype=np.float32)
+            lifted[:, 2] = FIELD_HEIGHT_M.get(name, 0.1)
+            strips = [lifted]
         rec.log(f"vehicle/fields/{name}", rr.LineStrips3D(strips, colors=[color], radii=radius))
+
+
+def path_point(
+    distance_m: float, steering_angle_rad: float, start_x_m: float, wheelbase_m: float, reverse: bool = False
+) -> np.ndarray:
+    """The point `distance_m` along the arc the steering angle predicts, from the truck's face (the
+    centre line of field_polygon), at MARKER_HEIGHT_M."""
+    k = float(np.tan(steering_angle_rad)) / float(wheelbase_m)
+    s = float(distance_m)
+    x, y = (s, 0.0) if abs(k) < 1e-6 else (np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k)
+    return np.array([start_x_m - x if reverse else start_x_m + x, y, MARKER_HEIGHT_M], dtype=np.float32)
+
+
+def log_markers(
+    rec: rr.RecordingStream, markers: Mapping[str, np.ndarray | None], distances: Mapping[str, float]
+) -> None:
+    """The nearest person / obstacle the safety stage reports, as a labelled marker on the predicted
+    path at its distance ("person 3.4 m"); None clears the marker (none in the message)."""
+    for name, where in markers.items():
+        path = f"vehicle/markers/{name}"
+        if where is None:
+            rec.log(path, rr.Clear(recursive=False))
+            continue
+        label = f"{name} {distances[name]:.1f} m"
+        color = MARKER_COLORS.get(name, (255, 255, 255))
+        rec.log(path, rr.Points3D([where], radii=0.25, colors=[color], labels=[label], show_labels=True))
 
 
 def log_safety(
@@ -176,10 +254,9 @@ def log_safety(
 ) -> None:
     """Safety command as time series; `reason` given (a state change) also writes a TextLog line."""
     rec.log("plots/speed/speed_cap_mps", rr.Scalars(float(speed_cap_mps)))
-    rec.log(
-        "plots/safety/state",
-        rr.Scalars(float(list(STATE_COLORS).index(state) if state in STATE_COLORS else -1)),
-    )
+    rec.log("plots/safety/state", rr.Scalars(state_value(state)))
+    if reason is not None and state in STATE_COLORS:  # a change: the series takes the state's colour
+        rec.log("plots/safety/state", rr.SeriesLines(colors=[STATE_COLORS[state]], widths=3.0))
     rec.log("plots/perception_age_ms", rr.Scalars(float(perception_age_ms)))
     for name, value in (("nearest_obstacle_m", nearest_obstacle_m), ("nearest_person_m", nearest_person_m)):
         if value >= 0:  # negative = none in the message
@@ -187,6 +264,11 @@ def log_safety(
     if reason is not None:
         level = "INFO" if state == "DRIVE" else "WARN" if state == "SLOW" else "ERROR"
         rec.log("safety/log", rr.TextLog(f"{state}: {reason}", level=level, color=STATE_COLORS.get(state)))
+
+
+def state_value(state: str) -> float:
+    """DRIVE 0, SLOW 1, STOP 2, FAULT 3 (the state timeline's axis), -1 for an unknown state."""
+    return float(list(STATE_COLORS).index(state)) if state in STATE_COLORS else -1.0
 
 
 def log_vehicle(rec: rr.RecordingStream, speed_mps: float, steering_angle_rad: float) -> None:

@@ -48,6 +48,15 @@ def tap_keys(cfg: RecorderConfig) -> list[tuple[str, int]]:
     return [(s.wildcard(cfg.vehicle), s.depth if s.shm else CONTROL_DEPTH) for s in topics.recorded()]
 
 
+def tapped_streams(cfg: RecorderConfig) -> list[str]:
+    """Names of the streams the taps can receive (a key expression that intersects a stream's key)."""
+    if not cfg.keys:
+        return [s.name for s in topics.recorded()]
+    keys = [zenoh.KeyExpr(k) for k in cfg.keys]
+    every = topics.BY_NAME.values()
+    return [s.name for s in every if any(k.intersects(zenoh.KeyExpr(s.wildcard(cfg.vehicle))) for k in keys)]
+
+
 def pixel_shifts(svc: Service, vehicle: str, sensor: str) -> np.ndarray | None:
     """pixel_shift_by_row from the sensor metadata JSON served on .../info (to destagger scans)."""
     key = topics.SENSOR_INFO_KEY.format(vehicle=vehicle, sensor=sensor)
@@ -66,7 +75,8 @@ def open_recording(svc: Service, cfg: RecorderConfig) -> tuple[MessageLogger, Si
         batcher_config=cfg.batcher.rerun(),
     )
     logger = MessageLogger(rec, cfg)
-    sinks = Sinks(rec, cfg.file, cfg.grpc, blueprint.build(cfg.sensors), logger.log_static)
+    layout = blueprint.build(cfg.sensors, blueprint.image_kinds(tapped_streams(cfg)))
+    sinks = Sinks(rec, cfg.file, cfg.grpc, layout, logger.log_static)
     logger.tick = sinks.tick
     try:
         sinks.open()

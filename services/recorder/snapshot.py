@@ -86,6 +86,19 @@ def depth_m(row: Row) -> np.ndarray:
     return image(row, "DepthImage").astype(np.float32) / np.float32(meter)
 
 
+def points(ent: dict[str, list[Row]], sensor: str) -> list[tuple[int | None, np.ndarray, np.ndarray]]:
+    """(capture ns, N x 3 positions, N class ids) of each segmentation of `sensor` the recording holds:
+    vehicle/points/<sensor> and vehicle/ground/<sensor> (logged together, one row each) joined."""
+    out = []
+    above, ground = ent.get(f"/vehicle/points/{sensor}", []), ent.get(f"/vehicle/ground/{sensor}", [])
+    for a, g in zip(above, ground or [None] * len(above), strict=True):
+        parts = [r for r in (a, g) if r is not None]
+        xyz = np.concatenate([r.values["Points3D:positions"] for r in parts])
+        ids = np.concatenate([r.values["Points3D:class_ids"] for r in parts])
+        out.append((a.capture_ns, xyz, ids))
+    return out
+
+
 def class_colors() -> np.ndarray:
     colors = np.zeros((256, 3))
     for c in CLASSES:
@@ -128,11 +141,11 @@ def render(path: Path | str | list[Path], png: Path | str, extent_m: float = 20.
 def _top_down(ax, ent: dict[str, list[Row]], sensors: list[str], extent_m: float, t0_ns: int) -> None:
     colors = class_colors()
     for sensor in sensors:
-        rows = ent.get(f"/vehicle/points/{sensor}")
-        if rows:
-            xyz, ids = rows[-1].values["Points3D:positions"], rows[-1].values["Points3D:class_ids"]
+        scans = points(ent, sensor)
+        if scans:
+            capture_ns, xyz, ids = scans[-1]
             ax.scatter(xyz[:, 0], xyz[:, 1], s=1.5, c=colors[ids], marker=".", linewidths=0)
-            ax.set_title(f"t = {(rows[-1].capture_ns - t0_ns) * 1e-9:+.2f} s", fontsize=9)
+            ax.set_title(f"t = {((capture_ns or t0_ns) - t0_ns) * 1e-9:+.2f} s", fontsize=9)
     for name, color in (("slow", "orange"), ("stop", "red")):
         rows = ent.get(f"/vehicle/fields/{name}")
         for strip in (rows[-1].values.get("LineStrips3D:strips") or []) if rows else []:

@@ -29,6 +29,25 @@ def test_layout_has_a_3d_scene_images_per_sensor_series_and_logs(tmp_path):
     for sensor in ("left", "right"):  # sensor ids come from config, never literals
         for kind in blueprint.IMAGE_KINDS:
             assert ("2D", f"images/{sensor}/{kind}") in views
-    assert {("TimeSeries", "plots/speed"), ("TimeSeries", "plots/latency_ms")} <= views
+    plots = ("safety", "speed", "steering_angle_rad", "perception_age_ms", "latency_ms", "sim_pose", "health")
+    assert {("TimeSeries", f"plots/{name}") for name in plots} <= views  # each its own plot
     assert {("TextLog", "safety/log"), ("TextLog", "recorder/log")} <= views
     assert not any("front" in origin for _, origin in views)
+
+
+def test_only_the_images_of_recorded_streams_get_a_view(tmp_path):
+    """The frame stream (normals) is not recorded by default: no normals view that would stay empty."""
+    from forksense.contracts import topics
+
+    kinds = blueprint.image_kinds(s.name for s in topics.recorded())
+    assert kinds == ("labels", "truth", "range", "reflectivity")
+    rbl = tmp_path / "layout.rbl"
+    blueprint.build(["front"], kinds).save("forksense", str(rbl))
+    images = {origin for kind, origin in views_in(rbl) if kind == "2D"}
+    assert images == {f"images/front/{k}" for k in kinds}
+    assert blueprint.image_kinds(["segmentation", "frame"]) == ("labels", "normals")
+
+
+def test_the_default_camera_is_above_and_behind_the_truck_looking_ahead():
+    (x, _, z), (tx, _, tz) = blueprint.EYE_POSITION, blueprint.EYE_TARGET
+    assert x < 0 < z and tx > 0 and tz == 0  # vehicle frame: x forward, z up

@@ -76,18 +76,18 @@ def test_every_stream_lands_on_its_entities_at_its_capture_time(tmp_path):
     for sensor in ("front", "rear_down"):
         for kind in ("labels", "truth", "range", "reflectivity", "normals"):
             assert len(ent[f"/images/{sensor}/{kind}"]) == FRAMES, (sensor, kind)
-        points = ent[f"/vehicle/points/{sensor}"]
+        points = snapshot.points(ent, sensor)
         stamps = [
             decode(m.Segmentation, p).header.stamp_ns
             for k, p in payloads
             if k == topics.stream("segmentation").format(vehicle="fk1", sensor=sensor)
         ]
-        assert [r.capture_ns for r in points] == stamps
+        assert [t for t, _, _ in points] == stamps
         seg = decode(
             m.Segmentation,
             payloads[[k for k, _ in payloads].index(f"fk/fk1/perception/{sensor}/segmentation")][1],
         )
-        assert len(points[0].values["Points3D:positions"]) == seg.point_labels.shape[0]
+        assert len(points[0][1]) == seg.point_labels.shape[0]
     assert len(ent["/plots/speed/speed_mps"]) == FRAMES * 5
     commands = [decode(m.SafetyCommand, p) for k, p in payloads if k.endswith("/safety/command")]
     assert len(ent["/vehicle/fields/stop"]) == field_changes(commands) < len(commands) == FRAMES * 5
@@ -120,7 +120,7 @@ def test_default_decimation_thins_streams_but_keeps_every_safety_state_change(tm
     assert log_lines[0].startswith("DRIVE") and log_lines[-1].startswith("STOP: PERSON_STOP")
     assert len(ent["/vehicle/points/front"]) == FRAMES // 2  # segmentation every 2nd
     assert logger.counters["decimated:segmentation"] == FRAMES  # both sensors, every other one
-    n_front = len(ent["/vehicle/points/front"][0].values["Points3D:positions"])
+    n_front = len(snapshot.points(ent, "front")[0][1])
     seg = decode(m.Segmentation, dict(payloads)["fk/fk1/perception/front/segmentation"])
     assert n_front == -(-seg.point_labels.shape[0] // 4)
 

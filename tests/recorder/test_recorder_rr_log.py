@@ -41,9 +41,13 @@ def test_short_sequence_reads_back_with_entities_counts_and_capture_times(tmp_pa
     points = ent["/vehicle/points/front"]
     assert [r.capture_ns for r in points] == [T0, T0 + 100_000_000, T0 + 200_000_000]
     assert [r.seq for r in points] == [10, 11, 12]
-    assert len(points[0].values["Points3D:positions"]) == 334  # ceil(1000 / 3)
-    np.testing.assert_array_equal(points[1].values["Points3D:class_ids"], ids[::3])
-    np.testing.assert_allclose(points[2].values["Points3D:positions"], xyz[::3])
+    scans = snapshot.points(ent, "front")
+    assert [t for t, _, _ in scans] == [T0, T0 + 100_000_000, T0 + 200_000_000]
+    assert len(scans[0][1]) == 334  # ceil(1000 / 3): the points and the ground together
+    ground = rr_log.GROUND_IDS[ids[::3]]
+    order = np.concatenate([np.flatnonzero(~ground), np.flatnonzero(ground)])  # the rest, then the ground
+    np.testing.assert_array_equal(scans[1][2], ids[::3][order])
+    np.testing.assert_allclose(scans[2][1], xyz[::3][order])
     np.testing.assert_array_equal(snapshot.image(ent["/images/front/labels"][0], "SegmentationImage"), labels)
     assert [float(r.values["Scalars:scalars"][0]) for r in ent["/plots/speed/speed_mps"]] == [1.0, 2.0, 3.0]
     np.testing.assert_allclose(snapshot.depth_m(ent["/images/front/range"][0]), labels + 0.001, rtol=1e-6)
@@ -98,7 +102,9 @@ def test_fields_read_back_as_line_strips(tmp_path):
         rr_log.log_fields(rec, {"stop": stop, "slow": np.zeros((0, 3))}, active="stop")
 
     ent = record(tmp_path / "f.rrd", log)
-    np.testing.assert_allclose(ent["/vehicle/fields/stop"][0].values["LineStrips3D:strips"][0], stop)
+    np.testing.assert_allclose(
+        ent["/vehicle/fields/stop"][0].values["LineStrips3D:strips"][0][:, :2], stop[:, :2]
+    )
     assert ent["/vehicle/fields/slow"][0].values["LineStrips3D:strips"] == []
 
 
@@ -160,3 +166,57 @@ def test_decimator_takes_every_nth_per_stream_and_sensor():
 def test_points_and_labels_must_agree():
     with pytest.raises(ValueError, match="N x 3"):
         rr_log.decimate_points(np.zeros((5, 3)), np.zeros(4), 1)
+
+
+def test_ground_is_drawn_apart_small_and_the_rest_sized_by_range(tmp_path):
+    person, ground = 3, 5  # class ids (forksense/contracts/classes.py)
+    xyz = np.array([[2.0, 0.0, 1.0], [20.0, 0.0, 1.0], [5.0, 1.0, 0.0]], dtype=np.float32)
+    ids = np.array([person, person, ground], dtype=np.uint8)
+    ent = record(tmp_path / "p.rrd", lambda rec: rr_log.log_points(rec, "front", xyz, ids))
+    above, low = ent["/vehicle/points/front"][0].values, ent["/vehicle/ground/front"][0].values
+    np.testing.assert_array_equal(above["Points3D:class_ids"], [person, person])
+    np.testing.assert_array_equal(low["Points3D:class_ids"], [ground])
+    near, far = above["Points3D:radii"]
+    assert far > 3 * near and low["Points3D:radii"][0] <= near
+
+
+def test_fields_are_lifted_to_one_height_each_above_the_ground(tmp_path):
+    poly = rr_log.field_polygon(4.0, 1.2, 0.0, 2.3, 1.6)
+
+    def log(rec):
+        rr_log.log_fields(rec, {"stop": poly, "slow": poly}, active="slow")
+
+    ent = record(tmp_path / "f.rrd", log)
+    stop = ent["/vehicle/fields/stop"][0].values
+    slow = ent["/vehicle/fields/slow"][0].values
+    z_stop = set(stop["LineStrips3D:strips"][0][:, 2])
+    z_slow = set(slow["LineStrips3D:strips"][0][:, 2])
+    assert len(z_stop) == len(z_slow) == 1 and min(z_slow) > 0 and z_stop != z_slow
+    np.testing.assert_allclose(stop["LineStrips3D:strips"][0][:, :2], poly[:, :2])  # only lifted
+    assert slow["LineStrips3D:radii"][0] > stop["LineStrips3D:radii"][0]  # the active one thicker
+
+
+def test_markers_sit_on_the_path_at_their_distance_and_clear_when_none(tmp_path):
+    ahead = rr_log.path_point(3.0, 0.0, 2.3, 1.6)
+    np.testing.assert_allclose(ahead, [5.3, 0.0, rr_log.MARKER_HEIGHT_M])
+    behind = rr_log.path_point(2.0, 0.0, -0.6, 1.6, reverse=True)
+    np.testing.assert_allclose(behind[:2], [-2.6, 0.0])
+    left = rr_log.path_point(3.0, 0.3, 2.3, 1.6)
+    assert left[1] > 0 and np.hypot(left[0] - 2.3, left[1]) < 3.0  # an arc to the left: shorter chord
+
+    def log(rec):
+        rr_log.set_time(rec, T0, 1)
+        rr_log.log_markers(rec, {"person": ahead, "obstacle": None}, {"person": 3.04, "obstacle": -1.0})
+
+    ent = record(tmp_path / "m.rrd", log)
+    assert ent["/vehicle/markers/person"][0].values["Points3D:labels"] == ["person 3.0 m"]
+    assert "/vehicle/markers/obstacle" in ent  # a Clear, logged
+
+
+def test_field_and_marker_colours_are_apart_from_every_class_colour():
+    """A field or a marker must never read as points of a class (a person is red, a forklift orange)."""
+    from forksense.contracts.classes import CLASSES
+
+    for color in (*rr_log.FIELD_COLORS.values(), *rr_log.MARKER_COLORS.values()):
+        for c in CLASSES[1:]:
+            assert max(abs(a - b) for a, b in zip(color, c.color, strict=True)) > 45, (color, c.name)

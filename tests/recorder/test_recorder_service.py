@@ -108,10 +108,10 @@ def test_published_segmentations_and_commands_land_in_the_rrd(tmp_path, free_por
     assert [f.name for f in files] == ["recording.rrd"]
     ent = snapshot.read(files)
     sent_seg = [decode(Segmentation, p) for k, p in sent if k == "fk/fk1/perception/front/segmentation"]
-    rows = ent["/vehicle/points/front"]
+    rows = snapshot.points(ent, "front")
     assert len(rows) == len(sent_seg) == 6
-    assert [r.capture_ns for r in rows] == [s.header.stamp_ns for s in sent_seg]
-    assert len(rows[0].values["Points3D:positions"]) == -(-sent_seg[0].point_labels.shape[0] // 2)
+    assert [t for t, _, _ in rows] == [s.header.stamp_ns for s in sent_seg]
+    assert len(rows[0][1]) == -(-sent_seg[0].point_labels.shape[0] // 2)
     commands = [decode(SafetyCommand, p) for k, p in sent if "safety" in k]
     assert len(ent["/vehicle/fields/stop"]) == field_changes(commands)  # drawn when they change
     assert len(ent["/plots/speed/speed_cap_mps"]) == len(commands)
