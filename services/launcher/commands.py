@@ -41,16 +41,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_up)
 
     p = subparsers.add_parser(
-        "view",
-        help="open recordings (.rrd) in rerun's web viewer on 127.0.0.1",
-        description="Serve the .rrd files over HTTP on 127.0.0.1 and rerun's web viewer beside them, print "
-        "the URL to open (and the ssh tunnel for another machine), until Ctrl-C. Both idle while you look.",
-    )
-    p.add_argument("recordings", nargs="+", type=Path, help="recording.rrd [recording.001.rrd ...]")
-    p.add_argument("--duration", type=float, help="stop after S seconds (default: run until stopped)")
-    p.set_defaults(func=_view)
-
-    p = subparsers.add_parser(
         "top", help="live table of services and streams (from Health)", description="Live view of Health."
     )
     _zenoh_args(p)
@@ -101,12 +91,6 @@ def _up(args: argparse.Namespace) -> int:
     from services.launcher.run import run_up
 
     return run_up(args)
-
-
-def _view(args: argparse.Namespace) -> int:
-    from services.launcher.run import run_view
-
-    return run_view(args)
 
 
 def _top(args: argparse.Namespace) -> int:

@@ -117,22 +117,6 @@ def graph_on(graph: Graph, units: list[str] | None) -> Graph:
     return graph.model_copy(update={"services": [s for s in graph.services if s.unit in units]})
 
 
-def run_view(args: argparse.Namespace) -> int:
-    """`forksense view FILE.rrd...`: the web viewer on the recordings until Ctrl-C (or --duration)."""
-    from services.launcher.viewer import RecordingServer
-
-    stop = StopSignal()
-    try:
-        with RecordingServer(list(args.recordings)) as server:
-            for line in server.lines():
-                print(f"forksense view: {line}", file=sys.stderr)
-            stop.event.wait(args.duration)
-    except ConfigError as exc:
-        print(f"forksense view: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
 def shipped_model() -> Path | None:
     found = sorted((REPO_ROOT / "models" / "shipped").glob("*.onnx"))
     found = [p for p in found if "int8" not in p.name]

@@ -1,5 +1,6 @@
 """Live debugging with rerun: the viewer that `forksense demo` and `forksense up` start beside the graph,
-and `forksense view` for recordings. Everything listens on 127.0.0.1 only.
+and (`forksense view`, for recordings, is the recorder's: services/recorder/view.py). Everything listens on
+127.0.0.1 only.
 
 --viewer web     a gRPC proxy (`rerun --serve-grpc --bind 127.0.0.1`) that the graph's recorder streams to
                  (grpc.mode connect) and rerun's web viewer served over HTTP (`rerun --serve-web --bind
@@ -13,21 +14,17 @@ lowest CPU priority. They start before the graph (the recorder finds its proxy l
 it (the recorder's last flush still reaches the proxy): SIGTERM to the group, a grace period, SIGKILL. The
 proxy outlives a recorder restart, so a viewer keeps its connection and what it has seen.
 
-rerun 0.31.4 spins a core in `rerun --serve-web FILE.rrd` and `rerun --serve-grpc FILE.rrd` (a thread
-polls LogReceiverSet::is_empty), viewer or not. A recording is therefore served as a file over HTTP on
-127.0.0.1 (a thread of this process) to the web viewer, which loads it in the browser; both idle.
+Only these forms idle: rerun 0.31.4 spins a core in `rerun --serve-web FILE.rrd` and `rerun
+--serve-grpc FILE.rrd` (a thread polls LogReceiverSet::is_empty), viewer or not.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
-import http.server
 import os
 import signal
 import socket
 import subprocess
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -264,77 +261,3 @@ def check_started(proc: subprocess.Popen, what: str, settle_s: float = 2.0) -> N
         if proc.poll() is not None:
             raise ConfigError(f"{what} exited at start: {last_line(proc)}")
         time.sleep(0.1)
-
-
-class _Files(http.server.SimpleHTTPRequestHandler):
-    """Only the listed files, read-only; nothing else of the folder is served."""
-
-    def __init__(self, *args: Any, files: dict[str, Path], origin: str, **kwargs: Any) -> None:
-        self.files, self.origin = files, origin
-        super().__init__(*args, directory="/nonexistent", **kwargs)
-
-    def translate_path(self, path: str) -> str:
-        found = self.files.get(path.split("?", 1)[0].lstrip("/"))
-        return str(found) if found is not None else "/nonexistent"
-
-    def end_headers(self) -> None:
-        self.send_header("Access-Control-Allow-Origin", self.origin)  # the web viewer's page only
-        super().end_headers()
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
-        pass
-
-
-@dataclass
-class RecordingServer:
-    """Recordings (.rrd files) over HTTP on 127.0.0.1 to rerun's web viewer, which loads them itself.
-    A thread of this process serves the files; `rerun --serve-web URL...` serves the viewer."""
-
-    paths: list[Path]
-    web_port: int = 0
-    file_port: int = 0
-    procs: list[subprocess.Popen] = field(default_factory=list)
-    _server: http.server.ThreadingHTTPServer | None = None
-
-    def sources(self) -> list[str]:
-        return [f"http://{LOOPBACK}:{self.file_port}/{i}/{p.name}" for i, p in enumerate(self.paths)]
-
-    @property
-    def url(self) -> str:
-        return web_url(self.web_port, self.sources())
-
-    def __enter__(self) -> RecordingServer:
-        missing = [p for p in self.paths if not p.is_file()]
-        if missing:
-            raise ConfigError(f"{missing[0]}: no such recording")
-        self.web_port = self.web_port or pick_port(WEB_PORT)
-        files = {f"{i}/{p.name}": p.resolve() for i, p in enumerate(self.paths)}
-        handler = functools.partial(_Files, files=files, origin=f"http://{LOOPBACK}:{self.web_port}")
-        port = self.file_port or pick_port(WEB_PORT + 1, {self.web_port})
-        self._server = http.server.ThreadingHTTPServer((LOOPBACK, port), handler)
-        self.file_port = int(self._server.server_address[1])
-        threading.Thread(target=self._server.serve_forever, name="rrd-files", daemon=True).start()
-        try:
-            web = [rerun_binary(), "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(self.web_port)]
-            self.procs.append(start_group([*web, *self.sources()]))
-            wait_listening(self.procs[-1], self.web_port, "rerun --serve-web")
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for proc in self.procs:
-            stop_group(proc)
-        self.procs.clear()
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
-            self._server = None
-
-    def lines(self) -> list[str]:
-        return [
-            f"viewer: open {self.url}",
-            f"viewer: from another machine: {tunnel_command([self.web_port, self.file_port])}, then open the "
-            "same URL there",
-        ]

@@ -1,4 +1,5 @@
-"""`forksense recorder run|snapshot`: the recorder service, and a PNG of what an .rrd holds.
+"""`forksense recorder run|snapshot` and `forksense view`: the recorder service, a PNG of what an .rrd
+holds, and recordings in rerun's web viewer on 127.0.0.1 (view.py).
 
 rerun, zenoh and matplotlib are imported inside the handlers so `forksense --help` stays fast.
 """
@@ -33,6 +34,12 @@ def _snapshot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from services.recorder import view
+
+    return view.run(args.recordings, args.duration)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("recorder", help="record streams to rerun (.rrd / live viewer), render .rrd")
     sub = p.add_subparsers(dest="recorder_command", metavar="ACTION", required=True)
@@ -47,3 +54,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     snap.add_argument("--out", default="snapshot.png", help="PNG to write")
     snap.add_argument("--extent-m", type=float, default=20.0, help="half width of the top-down view")
     snap.set_defaults(func=_snapshot)
+    v = subparsers.add_parser(
+        "view",
+        help="open recordings (.rrd) in rerun's web viewer on 127.0.0.1",
+        description="Serve the .rrd files and rerun's web viewer on 127.0.0.1 with the forksense layout, "
+        "print the URL to open (and the ssh tunnel for another machine), until Ctrl-C. Both rerun processes "
+        "idle.",
+    )
+    v.add_argument("recordings", nargs="+", type=Path, help="recording.rrd [recording.001.rrd ...]")
+    v.add_argument("--duration", type=float, help="stop after S seconds (default: run until stopped)")
+    v.set_defaults(func=_view)

@@ -16,7 +16,6 @@ import logging
 import re
 import shutil
 import subprocess
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 
+from forksense.paths import rerun_cli
 from services.recorder.config import FileSinkConfig, GrpcSinkConfig
 
 log = logging.getLogger("forksense")
@@ -77,11 +77,12 @@ def check_writable(path: Path, min_free_mb: float) -> None:
 
 
 def rerun_executable() -> str:
-    beside = Path(sys.executable).with_name("rerun")
-    found = str(beside) if beside.exists() else shutil.which("rerun")
-    if not found:
+    """rerun-sdk's own binary: the `rerun` script beside the interpreter is a Python wrapper that runs it
+    as a child, which stays behind, orphaned, when the wrapper alone is stopped."""
+    found = rerun_cli()
+    if found is None:
         raise SinkError("rerun executable not found (needed for grpc.mode=serve)")
-    return found
+    return str(found)
 
 
 def start_proxy(cfg: GrpcSinkConfig, wait_s: float = 10.0) -> subprocess.Popen:

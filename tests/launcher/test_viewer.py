@@ -149,25 +149,6 @@ def test_web_viewer_serves_on_loopback_only_and_leaves_nothing_behind():
     assert alive(pids) == []
 
 
-@pytest.mark.integration
-def test_recordings_are_served_to_the_web_viewer_and_nothing_else(tmp_path):
-    rrd = tmp_path / "recording.rrd"
-    rrd.write_bytes(b"RRF2 not parsed by the file server")
-    other = tmp_path / "secret.txt"
-    other.write_text("not served")
-    with v.RecordingServer([rrd]) as server:
-        pids = [p.pid for p in server.procs]
-        assert listeners(pids) == {("127.0.0.1", server.web_port)}
-        (source,) = server.sources()
-        assert get(source) == (200, rrd.read_bytes())
-        base = source.rsplit("/", 2)[0]
-        assert get(f"{base}/secret.txt")[0] == 404 and get(f"{base}/0/../secret.txt")[0] == 404
-        assert get(server.url)[0] == 200
-    assert alive(pids) == []
-    with pytest.raises(ConfigError, match="no such recording"):
-        v.RecordingServer([tmp_path / "absent.rrd"]).__enter__()
-
-
 def rerun_pids(root_pid: int) -> list[int]:
     """rerun processes under `root_pid` now (the launcher's viewer and whatever a recorder started)."""
     try:

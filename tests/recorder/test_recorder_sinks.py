@@ -177,10 +177,15 @@ def test_served_proxy_listens_on_loopback_only_and_file_gets_the_same_data(tmp_p
         listening = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout
         lines = [line for line in listening.splitlines() if f":{port} " in line]
         assert lines and all("127.0.0.1:" in line for line in lines), lines
+        import psutil
+
+        proxy = psutil.Process(sinks.proxy_pid)
+        group = [proxy, *proxy.children(recursive=True)]  # the binary itself, no wrapper and child
+        assert [q.name() for q in group] == ["rerun"]
         log_seconds(rec, sinks, 0.5)
     finally:
         sinks.close()
-    assert sinks._proxy is None
+    assert sinks._proxy is None and not any(q.is_running() for q in group)
     assert len(snapshot.read(tmp_path / "recording.rrd")["/vehicle/points/front"]) == 5
 
 
