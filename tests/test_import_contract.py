@@ -4,8 +4,10 @@
   or the models package: not in its source (an AST scan, imports inside functions included) and not
   transitively (each module is imported in a fresh interpreter and sys.modules is inspected).
 - A module under `services/<a>/` never imports `services/<b>/` (b != a). `services/cli.py` is the one
-  place that names every area's command module, and the launcher starts services as processes by module
-  name (`python -m services.x.service`), a string, never an import.
+  place that names every area's command module (by name, through importlib). The launcher starts services
+  as processes by module name (`python -m services.x.service`), a string; it is the one area that may
+  import another's declarative and checking modules for its pre-flight (config models, source models, the
+  model runtime's dummy batch), never another area's Zenoh glue (`service.py`) or CLI (`commands.py`).
 - A module whose docstring says it is pure ("pure", "no I/O", "no Zenoh"), and every library module, does no
   I/O at import: it is imported with open()/os.open()/socket() patched to raise when called from a file of
   this repository (third-party libraries' own start-up, e.g. numba's cache lookup or psutil's, is theirs).
@@ -160,13 +162,26 @@ def service_areas() -> list[str]:
     return sorted(p.name for p in (REPO / "services").iterdir() if (p / "__init__.py").is_file())
 
 
+LAUNCHER = "launcher"
+GLUE = ("service", "commands")  # what even the launcher never imports of another area
+
+
+def crosses(area: str, name: str) -> bool:
+    """`name`, imported from services/<area>/, breaks the contract."""
+    parts = name.split(".")
+    if parts[0] != "services" or len(parts) < 2 or parts[1] == area:
+        return False
+    if area == LAUNCHER:  # the orchestrator's pre-flight: configs and checks, not glue
+        return len(parts) < 3 or parts[-1] in GLUE
+    return True
+
+
 def test_no_service_imports_another():
     bad = []
     for area in service_areas():
         for p in sources(f"services/{area}"):
             for line, name in imported_names(p):
-                parts = name.split(".")
-                if parts[0] == "services" and len(parts) > 1 and parts[1] != area:
+                if crosses(area, name):
                     bad.append(f"{p.relative_to(REPO)}:{line}: imports {name}")
     assert not bad, "one service imports another:\n" + "\n".join(bad)
 
@@ -176,9 +191,9 @@ def test_no_service_brings_in_another_when_imported():
     bad = []
     for name, r in probe(names, fresh=False).items():
         area = name.split(".")[1]
-        others = sorted({m.split(".")[1] for m in r["modules"] if m.startswith("services.")} - {area})
+        others = sorted(m for m in r["modules"] if crosses(area, m))
         if others:
-            bad.append(f"importing {name} brings in services.{', services.'.join(others)}")
+            bad.append(f"importing {name} brings in {', '.join(others)}")
     assert not bad, "\n".join(bad)
 
 
@@ -242,3 +257,12 @@ def test_the_io_guard_catches_a_module_that_reads_a_file_at_import(tmp_path):
     for name in names[:2]:
         assert result[name]["io"] and "OSError" in result[name]["error"], name
     assert not result["reads_nothing"]["io"] and not result["reads_nothing"]["error"]
+
+
+def test_the_launcher_exception_is_narrow():
+    assert not crosses("launcher", "services.inference.config")
+    assert crosses("launcher", "services.inference.service") and crosses(
+        "launcher", "services.safety.commands"
+    )
+    assert crosses("launcher", "services.inference") and crosses("recorder", "services.inference.config")
+    assert not crosses("recorder", "services.recorder.sinks") and not crosses("recorder", "forksense.config")

@@ -20,16 +20,17 @@ from dataclasses import dataclass
 
 from forksense.contracts.messages import CounterKind
 
-DROP = CounterKind.Value("COUNTER_KIND_DROP")
-REJECT = CounterKind.Value("COUNTER_KIND_REJECT")
-INFO = CounterKind.Value("COUNTER_KIND_INFO")
-UNSPECIFIED = CounterKind.Value("COUNTER_KIND_UNSPECIFIED")
+DROP: int = CounterKind.Value("COUNTER_KIND_DROP")
+REJECT: int = CounterKind.Value("COUNTER_KIND_REJECT")
+INFO: int = CounterKind.Value("COUNTER_KIND_INFO")
+UNSPECIFIED: int = CounterKind.Value("COUNTER_KIND_UNSPECIFIED")
 LOSSES = frozenset({DROP, REJECT, UNSPECIFIED})  # what summary.json's "drops" and top's column add up
 
 
 def kind_name(kind: int) -> str:
     """'drop', 'reject', 'info' or 'unspecified'."""
-    return str(CounterKind.Name(kind)).removeprefix("COUNTER_KIND_").lower()
+    name: str = CounterKind.Name(kind)
+    return name.removeprefix("COUNTER_KIND_").lower()
 
 
 @dataclass(frozen=True)
@@ -53,21 +54,23 @@ class CounterTable:
         )
         self._exact = {c.name: c.kind for c in self.counters if "{" not in c.name}
         self._templates = [c for c in self.counters if "{" in c.name]
+        self._seen: dict[str, int] = {}  # name -> kind, as asked (a service has a few dozen names)
 
     def __add__(self, other: CounterTable) -> CounterTable:
         return CounterTable(self.counters, other.counters)
 
     def declared(self, name: str) -> bool:
-        return bool(self.kind(name) != UNSPECIFIED)
+        return self.kind(name) != UNSPECIFIED
 
-    @functools.lru_cache(maxsize=1024)  # noqa: B019 - a table lives as long as its service
     def kind(self, name: str) -> int:
-        if name in self._exact:
-            return self._exact[name]
-        for c in self._templates:
-            if c.pattern.match(name):
-                return c.kind
-        return int(UNSPECIFIED)
+        """The declared kind of a counter name, UNSPECIFIED if no entry matches it."""
+        kind = self._seen.get(name)
+        if kind is None:
+            kind = self._exact.get(name)
+            if kind is None:
+                kind = next((c.kind for c in self._templates if c.pattern.match(name)), UNSPECIFIED)
+            self._seen[name] = kind
+        return kind
 
 
 # The node runtime's own counters (node/pubsub.py, node/service.py), part of every service's table.

@@ -109,7 +109,7 @@ def segment_recording(
 ) -> SegmentResult:
     """Segment every complete frame; `on_frame(sensor, index, p, labels, confidence, stamp_ns)` per frame."""
     from forksense.lidar import ouster_io
-    from services.preprocess.frames import normals_settings
+    from forksense.lidar.preprocessing import normals_settings
 
     runtime = open_model(model)
     spec = runtime.info.card.input

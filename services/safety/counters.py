@@ -1,6 +1,6 @@
 """The safety service's Health counters and their kinds (forksense/contracts/counters.py)."""
 
-from forksense.contracts.counters import DROP, REJECT, Counter, CounterTable
+from forksense.contracts.counters import DROP, INFO, REJECT, Counter, CounterTable
 
 CAN_RX = CounterTable(
     Counter("can_rx_unknown_id", REJECT, "a received frame id outside the receive allowlist"),
@@ -12,5 +12,7 @@ CAN_RX = CounterTable(
 COUNTERS = CAN_RX + CounterTable(
     Counter("can_tx_encode_error", DROP, "a command that could not be encoded: not sent"),
     Counter("can_tx_send_error", DROP, "a command the bus refused to send"),
+    Counter("bad_frame:{sensor}", REJECT, "a Frame the guard channel cannot use (malformed, wrong shape)"),
+    Counter("deadline_miss", INFO, "decision-loop deadlines missed: a STOP frame was sent for each"),
     Counter("bad_segmentation:{sensor}", REJECT, "a Segmentation that does not fit its frame: none"),
 )
