@@ -54,6 +54,7 @@ class Service:
         self.vehicle = settings.vehicle
         self.counters: Counter[str] = Counter()
         self.counter_table = RUNTIME + counters if counters is not None else RUNTIME  # name -> kind
+        self._undeclared: set[str] = set()
         self.ratelog = RateLimitedLog()
         self.status = "starting"  # one line for Health; services keep it current
         self.ok = True  # a service sets it False while degraded (e.g. a silent sensor)
@@ -221,8 +222,9 @@ class Service:
             h.counters[k] = v
             kind = self.counter_table.kind(k)
             h.counter_kinds[k] = kind
-            if kind == UNSPECIFIED:  # a programming error, shown as a drop: never hidden
-                self.ratelog.warning(f"undeclared:{k}", f"counter {k!r} is not declared (counted as a drop)")
+            if kind == UNSPECIFIED and k not in self._undeclared:  # a programming error: said once
+                self._undeclared.add(k)
+                log.warning("counter %r is not declared in this service's table (shown as a drop)", k)
         return h
 
     def _health_loop(self) -> None:
