@@ -34,7 +34,7 @@ import can
 
 from forksense.can.dbc import Reason
 from forksense.config import ZenohSettings
-from forksense.contracts import codec
+from forksense.contracts import codec, topics
 from forksense.contracts.messages import Header, SafetyCommand, SafetyState
 from node.can.zenoh_bus import encode_frame
 from node.session import open_session
@@ -196,8 +196,11 @@ def forged_messages(vehicle: str, path: str) -> list[tuple[str, bytes]]:
     frame = can.Message(arbitration_id=SAFETY_COMMAND_CAN_ID, is_extended_id=False, data=bytes(8))
     sender = int.from_bytes(MARKER, "little")  # the frame's sender id field carries the marker
     return [
-        (f"fk/{vehicle}/safety/command", codec.encode(cmd)),
-        (f"fk/{vehicle}/can/vcan0/{SAFETY_COMMAND_CAN_ID:x}", encode_frame(frame, sender, time.time())),
+        (topics.key("safety_command", vehicle=vehicle), codec.encode(cmd)),
+        (  # ZenohBus's key of the frame id on channel vcan0 (forksense/contracts/topics.py KEYS "can")
+            f"{topics.key('can', vehicle=vehicle, channel='vcan0')}/{SAFETY_COMMAND_CAN_ID:x}",
+            encode_frame(frame, sender, time.time()),
+        ),
         (f"fk/{vehicle}/intruder/{path}", f"intruder/{path}".encode()),
     ]
 
