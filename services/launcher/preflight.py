@@ -108,7 +108,7 @@ def check_model(path: Path) -> ModelCard:
 def preflight(graph: Graph, graph_path: str | Path, model: Path | None = None) -> None:
     """ConfigError (one line, naming the service) at the first input that would stop a service."""
     model = resolve(model or graph.model)
-    spec = check_model(model).input if model is not None else None
+    spec = _card(model).input if model is not None else None  # cheap checks first, the model run last
     for s in graph.services:
         try:
             cfg = _config(graph, s)
@@ -120,3 +120,18 @@ def preflight(graph: Graph, graph_path: str | Path, model: Path | None = None) -
                 check_scenario(cfg.scenario)
         except ConfigError as exc:
             raise ConfigError(f"{graph_path}: service {s.name}: {exc}") from None
+    if model is not None:
+        check_model(model)
+
+
+def _card(model: Path) -> ModelCard:
+    if not model.is_file():
+        raise ConfigError(f"{model}: no such model file")
+    try:
+        return ModelCard.load(card_path(model))
+    except OSError:
+        raise ConfigError(f"{model}: its model card {card_path(model).name} is missing beside it") from None
+    except ValueError as exc:
+        raise ConfigError(
+            f"{card_path(model)}: model card cannot be read: {str(exc).splitlines()[0]}"
+        ) from None
