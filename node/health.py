@@ -32,10 +32,11 @@ class StreamMeter:
         self._last_seq: dict[str, int] = {}
         self._lock = threading.Lock()
 
-    def message(self, header: Header | None, t_ns: int) -> None:
+    def message(self, header: Header | None, t_ns: int, arrival_ns: int | None = None) -> None:
+        """One message taken at t_ns (latency: t_ns - stamp) that arrived at arrival_ns (rate)."""
         with self._lock:
             self.received += 1
-            self._arrivals.append(t_ns)
+            self._arrivals.append(t_ns if arrival_ns is None else arrival_ns)
             if header is None:
                 return
             if header.stamp_ns > 0:

@@ -114,6 +114,10 @@ class Ring:
 
     def __init__(self, depth: int, wake: threading.Event | None = None) -> None:
         self._q: deque[zenoh.Sample] = deque(maxlen=depth)
+        # when each held sample arrived (the meter's rate: a consumer that drains its ring in bursts after
+        # a long model run would otherwise see hundreds of Hz between two samples taken 2 ms apart)
+        self._t: deque[int] = deque(maxlen=depth)
+        self.arrival_ns = 0  # of the sample pop() returned last
         self._cv = threading.Condition()
         self._wake = wake  # shared by several rings: one consumer waits for any of them
         self._feeder: threading.Thread | None = None
@@ -130,6 +134,7 @@ class Ring:
     def push(self, sample: zenoh.Sample) -> None:
         with self._cv:
             self._q.append(sample)
+            self._t.append(now_ns())
             self._cv.notify()
         if self._wake is not None:
             self._wake.set()
@@ -138,7 +143,10 @@ class Ring:
         with self._cv:
             if not self._q and timeout_s > 0:
                 self._cv.wait(timeout_s)
-            return self._q.popleft() if self._q else None
+            if not self._q:
+                return None
+            self.arrival_ns = self._t.popleft() if self._t else now_ns()
+            return self._q.popleft()
 
 
 class Subscriber:
@@ -209,7 +217,7 @@ class Subscriber:
                 self._on_error(key, payload, exc)
             return None
         self.last_key = key
-        self.meter.message(msg.header, t)
+        self.meter.message(msg.header, t, self._ring.arrival_ns or t)
         return msg
 
     def close(self) -> None:

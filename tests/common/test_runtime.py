@@ -274,3 +274,12 @@ def test_a_feeder_counts_a_failed_receive_and_goes_on():
     ring.feed_from(Handler(), "test", lambda: errors.append(1))
     ring.join(2.0)
     assert errors == [1] and ring.pop(0.0) == "sample" and ring.pop(0.0) is None
+
+
+def test_meter_rate_follows_arrivals_not_a_burst_of_takes():
+    """Two frames a second apart, taken together after a 2 s model run: 1 Hz, not 1000 Hz."""
+    m = StreamMeter("k")
+    t0 = 10**18
+    m.message(None, t0 + 2_000_000_000, arrival_ns=t0)
+    m.message(None, t0 + 2_001_000_000, arrival_ns=t0 + 1_000_000_000)
+    assert m.stats(t0 + 2_001_000_000).rate_hz == pytest.approx(1.0)
