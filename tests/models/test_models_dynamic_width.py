@@ -19,6 +19,8 @@ from models.dynamic_width import make_width_dynamic
 from models.export import export_onnx, max_difference
 from models.network import SegmentationNet
 
+# the old-style exports below trace float(h * w) on purpose: torch's warning about it is the point
+OLD_TRACE = pytest.mark.filterwarnings("ignore:Converting a tensor to a Python float")
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "shipped" / "forksense_xs.onnx"
 
 
@@ -46,6 +48,7 @@ def test_dynamic_export_matches_pytorch_at_every_width(tmp_path):
     assert max_difference(net, path, 16, (32, 64, 128)) < 1e-4
 
 
+@OLD_TRACE
 def test_rewrite_frees_a_fixed_width_graph(tmp_path, monkeypatch):
     net = _net()
     fixed, freed = tmp_path / "fixed.onnx", tmp_path / "freed.onnx"
@@ -60,6 +63,7 @@ def test_rewrite_frees_a_fixed_width_graph(tmp_path, monkeypatch):
     assert max_difference(net, freed, 16, (32, 64, 128)) < 1e-4  # and right at the others
 
 
+@OLD_TRACE
 def test_rewrite_is_needed_for_an_old_graph(tmp_path, monkeypatch):
     """Without the rewrite a graph whose width is merely relabelled scales by the trace's H*W."""
     import onnx
