@@ -88,6 +88,7 @@ def run_up(args: argparse.Namespace) -> int:
         apply_overrides(graph, viewer.overrides(graph_on(graph, args.unit)))
         check_service_configs(graph, args.graph)
         preflight(graph, args.graph)
+        viewer.for_graph(graph_on(graph, args.unit))
     except ConfigError as exc:
         print(f"forksense up: {exc}", file=sys.stderr)
         return 2
@@ -218,7 +219,8 @@ def demo_viewer(args: argparse.Namespace):
     viewer = Viewer.plan(getattr(args, "viewer", "none"))
     for name, keys in viewer.overrides(graph).items():
         extra.setdefault(name, {}).update(keys)
-    return viewer, extra
+    apply_overrides(graph, extra)
+    return viewer.for_graph(graph), extra
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -231,14 +233,14 @@ def run_demo(args: argparse.Namespace) -> int:
         if model is None:
             raise ConfigError(f"no model given and none shipped in {REPO_ROOT / 'models' / 'shipped'}")
         viewer, extra = demo_viewer(args)
-        d = prepare_demo(
-            args.out, Path(model), args.scenario, args.graph, extra=extra, adjust=demo_adjust(args)
-        )
-        preflight(d.graph, args.graph, d.model)
-        demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
-        with viewer:  # started before the graph (the recorder connects to it), stopped after it
+        with viewer:  # started first (its URL can be opened at once), stopped after the graph
             for line in viewer.lines():
                 print(f"forksense demo: {line}", file=sys.stderr)
+            d = prepare_demo(
+                args.out, Path(model), args.scenario, args.graph, extra=extra, adjust=demo_adjust(args)
+            )
+            preflight(d.graph, args.graph, d.model)
+            demo = Demo(d.graph, d.sup, d.settings, d.out, d.model.name)
             demo.title_extra = f"   viewer: {viewer.url}" if viewer.kind != "none" else ""
             code = demo.run(args.duration, live=not args.no_live, stop=StopSignal().event)
     except ConfigError as exc:

@@ -10,9 +10,10 @@ and (`forksense view`, for recordings, is the recorder's: services/recorder/view
 
 The rerun processes are the launcher's own, started from rerun-sdk's binary (never its Python wrapper,
 which leaves the binary running when it alone is signalled), each in a process group of its own at the
-lowest CPU priority. They start before the graph (the recorder finds its proxy listening) and stop after
-it (the recorder's last flush still reaches the proxy): SIGTERM to the group, a grace period, SIGKILL. The
-proxy outlives a recorder restart, so a viewer keeps its connection and what it has seen.
+recorder's CPU priority (nice 19 by default; `priority.policy: normal` gives nice 0). They start before
+the graph (the recorder finds its proxy listening) and stop after it (the recorder's last flush still
+reaches the proxy): SIGTERM to the group, a grace period, SIGKILL. The proxy outlives a recorder
+restart, so a viewer keeps its connection and what it has seen.
 
 Only these forms idle: rerun 0.31.4 spins a core in `rerun --serve-web FILE.rrd` and `rerun
 --serve-grpc FILE.rrd` (a thread polls LogReceiverSet::is_empty), viewer or not.
@@ -106,17 +107,18 @@ def rerun_binary() -> str:
     return str(found)
 
 
-def lower_priority(pid: int) -> None:
-    """Nice 19 for the process's autogroup (its own session's scheduling group), where the kernel has
-    them: the viewer's work waits for the pipeline's, as the recorder's does. Refused: left as it is."""
-    with contextlib.suppress(OSError):
-        Path(f"/proc/{pid}/autogroup").write_text("19")
+def lower_priority(pid: int, nice: int) -> None:
+    """`nice` for the process's autogroup (its own session's scheduling group), where the kernel has
+    them: with the recorder's nice 19 the viewer's work waits for the pipeline's. Refused: left as is."""
+    if nice > 0:
+        with contextlib.suppress(OSError):
+            Path(f"/proc/{pid}/autogroup").write_text(str(nice))
 
 
-def start_group(argv: list[str]) -> subprocess.Popen:
-    """A rerun process in a session and process group of its own, nice 19 from its first instruction."""
+def start_group(argv: list[str], nice: int = 19) -> subprocess.Popen:
+    """A rerun process in a session and process group of its own, at `nice` from its first instruction."""
     proc = subprocess.Popen(
-        ["nice", "-n", "19", *argv],  # nice execs rerun: the same pid, and every thread inherits it
+        ["nice", "-n", str(nice), *argv],  # nice execs rerun: the same pid, every thread inherits it
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -124,8 +126,21 @@ def start_group(argv: list[str]) -> subprocess.Popen:
         errors="replace",
         start_new_session=True,
     )
-    lower_priority(proc.pid)
+    lower_priority(proc.pid, nice)
     return proc
+
+
+def recorder_nice(graph: Any, name: str) -> int:
+    """The CPU priority the recorder `name` runs at (its effective config: priority.policy normal is
+    nice 0, else priority.nice), which its viewer processes share: they carry its data."""
+    from forksense.config import load
+    from services.launcher.graph import config_model, resolve
+
+    spec = next(s for s in graph.services if s.name == name)
+    model = config_model(spec.module)  # by module name, as the launcher validates every service's config
+    cfg = load(model, resolve(spec.config), {"vehicle": graph.vehicle, **spec.set}) if model else None
+    priority = getattr(cfg, "priority", None)
+    return 0 if priority is None or priority.policy == "normal" else int(priority.nice)
 
 
 def last_line(proc: subprocess.Popen) -> str:
@@ -173,6 +188,7 @@ class Viewer:
     kind: str = "none"
     grpc_port: int = 0
     web_port: int = 0
+    nice: int = 19  # the recorder's (recorder_nice), set by start()
     procs: list[subprocess.Popen] = field(default_factory=list)
 
     @classmethod
@@ -209,6 +225,12 @@ class Viewer:
             )
         return {n: {"grpc.mode": "connect", "grpc.url": grpc_url(self.grpc_port)} for n in names}
 
+    def for_graph(self, graph: Any) -> Viewer:
+        """Take the priority of `graph`'s recorder (its overrides applied) for the viewer's processes."""
+        if self.kind != "none":
+            self.nice = recorder_nice(graph, recorder_names(graph)[0])
+        return self
+
     def __enter__(self) -> Viewer:
         if self.kind == "none":
             return self
@@ -224,15 +246,17 @@ class Viewer:
 
     def _start(self) -> None:
         rerun = rerun_binary()
-        proxy = start_group([rerun, "--serve-grpc", "--bind", LOOPBACK, "--port", str(self.grpc_port)])
+        proxy = start_group(
+            [rerun, "--serve-grpc", "--bind", LOOPBACK, "--port", str(self.grpc_port)], self.nice
+        )
         self.procs.append(proxy)
         wait_listening(proxy, self.grpc_port, "rerun --serve-grpc")
         if self.kind == "web":
             web = [rerun, "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(self.web_port)]
-            self.procs.append(start_group([*web, grpc_url(self.grpc_port)]))
+            self.procs.append(start_group([*web, grpc_url(self.grpc_port)], self.nice))
             wait_listening(self.procs[-1], self.web_port, "rerun --serve-web")
         else:
-            self.procs.append(start_group([rerun, "--connect", grpc_url(self.grpc_port)]))
+            self.procs.append(start_group([rerun, "--connect", grpc_url(self.grpc_port)], self.nice))
             check_started(self.procs[-1], "rerun native viewer")
 
     def stop(self) -> None:

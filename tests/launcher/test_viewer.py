@@ -274,3 +274,11 @@ def test_rerun_cli_is_the_binary_not_the_python_wrapper():
     found = v.rerun_cli()
     assert found is not None and found.is_file()
     assert not found.read_bytes()[:2] == b"#!" and Path(sys.executable).parent != found.parent
+
+
+def test_the_viewer_runs_at_its_recorders_priority():
+    graph = load_graph(DEMO_GRAPH)
+    assert v.Viewer.plan("web").for_graph(graph).nice == 19  # the shipped recorder.yaml: nice 19
+    graph.services[-1].set["priority.policy"] = "normal"
+    assert graph.services[-1].name == "recorder"
+    assert v.Viewer.plan("web").for_graph(graph).nice == 0
