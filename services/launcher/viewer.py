@@ -38,7 +38,7 @@ from forksense.paths import rerun_cli
 VIEWERS = ("web", "native", "none")
 RECORDER_MODULE = "services.recorder.service"
 GRPC_PORT, WEB_PORT = 9876, 9090  # rerun's own defaults, where free: the tunnel command stays short
-START_TIMEOUT_S = 10.0
+START_TIMEOUT_S = 30.0  # a nice-19 process on a loaded box took over 10 s to bind its port
 STOP_TIMEOUT_S = 3.0
 LOOPBACK = "127.0.0.1"
 
