@@ -21,8 +21,11 @@ reflectivity:
   # Retroreflectors read retro_value +- retro_sigma (clipped to 101-255).
   retro_sigma: 12.0
   # Foliage that only partly fills the beam reads darker than its albedo: R1/R2 trees read 1-12 (p5-p75)
-  # although leaf NIR albedo is ~0.4; the factor below multiplies the diffuse value of leafy hits.
-  partial_fill: 0.25
+  # although leaf NIR albedo is ~0.4; a leafy hit's diffuse value is multiplied by a fill fraction drawn
+  # uniformly in this range (mean ~0.25). Real above-ground returns read 1 (the floor) 12-33 % of the time.
+  partial_fill: [0.02, 0.48]
+  # A mixed pixel (see mixed_pixels) is lit by neither surface fully: it reads the darker one x this range.
+  mixed_fill: [0.05, 0.5]
 
 detection:
   min_range_m: 0.5            # R1/R2: no return under 0.54 m (the OS0 datasheet's 0.5 m minimum)

@@ -36,7 +36,10 @@ def edge_effects(img: dict[str, np.ndarray], rng: np.random.Generator) -> None:
     near, far = r[fr, nc], r[fr, fc]
     r[fr, fc] = near + rng.random(fr.size).astype(np.float32) * (far - near)
     refl = img["reflectivity"]
-    refl[fr, fc] = ((refl[fr, fc].astype(np.uint16) + refl[fr, nc]) // 2).astype(np.uint8)
+    lo, hi = (float(v) for v in calibration()["reflectivity"]["mixed_fill"])
+    darker = np.minimum(refl[fr, fc], refl[fr, nc]).astype(np.float32)
+    fill = lo + (hi - lo) * rng.random(fr.size).astype(np.float32)
+    refl[fr, fc] = np.clip(np.rint(darker * fill), 1, 255).astype(np.uint8)  # neither surface fills it
     img["labels"][fr, fc] = 0  # on no surface: unlabeled (ignored in training and evaluation)
     img["instances"][fr, fc] = 0
     dr, dc = rows[drop], far_c[drop]

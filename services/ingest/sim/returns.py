@@ -93,7 +93,9 @@ def _reflectivity(s: SurfaceSamples, t: np.ndarray, valid: np.ndarray, rng) -> n
     n = valid.shape[0]
     cos = np.clip(s.cos_incidence, 0.0, 1.0) ** np.float32(_REF["cos_exponent"])
     diffuse = np.float32(100.0) * s.albedo * cos
-    diffuse = np.where(s.leafy, diffuse * np.float32(_REF["partial_fill"]), diffuse)
+    lo, hi = (np.float32(v) for v in _REF["partial_fill"])
+    fill = (lo + hi) / 2 if rng is None else lo + (hi - lo) * rng.random(n, dtype=np.float32)
+    diffuse = np.where(s.leafy, diffuse * fill, diffuse)
     diffuse = np.where(t < NEAR_BLIND_M, diffuse * np.float32(0.3), diffuse)
     if rng is not None:
         diffuse = diffuse * np.exp(
