@@ -56,7 +56,7 @@ def sim_stats(meta_json: str, plane, seeds: int) -> list[realism.FrameStats]:
         path = Path(tmp) / "meta.json"
         path.write_text(meta_json)
         spec = MountSpec(sensor_id="real", matrix=tuple(tuple(float(v) for v in row) for row in mount))
-        cfg = SimConfig(metadata_path=str(path), sensors=(spec,), ego_returns=False)
+        cfg = SimConfig(metadata_path=str(path), sensors=(spec,), self_mask_path=None)
         lut = core.XYZLut(core.SensorInfo(meta_json))
         for seed in range(seeds):
             sim = YardSimulator(cfg, 100 + seed)

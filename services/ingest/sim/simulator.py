@@ -65,9 +65,10 @@ class SimConfig(BaseModel):
     sensors: tuple[MountSpec, ...] = Field(default_factory=default_mounts)
     backend: Literal["embree", "numpy"] = "embree"
     noise: bool = True  # False: noise-free ranges, no dropouts, mixed pixels or specks (geometry checks)
-    # The truck's own body (vehicle-frame boxes, the self mask). ego_returns False: rays that end on it
-    # give no return (as if the body were masked in the sensor), True: labelled returns of it.
-    self_mask_path: str = str(DEFAULT_SELF_MASK_FILE)
+    # The truck's own body (vehicle-frame boxes, the self mask; None: no body at all, e.g. to compare with
+    # sensors on other vehicles). ego_returns False: rays that end on it give no return (as if the body
+    # were masked in the sensor), True: labelled returns of it.
+    self_mask_path: str | None = str(DEFAULT_SELF_MASK_FILE)
     ego_returns: bool = True
     stamp0_ns: int = Field(default=1_800_000_000_000_000_000, ge=0)
 
@@ -96,8 +97,11 @@ class YardSimulator:
         # One metadata per sensor (distinct serial numbers); the same beam table, so the same rays.
         self.metadata = {m.sensor_id: _metadata(config, i) for i, m in enumerate(config.sensors)}
         rays = sensor_rays(next(iter(self.metadata.values())))
-        self.self_mask: SelfMask = load_self_mask(config.self_mask_path)
-        self.ego_prims = ego_body(self.self_mask)
+        self.self_mask: SelfMask | None = None
+        self.ego_prims: list[Prim] = []
+        if config.self_mask_path is not None:
+            self.self_mask = load_self_mask(config.self_mask_path)
+            self.ego_prims = ego_body(self.self_mask)
         self.sensors = {m.sensor_id: self._sensor(i, m, rays) for i, m in enumerate(config.sensors)}
         self.static_caster = make_caster(config.backend, self.yard.static)
 
