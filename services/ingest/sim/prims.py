@@ -76,23 +76,32 @@ def cyl(x, y, z0, r, h, cls, inst, mat) -> Prim:
     return Prim("cyl", pose(x, y, z0 + h / 2), (r, r, h / 2), cls, inst, mat)
 
 
-def frame_along(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def frame_along(a, b) -> np.ndarray:
     """4x4 centred between points a and b whose local z axis points from a to b."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    z = b - a
-    z = z / max(float(np.linalg.norm(z)), 1e-9)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    out = np.eye(4)
-    out[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    out[:3, 3] = (a + b) / 2
-    return out
+    ax, ay, az = (float(v) for v in a)
+    bx, by, bz = (float(v) for v in b)
+    zx, zy, zz = bx - ax, by - ay, bz - az
+    n = math.sqrt(zx * zx + zy * zy + zz * zz) or 1e-9
+    zx, zy, zz = zx / n, zy / n, zz / n
+    # x = helper x z, with a helper axis not along z (plain floats: this runs for every limb, every frame)
+    hx, hy, hz = (1.0, 0.0, 0.0) if abs(zx) < 0.9 else (0.0, 1.0, 0.0)
+    xx, xy, xz = hy * zz - hz * zy, hz * zx - hx * zz, hx * zy - hy * zx
+    m = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / m, xy / m, xz / m
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    return np.array(
+        [
+            [xx, yx, zx, (ax + bx) / 2],
+            [xy, yy, zy, (ay + by) / 2],
+            [xz, yz, zz, (az + bz) / 2],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def segment(a, b, radius: float, cls: int, inst: int, mat: Material) -> Prim:
     """A cylinder of the given radius from point a to point b (limbs, branches, wires, rails)."""
-    length = float(np.linalg.norm(np.asarray(b, float) - np.asarray(a, float)))
+    length = math.dist(tuple(float(v) for v in a), tuple(float(v) for v in b))
     return Prim("cyl", frame_along(a, b), (radius, radius, max(length, 1e-3) / 2), cls, inst, mat)
 
 

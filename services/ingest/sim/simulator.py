@@ -85,6 +85,7 @@ class _Sensor:
     azimuths_v: RayAzimuths
     centre_v: np.ndarray  # mean beam origin in the vehicle frame (float64)
     ego: Hits  # each ray's hit on the truck's own body (vehicle frame; inf where it misses the body)
+    start: Hits  # the flat ground (prim -2) and the body (prim -3) before the yard: fixed for a planar truck
 
 
 class YardSimulator:
@@ -115,7 +116,9 @@ class YardSimulator:
         az = RayAzimuths(o32, d32)
         meta = self.metadata[mount.sensor_id]
         planar = (np.ascontiguousarray(o32.T), np.ascontiguousarray(d32.T))
-        return _Sensor(index, mount, ext, rays, meta, planar[0], planar[1], az, o.mean(0), ego)
+        return _Sensor(
+            index, mount, ext, rays, meta, planar[0], planar[1], az, o.mean(0), ego, _start(o, d, ego)
+        )
 
     def self_mask_image(self, sensor_id: str) -> np.ndarray:
         """(H, W) bool in the staggered layout: the pixels whose ray ends on the truck's own body."""
@@ -160,14 +163,10 @@ class YardSimulator:
         The ground and the body go first: their distance bounds every ray's search in the casters.
         Primitive indices: static yard, then the actors at t_s, then the body's parts.
         """
-        hits = Hits.empty(len(origins))
-        hits.t_m = cast_ground(origins, directions)
-        hits.prim[np.isfinite(hits.t_m)] = -2
-        hits.normal[:, 2] = 1.0
-        on_body = np.flatnonzero(sensor.ego.t_m < hits.t_m)
-        hits.t_m[on_body] = sensor.ego.t_m[on_body]
-        hits.prim[on_body] = -3
-        hits.normal[on_body] = _turn(sensor.ego.normal[on_body], yaw)
+        start = sensor.start
+        hits = Hits(start.t_m.copy(), start.prim.copy(), start.normal.copy())
+        on_body = np.flatnonzero(start.prim == -3)
+        hits.normal[on_body] = _turn(start.normal[on_body], yaw)
         hits.take_nearer(self.static_caster.cast(origins, directions, az, tmax=hits.t_m))
         prims = list(self.yard.static)
         groups, moving, dyn = self._actors_at(t_s)
@@ -264,6 +263,18 @@ class YardSimulator:
             labels=img["labels"],
             instances=img["instances"],
         )
+
+
+def _start(origins: np.ndarray, directions: np.ndarray, ego: Hits) -> Hits:
+    """Each ray's nearest of the plane z = 0 and the truck's own body, in the vehicle frame: a planar
+    truck pose moves neither (the ground's height field is applied later, to the rays that end there)."""
+    t = cast_ground(origins, directions).astype(np.float32)
+    prim = np.where(np.isfinite(t), -2, -1).astype(np.int32)
+    normal = np.zeros((len(t), 3), np.float32)
+    normal[:, 2] = 1.0
+    body = ego.t_m < t
+    t[body], prim[body], normal[body] = ego.t_m[body], -3, ego.normal[body]
+    return Hits(t, prim, normal)
 
 
 def ego_body(mask: SelfMask) -> list[Prim]:
