@@ -1,4 +1,4 @@
-"""The yard's ground: a material raster (5 cm) over a gently uneven height field (20 cm), cast analytically.
+"""The yard's ground: a material raster (5 cm) over a gently uneven height field (20 cm nodes).
 
 The ground is not a primitive: both casters bound their search by the plane z = 0 (raycast.cast_ground)
 and `GroundMap.refine` moves the rays that end there onto the terrain. Heights are small (gentle
@@ -65,6 +65,7 @@ class GroundMap:
         self.grass = np.array([m.name == "grass" for m in GROUND_MATERIALS])
         hx, hy = (int(math.ceil(e / HEIGHT_RES_M)) + 2 for e in ext)
         self.heights = np.zeros((hy, hx), np.float32)
+        self._slopes: tuple[np.ndarray, np.ndarray] | None = None
 
     def fill(self, material: str, x0: float, x1: float, y0: float, y1: float) -> None:
         """Paint an axis-aligned rectangle."""
@@ -98,21 +99,19 @@ class GroundMap:
         x = self.x0 + HEIGHT_RES_M * np.arange(i0, i1, dtype=np.float32)
         y = self.y0 + HEIGHT_RES_M * np.arange(j0, j1, dtype=np.float32)
         self.heights[j0:j1, i0:i1] += np.asarray(fn(x[None, :], y[:, None]), np.float32)
+        self._slopes = None
 
     def height(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Bilinear height and its x / y slopes at yard points (flat 0 outside the raster)."""
-        fx, fy = (x - self.x0) / HEIGHT_RES_M, (y - self.y0) / HEIGHT_RES_M
+        """Height and its x / y slopes at yard points, from the nearest 20 cm node (steps of a few mm on
+        these gentle heights; nearest is half the cost of bilinear, and this runs for every ground hit)."""
+        if self._slopes is None:
+            gy, gx = np.gradient(self.heights, HEIGHT_RES_M)
+            self._slopes = (gx.astype(np.float32).reshape(-1), gy.astype(np.float32).reshape(-1))
         ny, nx = self.heights.shape
-        i = np.clip(np.floor(fx), 0, nx - 2).astype(np.int64)
-        j = np.clip(np.floor(fy), 0, ny - 2).astype(np.int64)
-        u, v = np.clip(fx - i, 0, 1).astype(np.float32), np.clip(fy - j, 0, 1).astype(np.float32)
-        flat = self.heights.reshape(-1)
+        i = np.clip(np.rint((x - self.x0) / HEIGHT_RES_M), 0, nx - 1).astype(np.int64)
+        j = np.clip(np.rint((y - self.y0) / HEIGHT_RES_M), 0, ny - 1).astype(np.int64)
         k = j * nx + i
-        h00, h10, h01, h11 = flat[k], flat[k + 1], flat[k + nx], flat[k + nx + 1]
-        a, b = h00 + u * (h10 - h00), h01 + u * (h11 - h01)
-        dx = ((1 - v) * (h10 - h00) + v * (h11 - h01)) / np.float32(HEIGHT_RES_M)
-        dy = (b - a) / np.float32(HEIGHT_RES_M)
-        return a + v * (b - a), dx, dy
+        return self.heights.reshape(-1)[k], self._slopes[0][k], self._slopes[1][k]
 
     def texture_at(self, x: np.ndarray, y: np.ndarray, mat: np.ndarray) -> np.ndarray:
         """Surface texture height of the 5 cm cell (hash noise): +-amplitude, grass blades 0..amplitude."""
@@ -128,15 +127,18 @@ class GroundMap:
         """Hits on the uneven ground of rays that met the plane z = 0 at t_plane (nothing nearer): the
         distance after one fixed-point step on the height field plus the texture, the normal and the
         material index of each."""
-        o, d = origins, directions
-        h, hx, hy = self.height(o[:, 0] + t_plane * d[:, 0], o[:, 1] + t_plane * d[:, 1])
-        t = np.maximum((h - o[:, 2]) / d[:, 2], 0.0).astype(np.float32)
-        px, py = o[:, 0] + t * d[:, 0], o[:, 1] + t * d[:, 1]
+        ox, oy, oz = (np.ascontiguousarray(origins[:, k]) for k in range(3))
+        dx, dy, dz = (np.ascontiguousarray(directions[:, k]) for k in range(3))
+        h, hx, hy = self.height(ox + t_plane * dx, oy + t_plane * dy)
+        t = np.maximum((h - oz) / dz, np.float32(0.0)).astype(np.float32)
+        px, py = ox + t * dx, oy + t * dy
         mat = self.lookup(px, py)
         # a raised texture (a grass blade, a stone) is met earlier along the ray
-        t -= self.texture_at(px, py, mat) / np.maximum(-d[:, 2], np.float32(0.05))
-        n = np.stack([-hx, -hy, np.ones_like(hx)], 1)
-        return t, (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32), mat
+        t -= self.texture_at(px, py, mat) / np.maximum(-dz, np.float32(0.05))
+        normal = np.empty((len(t), 3), np.float32)
+        inv = np.float32(1.0) / np.sqrt(hx * hx + hy * hy + np.float32(1.0))
+        normal[:, 0], normal[:, 1], normal[:, 2] = -hx * inv, -hy * inv, inv
+        return t, normal, mat
 
 
 def undulation(rng: np.random.Generator, amplitude_m: float = 0.03):
