@@ -17,7 +17,7 @@ def _safety(args: argparse.Namespace) -> int:
     return main(service_argv(args))
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     text = "the safety service: segmentation + vehicle state -> cyclic CAN SafetyCommand"
     p = subparsers.add_parser("safety", help=text, description=f"{text}.")
     add_service_options(p, "deploy/config/safety_gpu.yaml")

@@ -52,7 +52,19 @@ class GuardScan:
 
 
 @numba.njit(cache=True, nogil=True)
-def _bin(xyz, valid, ox, oy, masks, n_sec, bin_m, n_bins, cell, minz, count):
+def _bin(
+    xyz: np.ndarray,
+    valid: np.ndarray,
+    ox: float,
+    oy: float,
+    masks: np.ndarray,
+    n_sec: int,
+    bin_m: float,
+    n_bins: int,
+    cell: np.ndarray,
+    minz: np.ndarray,
+    count: np.ndarray,
+) -> int:
     """Cell index of every usable return (-1 otherwise); per cell the lowest z and the count."""
     h, w = valid.shape
     r_max = n_bins * bin_m
@@ -91,7 +103,18 @@ def _bin(xyz, valid, ox, oy, masks, n_sec, bin_m, n_bins, cell, minz, count):
 
 
 @numba.njit(cache=True, nogil=True)
-def _ground(minz, count, n_sec, n_bins, bin_m, tol, drop, max_slope, ground, state):
+def _ground(
+    minz: np.ndarray,
+    count: np.ndarray,
+    n_sec: int,
+    n_bins: int,
+    bin_m: float,
+    tol: float,
+    drop: float,
+    max_slope: float,
+    ground: np.ndarray,
+    state: np.ndarray,
+) -> int:
     """Walk each sector outwards from the truck's ground (z = 0): ground height and state per cell. Up
     by more than tol (+ slope): raised; down by more than drop (+ slope): a drop; else ground."""
     found = 0
@@ -119,7 +142,9 @@ def _ground(minz, count, n_sec, n_bins, bin_m, tol, drop, max_slope, ground, sta
 
 
 @numba.njit(cache=True, nogil=True)
-def _obstacles(xyz, cell, ground, low, high, flags):
+def _obstacles(
+    xyz: np.ndarray, cell: np.ndarray, ground: np.ndarray, low: float, high: float, flags: np.ndarray
+) -> int:
     """flags[k] = 1 for a return between low and high above its cell's ground."""
     w = xyz.shape[2]
     n = 0

@@ -249,7 +249,8 @@ def _cached_well_formed(sensor: SensorInput) -> bool:
     memo = sensor._memo
     if "well_formed" not in memo:
         memo["well_formed"] = _well_formed(sensor)
-    return memo["well_formed"]
+    ok: bool = memo["well_formed"]
+    return ok
 
 
 def _labels_are_class_ids(labels: np.ndarray) -> bool:
@@ -298,7 +299,8 @@ def prepare_frame(frame: FrameInput, sensor: str, limits: SafetyLimits) -> None:
 
 def _in_reach(xy: np.ndarray, box: tuple[float, float, float]) -> np.ndarray:
     x, y = xy[:, 0], xy[:, 1]
-    return xy[(x >= box[0]) & (x <= box[1]) & (np.abs(y) <= box[2])]
+    kept: np.ndarray = xy[(x >= box[0]) & (x <= box[1]) & (np.abs(y) <= box[2])]
+    return kept
 
 
 def _frame_reason(frame: FrameInput | None, mount: GuardMount, limits: SafetyLimits, now_ns: int) -> Reason:

@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -138,7 +138,12 @@ class CyclicCommand:
     """The modifier of python-can's cyclic task: latest decision -> counter -> CRC -> log."""
 
     def __init__(
-        self, codec_: dbc.CanCodec, frame_log: FrameLog, stale_ms: float, send_allow, count=None
+        self,
+        codec_: dbc.CanCodec,
+        frame_log: FrameLog,
+        stale_ms: float,
+        send_allow: allowlist.Allowlist,
+        count: Callable[..., None] | None = None,
     ) -> None:
         self.codec, self.log, self.stale_ns, self.allow = codec_, frame_log, stale_ms * 1e6, send_allow
         self.count = count or (lambda name: None)  # Service.count: health reports the tx errors
@@ -202,7 +207,7 @@ class CyclicCommand:
 def start_cyclic(bus: can.BusABC, sender: CyclicCommand) -> Any:
     """The 20 ms SafetyCommand task, with `on_error` set before its thread starts (send_periodic does not
     pass it through, and without it the first exception ends the frames for good)."""
-    task = bus.send_periodic(sender.frame(), 0.02, autostart=False, modifier_callback=sender)
+    task: Any = bus.send_periodic(sender.frame(), 0.02, autostart=False, modifier_callback=sender)
     task.on_error = sender.on_error
     task.start()
     return task
@@ -300,6 +305,7 @@ class FrameWorker(threading.Thread):
             msg = self.sub.recv(timeout_s=0.2)
             if msg is None:
                 continue
+            msg = cast(Frame, msg)  # or a Split of one: the same attributes
             try:
                 frame = frame_input(msg, self.timeline)
                 policy.prepare_frame(frame, self.sensor, self.limits)
@@ -370,7 +376,16 @@ def _read_inputs(
         io.upstream.on_health(io.health.last_key, h.ok)
 
 
-def loop(svc, cfg, limits, subs, workers, io: LoopIO, receiver, sender) -> None:
+def loop(
+    svc: Service,
+    cfg: SafetyProcessSettings,
+    limits: SafetyLimits | None,
+    subs: dict[str, Any],
+    workers: dict[str, FrameWorker],
+    io: LoopIO,
+    receiver: VehicleStateReceiver,
+    sender: CyclicCommand,
+) -> None:
     latest: dict[str, policy.SensorInput] = {}
     headers: dict[str, Header] = {}
     state = policy.INITIAL_STATE
