@@ -130,6 +130,8 @@ class ZenohBus(can.BusABC):
         )
         super().__init__(channel=channel, **kwargs)
 
+    mismatched = 0  # frames whose CAN id is not the one of the key they came on: dropped
+
     def _count_malformed(self) -> None:
         self.malformed += 1
 
@@ -140,6 +142,11 @@ class ZenohBus(can.BusABC):
             self.malformed += 1
             return
         if sender == self._sender and not self._own:
+            return
+        if str(sample.key_expr) != f"{self.key}/{msg.arbitration_id:x}":
+            # the router's ACL allows a unit to put only the ids it sends, by key: a frame whose id is
+            # not its key's would carry another node's id past that rule
+            self.mismatched += 1
             return
         try:
             self._queue.put_nowait(msg)

@@ -225,9 +225,13 @@ def _sensor_reason(sensor: SensorInput | None, limits: SafetyLimits, now_ns: int
         return Reason.NO_INPUT
     age_ms = (now_ns - sensor.stamp_ns) / NS_PER_MS
     w = limits.watchdog
-    enough = sensor.labels.shape[:1] >= (limits.detection.min_segmentation_points,)
-    if not sensor.valid or age_ms < -w.max_future_ms or not _cached_well_formed(sensor) or not enough:
-        return Reason.INVALID_INPUT  # too few points: a blinded sensor's segmentation is empty, not clear
+    if (
+        not sensor.valid
+        or age_ms < -w.max_future_ms
+        or not _cached_well_formed(sensor)
+        or len(sensor.labels) < limits.detection.min_segmentation_points  # a blinded sensor's: empty
+    ):
+        return Reason.INVALID_INPUT
     return Reason.STALE_INPUT if age_ms > stale_ms else NONE
 
 
@@ -514,7 +518,6 @@ def _geometry_hits(
 ) -> list[_Part]:
     """A guard's obstacle returns (weight 1) and hazard cells (weight min_points_obstacle) as obstacles
     with class 0; the returns also as possible persons while the semantics are stale."""
-    empty = np.empty(0)
     xy = np.concatenate([scan.obstacle_xy, scan.hazard_xy])
     weight = np.concatenate(
         [
@@ -531,8 +534,6 @@ def _geometry_hits(
         labels = np.zeros(len(idx), np.uint8)
         p = is_return[idx] if persons else np.zeros(len(idx), bool)
         out.append((s, d, labels, weight[idx], s[p], d[p], np.ones(int(p.sum()))))
-    if not out:
-        out.append((empty, empty, np.empty(0, np.uint8), empty, empty, empty, empty))
     return out
 
 

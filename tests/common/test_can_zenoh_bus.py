@@ -50,7 +50,9 @@ def test_wire_format_roundtrip_and_malformed():
 def test_periodic_with_modifier_notifier_logger_cantools(pair, tmp_path):
     a, b = pair
     path = tmp_path / "can.log"
-    rx = e2e.E2EReceiver(CODEC.data_id(CODEC.safety), 8, 100_000_000)
+    # 1 s timeout: this checks order and content on the bus; a loaded box can delay one 20 ms send by
+    # more than the 100 ms E2E timeout, which would (rightly) restart the sync phase
+    rx = e2e.E2EReceiver(CODEC.data_id(CODEC.safety), 8, 1_000_000_000)
     buf = can.BufferedReader()
     logger = can.Logger(str(path))
     notifier = can.Notifier(b, [buf, logger])
@@ -72,7 +74,7 @@ def test_periodic_with_modifier_notifier_logger_cantools(pair, tmp_path):
         frames.append(m)
     assert len(frames) >= 10
     statuses = [rx.receive(bytes(m.data), int(m.timestamp * 1e9)) for m in frames]
-    assert all(s.accepted for s in statuses), rx.counts
+    assert all(s.accepted for s in statuses[rx.sync_frames - 1 :]), rx.counts  # after the sync phase
     decoded = DB.decode_message(frames[-1].arbitration_id, frames[-1].data)
     assert decoded["State"] == "STOP"
     logged = list(can.LogReader(str(path)))

@@ -102,7 +102,10 @@ def reach_radius(limits: SafetyLimits) -> float:
 def random_cloud(rng: np.random.Generator, limits: SafetyLimits) -> tuple[np.ndarray, ...]:
     """Points where it matters: on and around the fields of every band and steering angle (near their
     edges), at the reach of the prefilter, in the height band's edges, plus duplicates (ties in s with
-    other labels) and far ones; dtypes vary."""
+    other labels) and far ones; dtypes vary. Some scenes are clear: the ground far outside the fields."""
+    if rng.random() < 0.15:
+        far = np.array([[1e3, 1e3, limits.detection.ground_z_m]], np.float32)
+        return far, np.array([class_id("driveable_ground")], np.uint8), np.ones(1, np.float16)
     n = int(rng.integers(0, 300))
     det = limits.detection
     reach = reach_radius(limits)

@@ -46,21 +46,26 @@ def safety_rx():
 def test_vehicle_state_receiver_accepts_and_counts_rejections(safety_rx):
     svc, rx = safety_rx
     rx.on_message_received(vehicle_frame(0))
+    rx.on_message_received(vehicle_frame(1))
+    assert rx.latest is None  # the E2E sync phase: three in sequence before the first is used
+    rx.on_message_received(vehicle_frame(2))
     assert rx.latest is not None and rx.latest.speed_mps == pytest.approx(1.0)
     assert rx.latest.direction is dbc.Direction.FORWARD and rx.latest.valid
-    bad = bytearray(vehicle_frame(1).data)
+    bad = bytearray(vehicle_frame(3).data)
     bad[3] ^= 0x40
     rx.on_message_received(raw(0x200, bytes(bad)))
-    rx.on_message_received(vehicle_frame(0))  # repeated counter
+    rx.on_message_received(vehicle_frame(2))  # repeated counter
     rx.on_message_received(raw(0x123, bytes(8)))  # unknown id
     rx.on_message_received(raw(0x200, bytes(8), extended=True))  # right number, wrong id type
     rx.on_message_received(raw(0x200, bytes(vehicle_frame(1).data[:6])))  # wrong length
     rx.on_message_received(raw(0x100, bytes(8)))  # our own command id: not something we receive
     over = bytearray(8)
-    over[1] = (1 << 4) | 1  # direction FORWARD, counter 1
+    over[1] = (1 << 4) | 3  # direction FORWARD, counter 3
     over[2:4] = (6000).to_bytes(2, "little")  # 6 m/s, above the DBC's 5 m/s
     rx.on_message_received(raw(0x200, e2e.protect(CODEC.data_id(CODEC.vehicle), bytes(over))))
     assert svc.counters == {
+        "can_rx_initial": 1,
+        "can_rx_sync": 1,
         "can_rx_wrong_crc": 1,
         "can_rx_repeated": 1,
         "can_rx_unknown_id": 4,
@@ -74,8 +79,11 @@ def test_command_receiver_link_and_rejections():
     rx = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
     ok, frame, since = rx.link(now_ns())
     assert not ok and frame is None and since == float("inf")
-    good = dbc.SafetyFrame(dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, 3)
-    rx.on_message_received(raw(0x100, CODEC.encode_safety(good)))
+    for counter in (1, 2, 3):  # the E2E sync phase: three in sequence
+        good = dbc.SafetyFrame(
+            dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, counter
+        )
+        rx.on_message_received(raw(0x100, CODEC.encode_safety(good)))
     ok, frame, _ = rx.link(now_ns())
     assert ok and frame.state is dbc.SafetyState.SLOW and frame.speed_cap_mps == pytest.approx(0.5)
     bad = bytearray(CODEC.encode_safety(good))
@@ -83,7 +91,12 @@ def test_command_receiver_link_and_rejections():
     bad = e2e.protect(CODEC.data_id(CODEC.safety), e2e.with_counter(bytes(bad), 4))
     rx.on_message_received(raw(0x100, bad))
     rx.on_message_received(raw(0x7FF, bytes(8)))
-    assert svc.counters == {"can_rx_out_of_range": 1, "can_rx_unknown_id": 1}
+    assert svc.counters == {
+        "can_rx_initial": 1,
+        "can_rx_sync": 1,
+        "can_rx_out_of_range": 1,
+        "can_rx_unknown_id": 1,
+    }
     # the vehicle acts one control cycle before the DBC's 100 ms so its reaction stays within 100 ms
     last = rx.e2e.last_ok_ns
     assert rx.link(last + 80_000_000)[0] and not rx.link(last + 80_000_001)[0]
@@ -186,11 +199,12 @@ def test_vehicle_does_not_keep_an_old_drive_when_valid_crc_frames_carry_garbage(
     # range; the vehicle must then stop, not keep acting on the last good DRIVE frame
     svc = Service("vehicle", VehicleSimSettings(route={"waypoints_m": [[0, 0], [1, 0]]}))
     rx = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
-    drive = dbc.SafetyFrame(dbc.SafetyState.DRIVE, 2.0, None, 0, None, dbc.Reason(0), 100.0, 0)
-    rx.on_message_received(raw(0x100, CODEC.encode_safety(drive)))
+    for counter in (0, 1, 2):  # the E2E sync phase: three in sequence
+        drive = dbc.SafetyFrame(dbc.SafetyState.DRIVE, 2.0, None, 0, None, dbc.Reason(0), 100.0, counter)
+        rx.on_message_received(raw(0x100, CODEC.encode_safety(drive)))
     ok, frame, _ = rx.link(now_ns())
     assert ok and D.target_speed(frame, ok, 1.5) == pytest.approx(1.5)
-    for counter in (1, 2, 3):  # state 0 (invalid), CRC and counter right
+    for counter in (3, 4, 5):  # state 0 (invalid), CRC and counter right
         bad = bytearray(CODEC.encode_safety(drive))
         bad[1] &= 0x8F
         rx.on_message_received(
@@ -235,12 +249,21 @@ def test_a_receive_error_does_not_end_can_reception(side):
     if side == "safety":
         svc = Service("safety", SafetySettings())
         listener = VehicleStateReceiver(CODEC, svc, FrameLog(None))
-        frame = vehicle_frame(0)
+        frames = [vehicle_frame(c) for c in range(3)]  # the E2E sync phase: three in sequence
     else:
         svc = Service("vehicle", VehicleSimSettings(route={"waypoints_m": [[0, 0], [1, 0]]}))
         listener = CommandReceiver(CODEC, svc, FrameLog(None), cycle_ms=20.0)
-        good = dbc.SafetyFrame(dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, 0)
-        frame = raw(0x100, CODEC.encode_safety(good))
+        frames = [
+            raw(
+                0x100,
+                CODEC.encode_safety(
+                    dbc.SafetyFrame(
+                        dbc.SafetyState.SLOW, 0.5, 2.0, 4, None, dbc.Reason.OBSTACLE_SLOW, 100.0, c
+                    )
+                ),
+            )
+            for c in range(3)
+        ]
     rx = _RecvFailsOnce(channel=f"fk_glue_rx_{side}")
     tx = can.Bus(interface="virtual", channel=f"fk_glue_rx_{side}")
     notifier = can.Notifier(rx, [listener], timeout=0.05)
@@ -248,7 +271,8 @@ def test_a_receive_error_does_not_end_can_reception(side):
         deadline = time.monotonic() + 2.0
         while not rx.failed and time.monotonic() < deadline:
             time.sleep(0.01)
-        tx.send(frame)
+        for frame in frames:
+            tx.send(frame)
         while listener.latest is None and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:

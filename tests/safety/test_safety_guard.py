@@ -121,7 +121,7 @@ def test_shape_mismatch_raises():
 
 def test_kernels_compiled_equal_python():
     """The numba kernels against their own Python (py_func): the same cells, ground and flags."""
-    xyz, valid = render(Scene(slope=0.1, ramp_x_m=4.0, boxes=[(5.0, 5.4, -0.3, 0.3, 0.1, 0.6)]), columns=64)
+    xyz, valid = render(Scene(slope=0.1, ramp_x_m=4.0, boxes=[(5.0, 6.0, -1.0, 1.0, 0.0, 1.0)]), columns=64)
     valid[0, 0] = 1  # a pixel marked valid with a NaN point
     xyz[:, 0, 0] = np.nan
     n_sec, n_bins, bin_m = 64, 40, 0.25
@@ -145,7 +145,7 @@ def test_kernels_compiled_equal_python():
         grounds.append((fn(minz, count, n_sec, n_bins, bin_m, 0.08, 0.2, 0.15, ground, state), ground, state))
     assert grounds[0][0] == grounds[1][0]
     assert np.array_equal(grounds[0][1], grounds[1][1]) and np.array_equal(grounds[0][2], grounds[1][2])
-    assert {G.GROUND, G.EMPTY} <= set(np.unique(grounds[0][2]).tolist())
+    assert {G.GROUND, G.EMPTY, G.RAISED} <= set(np.unique(grounds[0][2]).tolist())
     flags = [np.empty(xyz[0].size, np.uint8) for _ in range(2)]
     n = [
         fn(xyz, cell, grounds[0][1], 0.2, 2.5, f)
@@ -213,3 +213,11 @@ def test_real_frame_trees_are_obstacles_and_the_road_is_ground():
     assert inside(g.obstacle_xy, road) <= 5 and inside(g.hazard_xy, road) == 0
     assert inside(g.obstacle_xy, (0.0, 15.0, -15.0, -8.0)) > 500  # the trees
     assert not g.blind
+
+
+def test_a_band_shorter_than_a_missing_run_and_warm_up():
+    mount = GuardMount(origin_xy_m=(1.3, 0.0), ground_range_m=(3.0, 3.5), ground_azimuth_deg=(-70.0, 70.0))
+    xyz, valid = render(Scene())
+    g = G.scan(xyz, np.zeros_like(valid), mount, SETTINGS, MAX_HEIGHT_M)
+    assert len(g.hazard_xy) == 0 and g.blind  # no run of 1 m fits a 0.5 m band; blind says it
+    G.warm_up()
