@@ -79,6 +79,10 @@ def _bin(
             x, y, z = float(xyz[0, i, j]), float(xyz[1, i, j]), float(xyz[2, i, j])  # float64 throughout
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
                 continue
+            dx, dy = x - ox, y - oy
+            r = math.sqrt(dx * dx + dy * dy)
+            if r >= r_max:
+                continue
             masked = False
             for m in range(masks.shape[0]):
                 b = masks[m]
@@ -86,10 +90,6 @@ def _bin(
                     masked = True
                     break
             if masked:
-                continue
-            dx, dy = x - ox, y - oy
-            r = math.sqrt(dx * dx + dy * dy)
-            if r >= r_max:
                 continue
             s = int((math.atan2(dy, dx) + math.pi) * scale)
             s = min(max(s, 0), n_sec - 1)

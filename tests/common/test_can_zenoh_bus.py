@@ -193,3 +193,15 @@ def test_a_sample_that_fails_is_counted_and_receiving_goes_on(pair):
     got = b.recv(2.0)
     assert got is not None and bytes(got.data) == b"\x02"  # the feeder thread lived on
     assert b.malformed == 1
+
+
+def test_a_frame_whose_id_is_not_its_keys_is_dropped(pair):
+    """The router's ACL allows each unit the keys of the ids it sends: a frame of id 0x100 (the safety
+    command) put on the key of 0x200 (a key the vehicle unit may put) must not arrive as 0x100."""
+    a, b = pair
+    forged = can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8))
+    a._session.put(f"{b.key}/200", encode_frame(forged, 12345, time.time()))
+    a.send(can.Message(arbitration_id=0x200, is_extended_id=False, data=bytes(8)))
+    got = b.recv(1.0)
+    assert got is not None and got.arbitration_id == 0x200
+    assert b.recv(0.2) is None and b.mismatched == 1
