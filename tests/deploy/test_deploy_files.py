@@ -139,6 +139,10 @@ def test_make_certs_gives_each_unit_its_name_and_both_key_usages(tmp_path: Path)
         assert "DNS:localhost" in text and "TLS Web Server Authentication" in text
         assert "TLS Web Client Authentication" in text
         assert (certs / f"{unit}.key").stat().st_mode & 0o077 == 0, "private key readable by others"
+    # the CA's key is not among what a unit is given: it stays in OUT_DIR-ca
+    assert not (certs / "ca.key").exists()
+    ca_key = certs.parent / f"{certs.name}-ca" / "ca.key"
+    assert ca_key.exists() and ca_key.stat().st_mode & 0o077 == 0
     bad = subprocess.run(
         ["bash", str(REPO_ROOT / "deploy/certs/make_certs.sh"), str(tmp_path), "Bad Name"],
         capture_output=True,
