@@ -98,6 +98,9 @@ class WatchdogSettings(_Strict):
 
 class ReleaseSettings(_Strict):
     hold_ms: float = Field(500, gt=0)  # 0 would release at the first clear cycle: no hold at all
+    # auto: a person STOP releases after hold_ms like any other; manual: it stays until an operator's
+    # reset at standstill (sites whose risk assessment asks for it)
+    person_release: Literal["auto", "manual"] = "auto"
     hysteresis_m: float = Field(0.3, ge=0)  # fields are this much longer and wider for release
 
 

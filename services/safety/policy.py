@@ -21,6 +21,9 @@ Rules:
   While a hold (or the hysteresis margin) keeps the earlier state, its reasons are reported with
   RELEASE_HOLD, and so is whatever is wrong with the inputs now (INPUT_FAULTS): a sensor that goes stale
   while the truck is held in STOP for a person says STALE_INPUT in that cycle, not after the hold.
+- With `release.person_release: manual` a STOP for a person (PERSON_STOP) latches like FAULT: it stays
+  until a reset request arrives while the vehicle state is fresh, valid and at standstill, and the
+  normal release rules apply from there. The default, `auto`, releases it after hold_ms like any STOP.
 - FAULT latches on INTERNAL_ERROR (an exception here) and CONFIG_ERROR (the service could not load its
   limits, see `fault_decision`). It stays until the process restarts (which starts in STOP) or a reset
   request arrives while the vehicle state is fresh, valid and at standstill; a reset goes to STOP, and
@@ -133,6 +136,7 @@ class PolicyState:
     state: SafetyState = SafetyState.STOP
     reason: Reason = Reason.NO_INPUT
     clear_since_ns: int | None = None  # since when the inputs ask for less than `state`
+    person_latched: bool = False  # manual release: a person STOP held until an operator's reset
 
 
 INITIAL_STATE = PolicyState()
@@ -171,10 +175,27 @@ def _decide(
             return Decision(SafetyState.FAULT, 0.0, state.reason), state
         state = PolicyState(SafetyState.STOP, state.reason, None)
     assessed = _assess(inputs, limits, now_ns)
+    if state.person_latched and not _reset_allowed(inputs, limits, now_ns):
+        # manual release: a person STOP stays until an operator's reset at standstill; what the inputs
+        # ask for now is still reported
+        kept = replace(state, clear_since_ns=None)
+        reason = state.reason | (assessed.reason & INPUT_FAULTS)
+        return replace(assessed.decision, state=state.state, speed_cap_mps=0.0, reason=reason), kept
     new_state = _transition(state, assessed, limits, now_ns)
+    if _latches(assessed, limits):
+        new_state = replace(new_state, person_latched=True)
     cap = _cap(new_state.state, limits)
     reason = new_state.reason | (assessed.reason & INPUT_FAULTS)
     return replace(assessed.decision, state=new_state.state, speed_cap_mps=cap, reason=reason), new_state
+
+
+def _latches(a: _Assessment, limits: SafetyLimits) -> bool:
+    """Manual release: the inputs ask for a person STOP now."""
+    return (
+        limits.release.person_release == "manual"
+        and a.level >= SafetyState.STOP
+        and bool(a.reason & Reason.PERSON_STOP)
+    )
 
 
 def _reset_allowed(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> bool:

@@ -227,3 +227,57 @@ def test_standstill_needs_both_sectors_and_reports_ages():
     only_front = {"front": frames()["front"]}
     d, _ = decide(policy.Inputs({}, vehicle(speed=0.0, direction=Direction.STANDSTILL), frames=only_front))
     assert d.state is SafetyState.STOP and d.reason & Reason.NO_INPUT and d.reason & Reason.SENSOR_UNCOVERED
+
+
+def test_manual_person_release_stays_until_a_reset_at_standstill():
+    manual = SafetyLimits(
+        **{**LIMITS.model_dump(), "release": {**LIMITS.release.model_dump(), "person_release": "manual"}}
+    )
+    labels = labelled([(4.0, 0.0, 1.0)] * 3, PERSON)
+    d, s = decide(
+        policy.Inputs(labels, vehicle(), frames=frames(Scene(boxes=[(3.9, 4.1, -0.2, 0.2, 0.0, 1.8)]))),
+        limits=manual,
+    )
+    assert d.state is SafetyState.STOP and d.reason & Reason.PERSON_STOP
+    clear = labelled(FAR, GROUND)
+    t = NOW
+    for _ in range(100):  # 2 s of clear inputs: auto would have released after 500 ms
+        t += 20 * MS
+        f = {n: policy.FrameInput(x.xyz_m, x.valid_mask, t - 50 * MS, True) for n, x in frames().items()}
+        segs = {
+            n: policy.SensorInput(x.points_xyz_m, x.labels, x.confidence, t - 50 * MS, True)
+            for n, x in clear.items()
+        }
+        v = policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, t - 5 * MS, True)
+        d, s = decide(policy.Inputs(segs, v, frames=f), s, manual, t)
+        assert d.state is SafetyState.STOP and d.reason & Reason.PERSON_STOP
+    moving = policy.VehicleInput(0.4, 0.0, Direction.FORWARD, t - 5 * MS, True)
+    d, s = decide(policy.Inputs(segs, moving, reset_fault=True, frames=f), s, manual, t)
+    assert d.state is SafetyState.STOP  # a reset while moving is refused
+    d, s = decide(policy.Inputs(segs, v, reset_fault=True, frames=f), s, manual, t)
+    assert d.state is SafetyState.STOP and d.reason & Reason.RELEASE_HOLD  # reset: the hold starts
+    t += 600 * MS
+    f = {n: policy.FrameInput(x.xyz_m, x.valid_mask, t - 50 * MS, True) for n, x in frames().items()}
+    segs = {
+        n: policy.SensorInput(x.points_xyz_m, x.labels, x.confidence, t - 50 * MS, True)
+        for n, x in clear.items()
+    }
+    v = policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, t - 5 * MS, True)
+    d, s = decide(policy.Inputs(segs, v, frames=f), s, manual, t)
+    assert d.state is SafetyState.DRIVE
+    assert SafetyLimits().release.person_release == "auto"  # the default
+
+
+def test_manual_person_latch_still_escalates_to_fault():
+    manual = SafetyLimits(
+        **{**LIMITS.model_dump(), "release": {**LIMITS.release.model_dump(), "person_release": "manual"}}
+    )
+    s = policy.PolicyState(SafetyState.STOP, Reason.PERSON_STOP, person_latched=True)
+    d, s2 = decide(policy.Inputs({}, None, frames=frames()), s, manual)
+    assert (
+        d.state is SafetyState.STOP and d.reason & Reason.PERSON_STOP and d.reason & Reason.VEHICLE_STATE_BAD
+    )
+    bad = policy.SensorInput(np.zeros((1, 3), np.float32), None, np.ones(1, np.float16), NOW, True)  # type: ignore[arg-type]
+    broken = policy.Inputs({"front": bad, "rear_down": bad}, vehicle(), frames=frames())
+    d, s3 = decide(broken, s, manual)
+    assert d.state is SafetyState.FAULT and s3.state is SafetyState.FAULT
