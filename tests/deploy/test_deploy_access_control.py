@@ -94,6 +94,43 @@ def test_safety_commands_reach_the_other_units(routers: dict[str, Unit]) -> None
             time.sleep(0.1)
 
 
+def test_only_the_producing_unit_puts_frames_segmentations_and_health(routers: dict[str, Unit]) -> None:
+    """Frames are the sensor unit's, segmentations the GPU unit's, each service's Health its own unit's:
+    a process on another unit can neither forge an empty segmentation nor clear an upstream's health."""
+    sensor, gpu, safety = routers["sensor"], routers["gpu"], routers["safety"]
+    frame, seg = "fk/fk1/lidar/front/frame", "fk/fk1/perception/front/segmentation"
+    health = "fk/fk1/health/{}"
+    with sessions(*(client_config(u.tcp) for u in (sensor, gpu, safety, safety))) as (
+        s_sen,
+        s_gpu,
+        s_saf,
+        lis,
+    ):
+        tap = Tap(lis, "fk/fk1/**")
+        deliver(
+            allowed=[
+                (s_sen, frame, b"sensor"),
+                (s_gpu, seg, b"gpu"),
+                (s_sen, health.format("ingest_front"), b"sensor"),
+                (s_gpu, health.format("inference"), b"gpu"),
+                (s_saf, health.format("safety"), b"safety"),
+            ],
+            denied=[
+                (s_gpu, frame, b"gpu"),
+                (s_saf, frame, b"safety"),
+                (s_sen, seg, b"sensor"),
+                (s_saf, seg, b"safety"),
+                (s_sen, health.format("inference"), b"sensor"),
+                (s_saf, health.format("inference"), b"safety"),
+                (s_gpu, health.format("safety"), b"gpu"),
+                (s_sen, health.format("safety"), b"sensor"),
+                (s_gpu, health.format("preprocess_front"), b"gpu"),
+                (s_saf, health.format("ingest_front"), b"safety"),
+            ],
+            tap=tap,
+        )
+
+
 def test_only_sensor_unit_publishes_scans(routers: dict[str, Unit]) -> None:
     sensor, gpu, safety = routers["sensor"], routers["gpu"], routers["safety"]
     scan = "fk/fk1/lidar/front/scan"
@@ -122,7 +159,7 @@ def test_unit_certificate_is_the_identity_on_tls_links(
         tap = Tap(listener, "fk/fk1/**")
         allowed, denied = [], []
         for name, session in zip(others, as_unit, strict=True):
-            allowed.append((session, f"fk/fk1/lidar/{name}/frame", name.encode()))
+            allowed.append((session, f"fk/fk1/probe/{name}", name.encode()))
             if name == "safety":
                 allowed.append((session, SAFETY_KEY, b"safety"))
             else:
