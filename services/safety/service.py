@@ -12,6 +12,7 @@ A policy section that fails validation gives FAULT + CONFIG_ERROR frames instead
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -44,6 +45,9 @@ class _SafetyService(ServiceSettings):
     decision_stale_ms: float = Field(60.0, gt=0, allow_inf_nan=False)
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
     publish_vehicle_state: bool = True  # the single producer of vehicle/state
+    # SCHED_FIFO priority of the decision loop and the cyclic sender where the OS allows it (root, or
+    # CAP_SYS_NICE / an rtprio limit: the systemd unit and compose.yaml grant it); 0: never ask
+    realtime_priority: int = Field(30, ge=0, le=99)
 
 
 class SafetySettings(_SafetyService):
@@ -301,6 +305,7 @@ class FrameWorker(threading.Thread):
         self.header: Header | None = None
 
     def run(self) -> None:
+        ordinary()
         while self.svc.running:
             msg = self.sub.recv(timeout_s=0.2)
             if msg is None:
@@ -316,7 +321,29 @@ class FrameWorker(threading.Thread):
             self.latest, self.header = frame, msg.header
 
 
+def realtime(priority: int) -> str:
+    """SCHED_FIFO for this thread and the threads it starts from now on, where allowed. Returns what it
+    did, for the log: a box without the privilege runs SCHED_OTHER, and says so."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "real-time scheduling off"
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        return f"already real-time (policy {os.sched_getscheduler(0)}, e.g. from the systemd unit)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"SCHED_FIFO {priority} not permitted ({exc.strerror}): running SCHED_OTHER"
+    return f"SCHED_FIFO priority {priority}"
+
+
+def ordinary() -> None:
+    """Back to SCHED_OTHER for this thread (always allowed): the guard's 10 ms scans must not run at the
+    sender's real-time priority."""
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def body(svc: Service, cfg: SafetyProcessSettings) -> None:
+    log.info("decision loop and cyclic sender: %s", realtime(cfg.realtime_priority))
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)

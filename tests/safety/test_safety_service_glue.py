@@ -116,3 +116,18 @@ def test_unhealthy_upstream_is_restrictive():
     inputs = policy.Inputs({"front": seg, "rear_down": seg}, vehicle, Upstream(["inference"]).unhealthy())
     d, _ = policy.decide(inputs, policy.PolicyState(SafetyState.DRIVE, policy.NONE), TABLE_LIMITS, 10 * MS)
     assert d.state is SafetyState.STOP and d.reason & Reason.UPSTREAM_UNHEALTHY
+
+
+def test_realtime_is_asked_for_and_refusal_is_reported():
+    import os
+
+    from services.safety.service import ordinary, realtime
+
+    assert realtime(0) == "real-time scheduling off"
+    before = os.sched_getscheduler(0)
+    said = realtime(10)
+    assert said.startswith(("SCHED_FIFO", "already real-time")), said
+    if os.sched_getscheduler(0) == os.SCHED_FIFO and before != os.SCHED_FIFO:
+        assert said == "SCHED_FIFO priority 10"
+    ordinary()
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER or before != os.SCHED_OTHER
