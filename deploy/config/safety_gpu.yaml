@@ -66,8 +66,8 @@ policy:
       sectors: [forward]
       guard:
         origin_xy_m: [1.3, 0.0]           # deploy/config/mounts.yaml (tests/deploy check they agree)
-        # the truck as the sensor sees it (body, mast, forks), 0.1 m larger: its returns are dropped
-        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        # the truck as the sensor sees it (deploy/config/self_mask.yaml: body, guard, mast, forks), grown
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.3], [1.1, 1.55, -0.55, 0.55, -0.1, 2.3], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
         ground_range_m: [3.0, 8.0]        # roof sensor, 2.3 m up, -45 deg lowest beam: ground from 2.3 m
         ground_azimuth_deg: [-70.0, 70.0]
     rear_down:
@@ -75,6 +75,6 @@ policy:
       sectors: [reverse]
       guard:
         origin_xy_m: [-0.7, 0.0]
-        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.2], [1.1, 1.55, -0.55, 0.55, -0.1, 2.1], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
+        self_mask: [[-0.9, 1.3, -0.7, 0.7, -0.1, 2.3], [1.1, 1.55, -0.55, 0.55, -0.1, 2.3], [1.35, 2.8, -0.55, 0.55, -0.1, 0.25]]
         ground_range_m: [1.5, 8.0]
         ground_azimuth_deg: [120.0, 240.0]
