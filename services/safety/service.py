@@ -12,11 +12,12 @@ A policy section that fails validation gives FAULT + CONFIG_ERROR frames instead
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -44,6 +45,9 @@ class _SafetyService(ServiceSettings):
     decision_stale_ms: float = Field(60.0, gt=0, allow_inf_nan=False)
     upstream_services: list[str] = Field(default_factory=lambda: ["inference"])
     publish_vehicle_state: bool = True  # the single producer of vehicle/state
+    # SCHED_FIFO priority of the decision loop and the cyclic sender where the OS allows it (root, or
+    # CAP_SYS_NICE / an rtprio limit: the systemd unit and compose.yaml grant it); 0: never ask
+    realtime_priority: int = Field(30, ge=0, le=99)
 
 
 class SafetySettings(_SafetyService):
@@ -138,7 +142,12 @@ class CyclicCommand:
     """The modifier of python-can's cyclic task: latest decision -> counter -> CRC -> log."""
 
     def __init__(
-        self, codec_: dbc.CanCodec, frame_log: FrameLog, stale_ms: float, send_allow, count=None
+        self,
+        codec_: dbc.CanCodec,
+        frame_log: FrameLog,
+        stale_ms: float,
+        send_allow: allowlist.Allowlist,
+        count: Callable[..., None] | None = None,
     ) -> None:
         self.codec, self.log, self.stale_ns, self.allow = codec_, frame_log, stale_ms * 1e6, send_allow
         self.count = count or (lambda name: None)  # Service.count: health reports the tx errors
@@ -202,7 +211,7 @@ class CyclicCommand:
 def start_cyclic(bus: can.BusABC, sender: CyclicCommand) -> Any:
     """The 20 ms SafetyCommand task, with `on_error` set before its thread starts (send_periodic does not
     pass it through, and without it the first exception ends the frames for good)."""
-    task = bus.send_periodic(sender.frame(), 0.02, autostart=False, modifier_callback=sender)
+    task: Any = bus.send_periodic(sender.frame(), 0.02, autostart=False, modifier_callback=sender)
     task.on_error = sender.on_error
     task.start()
     return task
@@ -296,10 +305,12 @@ class FrameWorker(threading.Thread):
         self.header: Header | None = None
 
     def run(self) -> None:
+        ordinary()
         while self.svc.running:
             msg = self.sub.recv(timeout_s=0.2)
             if msg is None:
                 continue
+            msg = cast(Frame, msg)  # or a Split of one: the same attributes
             try:
                 frame = frame_input(msg, self.timeline)
                 policy.prepare_frame(frame, self.sensor, self.limits)
@@ -310,7 +321,29 @@ class FrameWorker(threading.Thread):
             self.latest, self.header = frame, msg.header
 
 
+def realtime(priority: int) -> str:
+    """SCHED_FIFO for this thread and the threads it starts from now on, where allowed. Returns what it
+    did, for the log: a box without the privilege runs SCHED_OTHER, and says so."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "real-time scheduling off"
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        return f"already real-time (policy {os.sched_getscheduler(0)}, e.g. from the systemd unit)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"SCHED_FIFO {priority} not permitted ({exc.strerror}): running SCHED_OTHER"
+    return f"SCHED_FIFO priority {priority}"
+
+
+def ordinary() -> None:
+    """Back to SCHED_OTHER for this thread (always allowed): the guard's 10 ms scans must not run at the
+    sender's real-time priority."""
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def body(svc: Service, cfg: SafetyProcessSettings) -> None:
+    log.info("decision loop and cyclic sender: %s", realtime(cfg.realtime_priority))
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
@@ -370,7 +403,16 @@ def _read_inputs(
         io.upstream.on_health(io.health.last_key, h.ok)
 
 
-def loop(svc, cfg, limits, subs, workers, io: LoopIO, receiver, sender) -> None:
+def loop(
+    svc: Service,
+    cfg: SafetyProcessSettings,
+    limits: SafetyLimits | None,
+    subs: dict[str, Any],
+    workers: dict[str, FrameWorker],
+    io: LoopIO,
+    receiver: VehicleStateReceiver,
+    sender: CyclicCommand,
+) -> None:
     latest: dict[str, policy.SensorInput] = {}
     headers: dict[str, Header] = {}
     state = policy.INITIAL_STATE

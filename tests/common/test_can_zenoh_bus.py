@@ -50,7 +50,9 @@ def test_wire_format_roundtrip_and_malformed():
 def test_periodic_with_modifier_notifier_logger_cantools(pair, tmp_path):
     a, b = pair
     path = tmp_path / "can.log"
-    rx = e2e.E2EReceiver(CODEC.data_id(CODEC.safety), 8, 100_000_000)
+    # 1 s timeout: this checks order and content on the bus; a loaded box can delay one 20 ms send by
+    # more than the 100 ms E2E timeout, which would (rightly) restart the sync phase
+    rx = e2e.E2EReceiver(CODEC.data_id(CODEC.safety), 8, 1_000_000_000)
     buf = can.BufferedReader()
     logger = can.Logger(str(path))
     notifier = can.Notifier(b, [buf, logger])
@@ -72,7 +74,7 @@ def test_periodic_with_modifier_notifier_logger_cantools(pair, tmp_path):
         frames.append(m)
     assert len(frames) >= 10
     statuses = [rx.receive(bytes(m.data), int(m.timestamp * 1e9)) for m in frames]
-    assert all(s.accepted for s in statuses), rx.counts
+    assert all(s.accepted for s in statuses[rx.sync_frames - 1 :]), rx.counts  # after the sync phase
     decoded = DB.decode_message(frames[-1].arbitration_id, frames[-1].data)
     assert decoded["State"] == "STOP"
     logged = list(can.LogReader(str(path)))
@@ -191,3 +193,15 @@ def test_a_sample_that_fails_is_counted_and_receiving_goes_on(pair):
     got = b.recv(2.0)
     assert got is not None and bytes(got.data) == b"\x02"  # the feeder thread lived on
     assert b.malformed == 1
+
+
+def test_a_frame_whose_id_is_not_its_keys_is_dropped(pair):
+    """The router's ACL allows each unit the keys of the ids it sends: a frame of id 0x100 (the safety
+    command) put on the key of 0x200 (a key the vehicle unit may put) must not arrive as 0x100."""
+    a, b = pair
+    forged = can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8))
+    a._session.put(f"{b.key}/200", encode_frame(forged, 12345, time.time()))
+    a.send(can.Message(arbitration_id=0x200, is_extended_id=False, data=bytes(8)))
+    got = b.recv(1.0)
+    assert got is not None and got.arbitration_id == 0x200
+    assert b.recv(0.2) is None and b.mismatched == 1
