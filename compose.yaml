@@ -61,14 +61,14 @@ services:
     <<: *edge
     depends_on: [router_sensor]
     command: ["-m", "services.ingest.service", "--config", "/opt/forksense/deploy/config/ingest_front.yaml",
-              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=200",
+              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=1000",
               "--zenoh-connect", "tcp/127.0.0.1:7447"]
 
   ingest_rear_down:
     <<: *edge
     depends_on: [router_sensor]
     command: ["-m", "services.ingest.service", "--config", "/opt/forksense/deploy/config/ingest_rear_down.yaml",
-              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=200",
+              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=1000",
               "--zenoh-connect", "tcp/127.0.0.1:7447"]
 
   preprocess_front:
@@ -111,6 +111,7 @@ services:
     <<: *edge
     restart: always
     depends_on: [router_safety]
+    cpu_shares: 8192   # the 50 Hz sender first when the units share one host (default 1024)
     command: ["-m", "services.safety.service", "--config", "/opt/forksense/deploy/config/safety_cpu.yaml",
               "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"",
               "--zenoh-connect", "tcp/127.0.0.1:7449"]

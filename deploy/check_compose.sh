@@ -95,7 +95,7 @@ measure_rate() {  # the next RATE_WINDOWS windows after $1: mean, min, worst gap
   done
   awk '{ for (i = 3; i <= NF; i++) { split($i, kv, "="); f[kv[1]] = kv[2] }
          n++; s += f["hz"]; if (n == 1 || f["hz"] < lo) lo = f["hz"]; if (f["max_gap_ms"] + 0 > gap) gap = f["max_gap_ms"] + 0 }
-       END { printf "%.1f %.1f %d %d\n", s / n, lo, gap, n }' <<<"$lines"
+       END { if (n == 0) { print "0 0 0 0"; exit } printf "%.1f %.1f %d %d\n", s / n, lo, gap, n }' <<<"$lines"
 }
 
 stale_bound_s() {
@@ -195,7 +195,7 @@ step_intruder() {
   local logs leaks controls
   logs="$(docker logs "$probe" 2>/dev/null | awk -v a="$t0" '$2 > a')"
   leaks=$(grep -c '^intruder_leak' <<<"$logs" || true)
-  controls="$(grep '^intruder_control' <<<"$logs" | sed -n 's/.*key=fk\/fk1\/intruder\/\([a-z_]*\).*/\1/p' | sort -u | tr '\n' ' ')"
+  controls="$(grep '^intruder_control' <<<"$logs" | sed -n 's/.*key=fk\/fk1\/intruder\/\([a-z_]*\).*/\1/p' | LC_ALL=C sort -u | tr '\n' ' ')"
   fig[intruder]="leaked $leaks; control messages through from: ${controls:-none}; $(grep -c 'session=refused' <<<"$out") session(s) refused"
   say "intruder: ${fig[intruder]}"
   [ "$leaks" = 0 ] || fail "an intruder's SafetyCommand or CAN frame reached the safety unit"
@@ -211,6 +211,7 @@ step_down() {
   local left networks
   left="$(docker ps -aq --filter "label=com.docker.compose.project=$project"; docker ps -aq --filter "name=$project")"
   networks="$(docker network ls -q --filter "label=com.docker.compose.project=$project"; docker volume ls -q --filter "label=com.docker.compose.project=$project")"
+  sleep 1  # a removed container's shim exits right after
   shims=0
   for id in $ids; do pgrep -f "containerd-shim.*$id" >/dev/null && shims=$((shims + 1)); done
   fig[left]="containers: $(wc -w <<<"$left"), networks/volumes: $(wc -w <<<"$networks"), shims: $shims"

@@ -230,7 +230,8 @@ def test_the_recorder_gets_the_lowest_cpu_share_in_both_deployments(compose: dic
     """Under Docker or systemd the cgroup decides the recorder's CPU share, not the autogroup nice value
     the service sets itself: both ask for about nice 19's weight against the pipeline's services."""
     assert compose["recorder"]["cpu_shares"] <= 16
-    assert all("cpu_shares" not in s for name, s in compose.items() if name != "recorder")
+    assert compose["safety"]["cpu_shares"] >= 4096  # one host for all units: the 50 Hz sender first
+    assert all("cpu_shares" not in s for name, s in compose.items() if name not in ("recorder", "safety"))
     service = unit_file("forksense-recorder.service")["Service"]
     assert int(service["CPUWeight"]) == 1 and int(service["Nice"]) == 19
     others = [u for u, _ in SYSTEMD_UNITS.values() if u != "forksense-recorder.service"]
