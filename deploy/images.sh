@@ -80,10 +80,15 @@ build_wheels() {
   if [ ! -d "$dir" ]; then
     log "wheelhouse for cp311 manylinux x86_64 from $lock"
     rm -rf "$dir.tmp" && mkdir -p "$dir.tmp"
+    # Files an earlier lock's wheelhouse has are taken from there (still hash-checked), not fetched again.
+    local previous links=()
+    for previous in "$cache"/wheels-*; do
+      [ -d "$previous" ] && [ "${previous%.tmp}" = "$previous" ] && links+=(--find-links "$previous")
+    done
     # --require-hashes: every file must be the one the lock names. --no-deps: the lock is the closure.
     nice -n 10 "$python" -m pip download --quiet --dest "$dir.tmp" --no-deps --require-hashes \
       --only-binary=:all: --python-version 3.11 --implementation cp --abi cp311 \
-      "${platforms[@]}" -r "$lock"
+      "${platforms[@]}" "${links[@]}" -r "$lock"
     mv "$dir.tmp" "$dir"
   fi
   log "files-only image $tag ($(du -sh "$dir" | cut -f1))"
