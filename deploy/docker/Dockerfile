@@ -21,10 +21,7 @@ COPY deploy/docker/requirements-edge.txt /tmp/requirements-edge.txt
 RUN python3.11 -m venv /opt/forksense/.venv \
     && /opt/forksense/.venv/bin/pip install --no-cache-dir --disable-pip-version-check --no-index \
        --find-links /tmp/wheels --require-hashes --no-deps -r /tmp/requirements-edge.txt \
-    && /opt/forksense/.venv/bin/pip check \
-    && rm -rf /opt/forksense/.venv/lib/python3.11/site-packages/rerun_sdk/rerun_cli /opt/forksense/.venv/bin/rerun
-# The rerun viewer executable (211 MB) is left out: the recorder writes .rrd files and can stream to a
-# viewer elsewhere (grpc.mode: connect) with the SDK alone; grpc.mode: serve needs the full rerun-sdk.
+    && /opt/forksense/.venv/bin/pip check
 # The project's metadata only (its entry points: python-can finds the `zenoh` CAN interface there); the
 # code itself is found on PYTHONPATH=/opt/forksense, where the launcher and systemd keep it too.
 COPY pyproject.toml /tmp/meta/pyproject.toml
@@ -33,6 +30,17 @@ RUN touch /tmp/meta/README.md \
        --no-deps --no-build-isolation /tmp/meta \
     && /opt/forksense/.venv/bin/python -c "import importlib.metadata as m; \
 assert any(e.name == 'zenoh' for e in m.entry_points(group='can.interface'))"
+# Left out of the edge image (~370 MB; the image must stay under 1.5 GB): the rerun viewer executable (the
+# recorder writes .rrd files and streams to a viewer elsewhere, grpc.mode: connect, with the SDK alone;
+# grpc.mode: serve needs the full rerun-sdk), OpenVINO's Intel GPU and NPU plugins (the CPU unit runs its
+# CPU plugin; the GPU unit runs forksense:gpu), headers and test suites, and the installers (pip,
+# setuptools, wheel: nothing is installed at run time).
+RUN cd /opt/forksense/.venv/lib/python3.11/site-packages \
+    && rm -rf rerun_sdk/rerun_cli ../../../bin/rerun \
+       openvino/libs/libopenvino_intel_gpu_plugin.so openvino/libs/libopenvino_intel_npu_plugin.so \
+       openvino/include pyarrow/include onnx/backend/test/data \
+    && find numpy numba pyarrow matplotlib -type d -name tests -prune -exec rm -rf {} + \
+    && /opt/forksense/.venv/bin/python -m pip uninstall --quiet --yes wheel setuptools pip
 
 FROM ${BASE}
 # NUMBA_CACHE_DIR: numba keeps compiled kernels only where it may write; the tree is read-only for the
