@@ -4,7 +4,8 @@
 # unit's router, with the probe of services/launcher/deploy_probe.py in its own container:
 #   1. the first SafetyCommand within FIRST_S (30 s) of `docker-compose up`
 #   2. SafetyCommand at 50 Hz once perception is live (mean of RATE_WINDOWS 1 s windows >= 49 Hz)
-#   3. inference killed: a restrictive command (STOP/FAULT for stale or missing input) within the safety
+#   3. inference killed: a restrictive command (STOP/FAULT/SLOW for stale or missing input, or the labels'
+#      SEMANTICS_STALE, which makes every obstacle a possible person) within the safety
 #      config's stale bound (watchdog.perception_period_ms x stale_periods of deploy/config/safety_cpu.yaml)
 #   4. inference restarted: perception live again
 #   5. an intruder container without the safety identity (a client of the sensor and gpu routers, the gpu
@@ -25,7 +26,9 @@ first_s="${FIRST_S:-30}"
 live_s="${LIVE_S:-240}"          # first perception result: model load + a loaded 2-core box
 rate_windows="${RATE_WINDOWS:-10}"
 min_hz="${MIN_HZ:-49}"
-input_faults='NO_INPUT|STALE_INPUT|UPSTREAM_UNHEALTHY|INVALID_INPUT'
+# Reasons that say perception is missing or old (SEMANTICS_STALE: the labels are, and every geometric
+# obstacle counts as a person): none of them once perception is live, one of them after inference died.
+input_faults='NO_INPUT|STALE_INPUT|UPSTREAM_UNHEALTHY|INVALID_INPUT|SEMANTICS_STALE'
 work="$(mktemp -d /tmp/forksense-check.XXXXXX)"
 probe="$project-probe"
 failures=()
@@ -69,7 +72,8 @@ probe_line() {
   docker logs "$probe" 2>/dev/null | awk -v mode="$1" -v after="$2" -v faults="reasons=[^ ]*($input_faults)" '
     $2 <= after { next }
     mode == "first" && $1 == "first" { print; exit }
-    mode == "restrictive" && ($1 == "change" || $1 == "window") && $0 ~ /state=(STOP|FAULT)/ && $0 ~ faults { print; exit }
+    mode == "restrictive" && ($1 == "change" || $1 == "window") && $0 ~ faults &&
+      ($0 ~ /state=(STOP|FAULT|SLOW)/ || $0 ~ /SEMANTICS_STALE/) { print; exit }
     mode == "live" && ($1 == "change" || $1 == "window") && $0 !~ faults && $0 !~ /state=NONE/ { print; exit }'
 }
 
@@ -140,7 +144,9 @@ step_up() {
     fig[live_s]=$(elapsed "$t_up" "$(cut -d' ' -f2 <<<"$line")")
     say "perception live after ${fig[live_s]} s: $line"
   else
-    fail "perception not live within $live_s s of up"; return 1
+    # The rate and the intruder do not need perception: they are still measured (from the first command).
+    fail "perception not live within $live_s s of up"; T_LIVE="$(cut -d' ' -f2 <<<"$(probe_line first 0)")"
+    return 2
   fi
   T_LIVE="$(cut -d' ' -f2 <<<"$line")"
 }
@@ -244,9 +250,11 @@ main() {
   ensure_dockerd
   step_build || true
   make_unit_certs
-  if step_up; then
+  local up=0
+  step_up || up=$?
+  if [ "$up" != 1 ]; then
     step_rate
-    step_kill_restart
+    [ "$up" = 0 ] && step_kill_restart
     step_intruder
   fi
   docker logs "$probe" >"$work/probe.log" 2>&1 || true
