@@ -61,14 +61,14 @@ services:
     <<: *edge
     depends_on: [router_sensor]
     command: ["-m", "services.ingest.service", "--config", "/opt/forksense/deploy/config/ingest_front.yaml",
-              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=1000",
+              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=400",
               "--zenoh-connect", "tcp/127.0.0.1:7447"]
 
   ingest_rear_down:
     <<: *edge
     depends_on: [router_sensor]
     command: ["-m", "services.ingest.service", "--config", "/opt/forksense/deploy/config/ingest_rear_down.yaml",
-              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=1000",
+              "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"", "--set", "source.period_ms=400",
               "--zenoh-connect", "tcp/127.0.0.1:7447"]
 
   preprocess_front:

@@ -1,10 +1,11 @@
 # Safety service, CPU-only unit (the 2-core demo box). Inference there takes 0.6-2.5 s per dual batch,
 # so the labels are always older than the 300 ms semantic bound: every obstacle the geometric guard
 # finds counts as a possible person (SEMANTICS_STALE in every frame), and the labels cannot slow the
-# decisions. A sector is cleared by each sensor's Frame (preprocess + guard, 10 Hz) up to 300 ms old:
-# scan age 150 ms + processing 150 ms = the 300 ms stale bound, T = 0.3 s + 20 + 10 + 50 + 200 ms =
-# 0.58 s. Fields at 1.0 m/s: stop (1.0 x 0.58 + 1.0^2 / 2) x 1.1 + 0.35 = 1.54 m, slowdown 3.04 m,
-# persons +0.8 m long and +0.8 m each side.
+# decisions. A sector is cleared by each sensor's Frame (preprocess + guard) up to 800 ms old: the demo's
+# simulated sensors run at 2.5 Hz (400 ms period; deploy/graphs/demo.yaml), so scan age 500 ms +
+# processing 300 ms = the 800 ms stale bound, T = 0.8 s + 20 + 10 + 50 + 200 ms = 1.08 s. Fields at
+# 1.0 m/s: stop (1.0 x 1.08 + 1.0^2 / 2) x 1.1 + 0.35 = 2.09 m, slowdown 3.59 m, persons +0.8 m long
+# and +0.8 m each side.
 vehicle: fk1
 can:
   interface: zenoh
@@ -16,9 +17,9 @@ upstream_services: [inference]
 publish_vehicle_state: true  # the single producer of vehicle/state (from CAN); the simulator's pose is sim_pose
 policy:
   truck: {wheelbase_m: 1.6, width_m: 1.2, front_overhang_m: 1.2, rear_overhang_m: 0.6, max_steering_angle_rad: 1.3}
-  reaction:                 # T = 0.58 s (scan age + processing = the 300 ms accepted age of a Frame)
-    scan_age_ms: 150
-    inference_ms: 150
+  reaction:                 # T = 1.08 s (scan age + processing = the 800 ms accepted age of a Frame)
+    scan_age_ms: 500
+    inference_ms: 300
     output_cycle_ms: 20
     can_ms: 10
     controller_ms: 50
@@ -42,10 +43,10 @@ policy:
     min_points_obstacle: 3
     min_points_person: 2
     min_segmentation_points: 1000  # a blinded sensor's segmentation is empty, not clear
-  watchdog:                 # stale bound max(3 x 100 ms, 300 ms) = 300 ms (Frames at 10 Hz)
-    perception_period_ms: 100
-    stale_periods: 3
-    stale_floor_ms: 300
+  watchdog:                 # stale bound max(2 x 400 ms, 800 ms) = 800 ms (Frames at 2.5 Hz)
+    perception_period_ms: 400
+    stale_periods: 2
+    stale_floor_ms: 800
     max_future_ms: 50
     vehicle_timeout_ms: 100
     standstill_speed_mps: 0.05

@@ -2,9 +2,9 @@
 # live sensors, and the simulated truck controller on the safety unit's CAN bus (the project's CAN over
 # Zenoh, keys fk/fk1/can/**, which the routers let only the safety unit publish), and the recorder on the
 # sensor unit. Runs on one machine; needs the certificates (deploy/certs/make_certs.sh). The CPU profiles,
-# so that it also runs without a GPU: 1 Hz per sensor, which the CPU safety config's 2 s perception period
-# and 5 s stale bound cover even on a 2-core box that other jobs share (11 processes of the three units
-# there: each scan is ray-cast, preprocessed and segmented on the CPU). compose.yaml runs this graph.
+# so that it also runs without a GPU: 2.5 Hz per sensor, as in the demo, the rate the CPU safety config's
+# 800 ms Frame bound is set for (11 processes of the three units there: each scan is ray-cast,
+# preprocessed and segmented on the CPU). compose.yaml runs this graph.
 name: vehicle_3unit_sim
 description: three compute units in simulation (yard simulator, simulated truck), mTLS, access control
 vehicle: fk1
@@ -29,9 +29,9 @@ units:
     service_connect: ["tcp/127.0.0.1:7449"]
 services:
   - {name: ingest_front, module: services.ingest.service, config: deploy/config/ingest_front.yaml,
-     set: {zenoh.mode: client, source.period_ms: 1000}, unit: sensor}
+     set: {zenoh.mode: client, source.period_ms: 400}, unit: sensor}
   - {name: ingest_rear_down, module: services.ingest.service, config: deploy/config/ingest_rear_down.yaml,
-     set: {zenoh.mode: client, source.period_ms: 1000}, unit: sensor}
+     set: {zenoh.mode: client, source.period_ms: 400}, unit: sensor}
   - {name: preprocess_front, module: services.preprocess.service, config: deploy/config/preprocess_front.yaml,
      set: {zenoh.mode: client}, unit: sensor}
   - {name: preprocess_rear_down, module: services.preprocess.service,

@@ -46,9 +46,10 @@ def test_every_sensor_has_a_guard_at_its_mount(name):
 
 def test_cpu_profile_drives_at_one_metre_per_second_on_geometry():
     limits = load(SafetySettings, DEPLOY / "safety_cpu.yaml").policy
-    assert limits.speed.max_speed_mps == 1.0 and limits.watchdog.stale_bound_ms == 300
-    assert limits.reaction.reaction_time_s == pytest.approx(0.58)
-    assert fields.field_set(1.0, limits).obstacle_stop.length_m == pytest.approx(1.1 * (0.58 + 0.5) + 0.35)
+    # Frames from the demo's 2.5 Hz simulated sensors are accepted up to 800 ms old
+    assert limits.speed.max_speed_mps == 1.0 and limits.watchdog.stale_bound_ms == 800
+    assert limits.reaction.reaction_time_s == pytest.approx(1.08)
+    assert fields.field_set(1.0, limits).obstacle_stop.length_m == pytest.approx(1.1 * (1.08 + 0.5) + 0.35)
     # the labels are always older than this on the CPU: every geometric obstacle is a possible person
     assert limits.watchdog.semantic_stale_ms <= 300
 

@@ -121,7 +121,13 @@ def test_a_hung_upstream_service_goes_restrictive_within_the_bound_and_recovers_
     tmp_path, demo_model
 ):
     bound_ms = stale_bound_ms(stale_periods=TEST_STALE_PERIODS)
-    extra = {"safety": {"policy.watchdog.stale_periods": TEST_STALE_PERIODS}}
+    # the reaction budget must cover the raised bound (SafetyLimits refuses a config where it does not)
+    extra = {
+        "safety": {
+            "policy.watchdog.stale_periods": TEST_STALE_PERIODS,
+            "policy.reaction.scan_age_ms": bound_ms,
+        }
+    }
     run = running_graph(tmp_path / "run", demo_model, extra=extra, without=frozenset({"recorder"}))
     with run as (live, trace):
         start_s = _wait_fresh(live, trace, START_TIMEOUT_S, "graph start", bound_ms)
