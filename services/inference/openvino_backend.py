@@ -26,6 +26,7 @@ from services.inference.config import OpenVinoSettings
 log = logging.getLogger("forksense.inference.openvino")
 
 _HINT = {"fp32": "f32", "bf16": "bf16", "int8": "bf16"}
+_EFFECTIVE = {"f32": "fp32", "bf16": "bf16", "f16": "fp16"}
 QDQ_OPS = {"QuantizeLinear", "DequantizeLinear"}
 
 
@@ -62,6 +63,7 @@ class OpenVinoSession:
         self.input_name = input_name
         self._bytes = onnx_bytes
         self._requests: dict[tuple[int, ...], Any] = {}
+        self.effective_precision: str | None = None  # what the CPU plugin compiled to (after a compile)
         self.version = ov.__version__
         try:
             self.output_names = [o.get_any_name() for o in self.core.read_model(onnx_bytes).outputs]
@@ -79,10 +81,12 @@ class OpenVinoSession:
                 raise OpenVinoError(
                     f"OpenVINO cannot compile the model for {list(shape)}: {str(exc).splitlines()[0][:200]}"
                 ) from None
-            precision = compiled.get_property("INFERENCE_PRECISION_HINT")
-            log.info(
-                "OpenVINO %s compiled %s at %s (%s)", self.version, list(shape), precision, self.settings
-            )
+            got = compiled.get_property("INFERENCE_PRECISION_HINT")  # an ov.Type: f32, bf16
+            self.effective_precision = _EFFECTIVE.get(str(got.get_type_name()), str(got))
+            log.info("OpenVINO %s compiled %s, runs %s", self.version, list(shape), self.effective_precision)
+            if _HINT[self.settings.precision] == "bf16" and self.effective_precision != "bf16":
+                # a CPU without AVX512-BF16 / AMX-BF16: OpenVINO quietly runs fp32; say so
+                log.warning("OpenVINO: bf16 requested, this CPU runs %s", self.effective_precision)
             req = compiled.create_infer_request()
             self._requests[shape] = req
         return req

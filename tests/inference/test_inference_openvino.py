@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 
@@ -35,12 +37,17 @@ def test_openvino_fp32_matches_onnxruntime(tiny_model, tiny_spec, fused, split):
     assert np.array_equal(one_labels[0], labels[0]) or (one_labels[0] == ref_labels[0]).mean() > 0.999
 
 
-def test_openvino_bf16_agrees_with_fp32(tiny_model, tiny_spec):
+def test_openvino_bf16_agrees_with_fp32_and_says_what_it_runs(tiny_model, tiny_spec, caplog):
     ref = make(tiny_model, tiny_spec)
-    bf16 = _ov(tiny_model, tiny_spec, "bf16")
+    with caplog.at_level(logging.INFO, logger="forksense.inference.openvino"):
+        bf16 = _ov(tiny_model, tiny_spec, "bf16")
     x = np.random.default_rng(4).normal(size=(2, *ref.input_shape)).astype(np.float32)
     agree = (bf16.run(x)[0] == ref.run(x)[0].copy()).mean()
     assert agree > 0.9  # bf16 keeps 8 mantissa bits; random weights give many near-ties
+    # a CPU without bf16 units runs fp32: the log says so instead of claiming bf16
+    ran = bf16._ov.effective_precision
+    assert ran in ("bf16", "fp32") and f"runs {ran}" in caplog.text
+    assert (ran == "fp32") == ("bf16 requested, this CPU runs fp32" in caplog.text)
 
 
 def test_openvino_int8_needs_a_quantised_model(tiny_model, tiny_spec):
