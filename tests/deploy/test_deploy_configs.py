@@ -42,4 +42,5 @@ def test_shipped_config_validates_against_the_module_config_model(path):
 
 
 def test_every_service_module_is_covered():
-    assert {p.stem.split("_")[0] for p in CONFIG_DIR.glob("*.yaml")} - set(MODULES) == {"mounts"}
+    # the two shared data files: sensor mounts and the truck's self mask (self_mask.yaml)
+    assert {p.stem.split("_")[0] for p in CONFIG_DIR.glob("*.yaml")} - set(MODULES) == {"mounts", "self"}

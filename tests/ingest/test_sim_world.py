@@ -169,3 +169,19 @@ def test_tree_crowns_are_porous():
     d = lambda img: core.destagger(info, img)  # noqa: E731
     cols = np.flatnonzero(d(veg.astype(np.uint8)).any(axis=0))
     assert d(behind.astype(np.uint8))[:, cols].sum() > 0  # the wall beyond shows through the gaps
+
+
+def test_shipped_pixel_masks_match_the_body(tmp_path):
+    """deploy/config/self_mask/*.png are what `forksense sim self-mask` makes of self_mask.yaml."""
+    import cv2
+
+    from forksense.paths import REPO_ROOT
+    from services.cli import main
+
+    assert main(["sim", "self-mask", "--out", str(tmp_path)]) == 0
+    for sensor in ("front", "rear_down"):
+        name = f"{sensor}_128x2048.png"
+        made = cv2.imread(str(tmp_path / name), cv2.IMREAD_GRAYSCALE)
+        shipped = cv2.imread(str(REPO_ROOT / "deploy" / "config" / "self_mask" / name), cv2.IMREAD_GRAYSCALE)
+        assert made.shape == (128, 2048) and 0.02 < (made > 0).mean() < 0.4
+        np.testing.assert_array_equal(made, shipped)

@@ -86,5 +86,4 @@ materials:
 retro:
   vest_tape: [190, 250]
   paint: [110, 150]
-  retro_paint_share: 0.15
   sign: [150, 220]

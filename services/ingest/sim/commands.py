@@ -1,4 +1,4 @@
-"""`forksense sim generate` and `forksense sim picture`: the yard simulator's command-line tools.
+"""`forksense sim generate`, `sim picture` and `sim self-mask`: the yard simulator's command-line tools.
 
 Heavy imports (ouster-sdk, embreex, matplotlib) happen inside the handlers so `forksense --help` is fast.
 """
@@ -37,6 +37,15 @@ def register(subparsers) -> None:
     pic.add_argument("--resolution", default="128x2048")
     pic.add_argument("--backend", choices=["embree", "numpy"], default="embree")
     pic.set_defaults(func=_picture)
+
+    sm = sub.add_parser(
+        "self-mask", help="per-sensor pixel masks of the truck's own body (deploy/config/self_mask.yaml)"
+    )
+    sm.add_argument("--out", type=Path, default=Path("deploy/config/self_mask"), help="folder for the PNGs")
+    sm.add_argument("--resolution", default="128x2048")
+    sm.add_argument("--metadata", type=Path, default=None, help="a real Ouster metadata JSON")
+    sm.add_argument("--backend", choices=["embree", "numpy"], default="embree")
+    sm.set_defaults(func=_self_mask)
 
 
 def _config(args):
@@ -79,6 +88,27 @@ def _generate(args: argparse.Namespace) -> int:
         f"wrote {summary['scans']} scans to {args.out}: train sequences {split['train']}, "
         f"test sequences {split['test']}"
     )
+    return 0
+
+
+def _self_mask(args: argparse.Namespace) -> int:
+    """One PNG per mounted sensor, staggered layout (as the sensor sends it): 255 where the ray ends on
+    the truck's own body, 0 elsewhere."""
+    import cv2
+    import numpy as np
+
+    from forksense.scenario import Scenario, YardSpec
+    from services.ingest.sim.simulator import YardSimulator
+
+    cfg = _config(args)
+    sim = YardSimulator(cfg, 0, Scenario(name="self-mask", yard=YardSpec(procedural=False)))
+    args.out.mkdir(parents=True, exist_ok=True)
+    for sid in sim.sensor_ids:
+        mask = sim.self_mask_image(sid)
+        path = args.out / f"{sid}_{cfg.rows}x{cfg.columns}.png"
+        if not cv2.imwrite(str(path), np.where(mask, 255, 0).astype(np.uint8)):
+            return _fail(f"{path}: cannot write PNG")
+        print(f"wrote {path}: {100 * mask.mean():.1f} % of the pixels see the truck's own body")
     return 0
 
 

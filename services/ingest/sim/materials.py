@@ -39,7 +39,7 @@ def albedo_range(kind: str) -> tuple[float, float]:
 def material(kind: str, rng: np.random.Generator, leafy: bool = False) -> Material:
     """A material of a named kind: albedo (or retroreflective value) drawn uniformly in its range."""
     retro = calibration()["retro"]
-    if kind in retro and kind != "retro_paint_share":
+    if kind in retro:
         lo, hi = retro[kind]
         return Material(0.5, int(rng.integers(int(lo), int(hi) + 1)))
     lo, hi = albedo_range(kind)

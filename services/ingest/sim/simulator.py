@@ -113,6 +113,11 @@ class YardSimulator:
         planar = (np.ascontiguousarray(o32.T), np.ascontiguousarray(d32.T))
         return _Sensor(index, mount, ext, rays, meta, planar[0], planar[1], az, o.mean(0), ego)
 
+    def self_mask_image(self, sensor_id: str) -> np.ndarray:
+        """(H, W) bool in the staggered layout: the pixels whose ray ends on the truck's own body."""
+        s = self.sensors[sensor_id]
+        return np.isfinite(s.ego.t_m).reshape(s.rays.h, s.rays.w)
+
     @property
     def sensor_ids(self) -> list[str]:
         return list(self.sensors)
