@@ -9,6 +9,14 @@ pairing:
   deadline_ms: 50
 runtime:
   model_path: null
+  # onnxruntime or openvino (services/inference/openvino_backend.py). OpenVINO's bf16 / INT8 need a CPU
+  # with AVX-512-BF16 / AMX or VNNI; without them bf16 runs fp32 (logged). On the 2-core dev box (AMD
+  # EPYC, no bf16 units) OpenVINO fp32 and ONNX Runtime fp32 were within noise (bench/bench_models.py).
+  backend: onnxruntime
+  openvino:
+    precision: bf16
+    threads: 2
+    pin_threads: false
   providers: [CPUExecutionProvider]
   io_binding: true
   warmup_runs: 1
