@@ -9,7 +9,11 @@ opset 17, else a tiny conv net; the first line says which. Measured side by side
 3. the service's own work around session.run: decoding the two Frames, pairing, stacking,
    postprocessing and building + serialising the two Segmentations, as a share of the model time
    (target <= 5 %);
-4. INT8 (static QDQ, `forksense quantize`) vs fp32.
+4. INT8 (static QDQ, `forksense quantize`) vs fp32;
+5. OpenVINO (fp32, bf16: services/inference/openvino_backend.py) vs ONNX Runtime fp32, with the label
+   agreement and the precision OpenVINO really ran (bf16 falls back to fp32 on a CPU without bf16 units).
+
+The load average is printed at the start and the end.
 
 Usage: .venv/bin/python bench/bench_inference.py [--runs 10] [--threads 2] [--backbone shufflenet_s]
 """
@@ -17,6 +21,7 @@ Usage: .venv/bin/python bench/bench_inference.py [--runs 10] [--threads 2] [--ba
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -234,6 +239,29 @@ def bench_int8(
     print(f"  -> INT8 speed-up fp32 / int8 = {f32 / i8:.2f}")
 
 
+def bench_openvino(
+    rt: InferenceRuntime, spec: InputSpec, cfg: RuntimeConfig, runs: int, threads: int
+) -> None:
+    from services.inference.config import OpenVinoSettings
+
+    print("5. OpenVINO vs ONNX Runtime fp32, batch of 2 (service runtime, postprocess fused)")
+    x = np.random.default_rng(0).normal(size=(2, *rt.input_shape)).astype(np.float32)
+    ref = rt.run(x)[0].copy()
+    for precision in ("fp32", "bf16"):
+        ov_cfg = cfg.model_copy(
+            update={"backend": "openvino", "openvino": OpenVinoSettings(precision=precision, threads=threads)}
+        )
+        ov = InferenceRuntime(ov_cfg, spec)
+        agree = 100.0 * float((ov.run(x)[0] == ref).mean())
+        ran = ov._ov.effective_precision if ov._ov is not None else "?"
+        a, b = interleaved(lambda: rt.run(x), lambda ov=ov: ov.run(x), runs)
+        t_ort = show("ONNX Runtime fp32", a)
+        t_ov = show(f"OpenVINO {precision} (ran {ran})", b)
+        print(
+            f"  -> ORT / OpenVINO {precision} = {t_ort / t_ov:.2f}; labels equal to ORT fp32 on {agree:.3f} %"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10)
@@ -245,7 +273,7 @@ def main() -> int:
     ap.add_argument("--calib", type=Path, help="calibration data for INT8 (default: random planes)")
     ap.add_argument("--height", type=int, default=128)
     ap.add_argument("--width", type=int, default=2048)
-    ap.add_argument("--skip", action="append", default=[], choices=("torch", "overhead", "int8"))
+    ap.add_argument("--skip", action="append", default=[], choices=("torch", "overhead", "int8", "openvino"))
     args = ap.parse_args()
     spec = InputSpec(height=args.height, width=args.width)
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -259,18 +287,22 @@ def main() -> int:
             tuning=SessionTuning(intra_op_threads=args.threads),
         )
         rt = InferenceRuntime(cfg, spec)
+        print(f"load average at the start: {os.getloadavg()[0]:.1f} (1 min), {os.cpu_count()} CPUs")
         print(
             f"model: {what}; input {spec.height}x{spec.width}; {args.threads} intra-op threads; "
             f"providers {', '.join(rt.info.providers)}"
         )
         two = bench_batching(rt, args.runs)
-        print(f"  -> dual inference {two:.1f} ms vs target 250 ms: {'met' if two <= 250 else 'NOT met'}")
+        print(f"  -> dual inference {two:.1f} ms vs goal 100 ms: {'met' if two <= 100 else 'NOT met'}")
         if "torch" not in args.skip:
             bench_torch(rt, net, args.runs, args.threads, two)
         if "overhead" not in args.skip:
             bench_overhead(rt, spec, args.runs, cfg)
         if "int8" not in args.skip:
             bench_int8(path, rt, spec, cfg, args.runs, tmp, args.calib)
+        if "openvino" not in args.skip:
+            bench_openvino(rt, spec, cfg, args.runs, args.threads)
+    print(f"load average at the end: {os.getloadavg()[0]:.1f} (1 min), {os.cpu_count()} CPUs")
     return 0
 
 

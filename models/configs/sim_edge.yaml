@@ -25,7 +25,7 @@ data:
   focus_classes: [person, forklift, car, lane_marking, vegetation]
   focus_probability: 0.6
   stats_frames: 64
-  valid_max_frames: 8
+  valid_max_frames: 4
   randomise:
     probability: 0.8
     gain_min: 0.25
@@ -48,8 +48,8 @@ optim:
   lr: 0.002
   batch_size: 8
   epochs: 200
-  max_steps_per_epoch: 40
-  plateau_patience: 4
+  max_steps_per_epoch: 10  # a checkpoint and a validation every 10 steps
+  plateau_patience: 8
   plateau_factor: 0.5
   autocast: none  # bf16 autocast measured 8x slower per step for this network on this CPU
-  max_minutes: 42
+  max_minutes: 33
