@@ -17,6 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a segmentation model from a YAML config (models/configs/)")
     p.add_argument("config", type=Path)
     p.add_argument("--resume", action="store_true", help="continue from OUT_DIR/last.pt")
+    p.add_argument(
+        "--new-validation",
+        action="store_true",
+        help="with --resume on other data (a second phase): best.pt is chosen afresh on this validation set",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (for log files)")
     p.set_defaults(func=_train)
 
@@ -76,7 +81,9 @@ def _train(args) -> int:
 
     try:
         cfg = load_config(args.config)
-        result = train(cfg, resume=args.resume, progress=not args.no_progress)
+        result = train(
+            cfg, resume=args.resume, progress=not args.no_progress, new_validation=args.new_validation
+        )
     except (ConfigError, DataError, CheckpointError) as exc:
         return _fail(str(exc), "train")
     print(json.dumps(result))

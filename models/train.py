@@ -1,9 +1,10 @@
 """Training loop: Adam, ReduceLROnPlateau on validation mIoU (mode='max'), checkpoints, resume, CSV + plot.
 
-`forksense train CONFIG [--resume]` runs `train(load_config(CONFIG))`. Everything that can be checked
-before the first step is checked first (config, dataset layout, init checkpoint), with one-line errors
-naming the file. Outputs in `cfg.out_dir`: `config.yaml` (effective config), `last.pt` (every epoch,
-for --resume), `best.pt` (best validation mIoU), `metrics.csv` (one row per epoch) and `curves.png`.
+`forksense train CONFIG [--resume [--new-validation]]` runs `train(load_config(CONFIG))`. Everything
+that can be checked before the first step is checked first (config, dataset layout, init checkpoint),
+with one-line errors naming the file. Outputs in `cfg.out_dir`: `config.yaml` (effective config),
+`last.pt` (every epoch, for --resume), `best.pt` (best validation mIoU; with --new-validation chosen
+afresh on the resumed run's validation set), `metrics.csv` (one row per epoch) and `curves.png`.
 Checkpoints hold the weights plus everything export needs: backbone, attention mode, classes, the
 InputSpec with the mean/std computed from the training data, and the training-data description.
 """
@@ -152,7 +153,9 @@ def auto_class_weights(entries, num_classes: int) -> list[float]:
 class Trainer:
     """One training run; build it (all checks happen here), then call run()."""
 
-    def __init__(self, cfg: TrainConfig, resume: bool = False, progress: bool = True):
+    def __init__(
+        self, cfg: TrainConfig, resume: bool = False, progress: bool = True, new_validation: bool = False
+    ):
         self.cfg, self.progress = cfg, progress
         torch.manual_seed(cfg.seed)
         torch.set_num_threads(cfg.threads)
@@ -177,6 +180,8 @@ class Trainer:
         self.start_epoch, self.best, self.history = 0, -1.0, []
         if resume_ckpt is not None:
             self._restore(resume_ckpt)
+            if new_validation:  # resumed on other data: earlier best scores were on another set
+                self.best = -1.0
 
     def _build_data(self, resume_ckpt: dict | None) -> None:
         cfg = self.cfg
@@ -335,6 +340,8 @@ def write_metrics(history: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
+def train(
+    cfg: TrainConfig, resume: bool = False, progress: bool = True, new_validation: bool = False
+) -> dict:
     """Build (every check before the first step) and run one training."""
-    return Trainer(cfg, resume=resume, progress=progress).run()
+    return Trainer(cfg, resume=resume, progress=progress, new_validation=new_validation).run()

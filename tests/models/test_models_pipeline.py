@@ -100,6 +100,10 @@ def test_train_resume_export_evaluate(tiny_kitti, tmp_path):
     # resume continues at the next epoch
     cfg2 = cfg.model_copy(update={"optim": cfg.optim.model_copy(update={"epochs": 2})})
     assert Trainer(cfg2, resume=True, progress=False).run()["epochs"] == 2
+    # a second phase on other data: the best score restarts, the weights and the input spec do not
+    assert Trainer(cfg2, resume=True, progress=False).best >= 0
+    phase2 = Trainer(cfg2, resume=True, progress=False, new_validation=True)
+    assert phase2.best == -1.0 and phase2.start_epoch == 2
     # fine-tune from it with a different class count: only the head's last layer is new
     ft = Trainer(_cfg(tiny_kitti, tmp_path / "ft", num_classes=5, init={"checkpoint": str(out / "best.pt")}))
     assert ft.new_params == ["head.2.bias", "head.2.weight"]
