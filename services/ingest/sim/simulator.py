@@ -125,11 +125,6 @@ class YardSimulator:
         s = self.sensors[sensor_id]
         return np.isfinite(s.ego.t_m).reshape(s.rays.h, s.rays.w)
 
-    def self_mask_image(self, sensor_id: str) -> np.ndarray:
-        """(H, W) bool in the staggered layout: the pixels whose ray ends on the truck's own body."""
-        s = self.sensors[sensor_id]
-        return np.isfinite(s.ego.t_m).reshape(s.rays.h, s.rays.w)
-
     @property
     def sensor_ids(self) -> list[str]:
         return list(self.sensors)
