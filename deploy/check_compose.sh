@@ -4,9 +4,8 @@
 # unit's router, with the probe of services/launcher/deploy_probe.py in its own container:
 #   1. the first SafetyCommand within FIRST_S (30 s) of `docker-compose up`
 #   2. SafetyCommand at 50 Hz once perception is live (mean of RATE_WINDOWS 1 s windows >= 49 Hz)
-#   3. inference killed: a restrictive command (STOP/FAULT/SLOW for stale or missing input, or the labels'
-#      SEMANTICS_STALE, which makes every obstacle a possible person) within the safety
-#      config's stale bound (watchdog.perception_period_ms x stale_periods of deploy/config/safety_cpu.yaml)
+#   3. inference killed: a restrictive command (STOP/FAULT/SLOW for stale, missing or unhealthy input)
+#      within the safety config's stale bound (watchdog.perception_period_ms x stale_periods of deploy/config/safety_cpu.yaml)
 #   4. inference restarted: perception live again
 #   5. an intruder container without the safety identity (a client of the sensor and gpu routers, the gpu
 #      unit's certificate, a CA-signed certificate of an unknown name, no certificate) puts permissive
@@ -26,9 +25,10 @@ first_s="${FIRST_S:-30}"
 live_s="${LIVE_S:-240}"          # first perception result: model load + a loaded 2-core box
 rate_windows="${RATE_WINDOWS:-10}"
 min_hz="${MIN_HZ:-49}"
-# Reasons that say perception is missing or old (SEMANTICS_STALE: the labels are, and every geometric
-# obstacle counts as a person): none of them once perception is live, one of them after inference died.
-input_faults='NO_INPUT|STALE_INPUT|UPSTREAM_UNHEALTHY|INVALID_INPUT|SEMANTICS_STALE'
+# Reasons that say perception is missing or old: none of them once perception is live, one of them after
+# inference died. Not SEMANTICS_STALE: on a CPU unit the labels are always older than the semantic bound
+# (every geometric obstacle then counts as a possible person), so it says nothing about liveness there.
+input_faults='NO_INPUT|STALE_INPUT|UPSTREAM_UNHEALTHY|INVALID_INPUT'
 work="$(mktemp -d /tmp/forksense-check.XXXXXX)"
 probe="$project-probe"
 failures=()
