@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from forksense.contracts.classes import BY_NAME
+from forksense.lidar.calibration import CalibrationError, GroundFit, fit_ground, mount_from_ground
 from forksense.lidar.preprocessing import Preprocessed, pack, preprocess_ranges
 from models.data import normals_settings
 
@@ -38,54 +39,18 @@ class RealCheckError(ValueError):
     """A recording that cannot be checked (one line naming the file)."""
 
 
-def fit_plane(
-    points: np.ndarray, threshold_m: float = 0.08, iterations: int = 400, seed: int = 0
-) -> tuple[np.ndarray, float, int]:
-    """(normal n, offset d, inliers) of the largest plane n.p + d = 0 not through the origin, d > 0."""
-    pts = np.asarray(points, np.float64)
-    if len(pts) < 100:
-        raise RealCheckError(f"{len(pts)} returns: too few for a ground-plane fit")
-    rng = np.random.default_rng(seed)
-    sample = pts[rng.choice(len(pts), min(len(pts), 20000), replace=False)]
-    best, best_count = None, -1
-    for i, j, k in rng.integers(0, len(sample), size=(iterations, 3)):
-        n = np.cross(sample[j] - sample[i], sample[k] - sample[i])
-        if np.linalg.norm(n) < 1e-9:
-            continue
-        n /= np.linalg.norm(n)
-        d = -float(n @ sample[i])
-        if abs(d) < 0.3:  # through (or at) the sensor: not its ground
-            continue
-        count = int(np.count_nonzero(np.abs(sample @ n + d) < threshold_m))
-        if count > best_count:
-            best, best_count = (n, d), count
-    if best is None:
-        raise RealCheckError("no plane found that can be the ground")
-    n, d = best
-    for _ in range(2):  # refine: least squares on the inliers
-        inl = pts[np.abs(pts @ n + d) < threshold_m]
-        centre = inl.mean(axis=0)
-        n = np.linalg.svd(inl - centre, full_matrices=False)[2][2]
-        d = -float(n @ centre)
-    if d < 0:  # orient the normal towards the sensor (the origin is above the ground)
-        n, d = -n, -d
-    return n, d, int(np.count_nonzero(np.abs(pts @ n + d) < threshold_m))
+def fit_plane(points: np.ndarray) -> GroundFit:
+    """The ground plane of one sensor's returns (forksense.lidar.calibration, the fit `forksense
+    calibrate` uses); RealCheckError where there is none."""
+    try:
+        return fit_ground(points, min_height_m=0.3)
+    except CalibrationError as exc:
+        raise RealCheckError(str(exc)) from None
 
 
-def levelling(normal: np.ndarray, height_m: float) -> np.ndarray:
-    """4x4 sensor -> levelled frame: the shortest rotation of `normal` onto +z, then z += height."""
-    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
-    z = np.array([0.0, 0.0, 1.0])
-    v, c = np.cross(n, z), float(n @ z)
-    if np.linalg.norm(v) < 1e-9:
-        rot = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    else:
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        rot = np.eye(3) + vx + vx @ vx / (1.0 + c)
-    t = np.eye(4)
-    t[:3, :3] = rot
-    t[2, 3] = height_m
-    return t
+def levelling(fit: GroundFit) -> np.ndarray:
+    """4x4 sensor -> levelled frame: the ground of `fit` at z = 0, the sensor at its height above it."""
+    return mount_from_ground(fit).transform()
 
 
 @dataclass
@@ -160,10 +125,13 @@ def _level_sensor(name: str, metadata_json: str, scan) -> _Sensor:
         scan.range_mm, scan.reflectivity, SensorGeometry.from_metadata(metadata_json, np.eye(4))
     )
     pts = np.stack([raw.x[raw.valid], raw.y[raw.valid], raw.z[raw.valid]], axis=1)
-    n, d, inliers = fit_plane(pts)
-    tilt = float(np.degrees(np.arccos(np.clip(n[2], -1.0, 1.0))))
-    fit = {"height_m": round(d, 3), "tilt_deg": round(tilt, 2), "ground_share": round(inliers / len(pts), 3)}
-    return _Sensor(name, SensorGeometry.from_metadata(metadata_json, levelling(n, d)), fit)
+    ground = fit_plane(pts)
+    fit = {
+        "height_m": round(ground.height_m, 3),
+        "tilt_deg": round(ground.tilt_deg, 2),
+        "ground_share": round(ground.inliers / ground.points, 3),
+    }
+    return _Sensor(name, SensorGeometry.from_metadata(metadata_json, levelling(ground)), fit)
 
 
 def _label(model, p: Preprocessed) -> np.ndarray:

@@ -33,10 +33,10 @@ def _tilted_ground(normal, height, n=4000, seed=0):
 @pytest.mark.parametrize("normal", [(0, 0, 1), (0.1, -0.2, 1), (0.05, 0.3, -0.95)])
 def test_fit_plane_and_levelling_put_the_ground_at_zero(normal):
     pts, n = _tilted_ground(normal, 2.5)
-    fn, d, inliers = fit_plane(pts)
-    assert d == pytest.approx(2.5, abs=0.02) and inliers >= 3900
-    assert abs(float(fn @ n)) == pytest.approx(1.0, abs=1e-3)
-    t = levelling(fn, d)
+    fit = fit_plane(pts)
+    assert fit.height_m == pytest.approx(2.5, abs=0.02) and fit.inliers >= 3900
+    assert abs(float(np.asarray(fit.normal) @ n)) == pytest.approx(1.0, abs=1e-3)
+    t = levelling(fit)
     ground = pts[:4000] @ t[:3, :3].T + t[:3, 3]
     assert np.median(np.abs(ground[:, 2])) < 0.02  # levelled: the ground at z = 0
     assert t[2, 3] == pytest.approx(2.5, abs=0.02)  # the sensor 2.5 m above it
