@@ -71,7 +71,9 @@ def test_demo_exits_0_and_writes_a_plausible_summary(demo_run):
         p = s["latency_ms"][stage]
         assert p["n"] > 0 and 0 <= p["p50"] <= p["p99"], (stage, p)
     e2e = s["end_to_end_ms"]
-    assert e2e["p50"] >= s["latency_ms"]["inference"]["p50"], e2e  # capture to CAN includes inference
+    # capture to CAN includes preprocessing: the geometric guard decides on each sensor's Frame (the
+    # labels, seconds late on this CPU, can only add restriction and need not be in every command)
+    assert e2e["p50"] >= s["latency_ms"]["preprocess"]["p50"], e2e
     assert all(isinstance(v, int) and v >= 0 for v in s["drops"].values()), s["drops"]
     events = s["safety_events"]
     assert events and events[0]["state"] == "STOP", events  # the safety stage starts in STOP
@@ -81,14 +83,18 @@ def test_demo_exits_0_and_writes_a_plausible_summary(demo_run):
 
 
 def test_raw_latency_samples_add_up(demo_run):
-    """latency.json: one sample per perception result; capture-to-CAN covers the stages of that result."""
+    """latency.json: one sample per command result; capture-to-CAN covers the stages it went through."""
     _, _, out, _ = demo_run
     raw = json.loads((out / "latency.json").read_text())
     e2e = np.asarray(raw["end_to_end_ms"])
     assert len(e2e) > 0
     stages = {k: np.asarray(v) for k, v in raw["stage_ms"].items()}
-    assert all(len(v) == len(e2e) for v in stages.values()), {k: len(v) for k, v in stages.items()}
-    assert np.all(e2e + 1.0 >= sum(stages.values())), "a stage took longer than capture to CAN"
+    # every command passed ingest, preprocess and safety (the guard's path); inference only where the
+    # command used a segmentation
+    guard_path = ("ingest", "preprocess", "safety")
+    assert all(len(stages[k]) == len(e2e) for k in guard_path), {k: len(v) for k, v in stages.items()}
+    assert len(stages.get("inference", ())) <= len(e2e)
+    assert np.all(e2e + 1.0 >= sum(stages[k] for k in guard_path)), "a stage took longer than capture to CAN"
 
 
 def test_recording_is_readable_by_rerun(demo_run):

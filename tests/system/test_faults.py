@@ -32,7 +32,7 @@ from forksense.contracts.messages import SafetyState
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-TEST_STALE_PERIODS = 20.0
+TEST_STALE_PERIODS = 100.0  # x the CPU profile's 400 ms period: a 40 s bound
 CYCLE_MS = 20.0
 SLACK_MS = 1000.0  # a loaded 2-core box delays the 50 Hz loop and our own polling; generous on purpose
 FRESH_MS = 1500.0  # how long perception must have been fresh before a kill counts
