@@ -35,6 +35,13 @@ import numpy as np
 
 from services.safety.config import GuardMount, GuardSettings
 
+# An obstacle return counts only where a neighbouring pixel (8-neighbourhood of the destaggered image)
+# is an obstacle return too, within this distance: a lone return in the air (dust, a raindrop) is no
+# obstacle, while anything a truck must stop for covers several pixels at the guard's ranges (columns
+# 3 cm and rows 12 cm apart at 10 m on an OS0-128 at 2048 columns).
+SPECK_GAP_M = 0.3
+_NEIGHBOURS = tuple((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc)
+
 EMPTY, GROUND, RAISED, DROP = 0, 1, 2, 3  # cell states
 
 
@@ -204,6 +211,24 @@ def _cell_centres(cells: np.ndarray, mount: GuardMount, settings: GuardSettings,
     return np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1)
 
 
+def drop_isolated(flags: np.ndarray, xyz: np.ndarray, h: int, w: int) -> np.ndarray:
+    """`flags` (H*W, nonzero = obstacle return) without the returns that have no flagged neighbour within
+    SPECK_GAP_M (columns wrap: azimuth is a circle; rows do not)."""
+    idx = np.flatnonzero(flags)
+    flat = xyz.reshape(3, -1)
+    keep = np.zeros(idx.size, bool)
+    rows, cols = np.divmod(idx, w)
+    for dr, dc in _NEIGHBOURS:
+        rr, cc = rows + dr, (cols + dc) % w
+        inside = (rr >= 0) & (rr < h)
+        nb = np.where(inside, rr * w + cc, idx)
+        gap = flat[:, nb] - flat[:, idx]
+        keep |= inside & (flags[nb] != 0) & (np.einsum("ij,ij->j", gap, gap) < SPECK_GAP_M**2)
+    out = np.zeros_like(flags)
+    out[idx[keep]] = flags[idx[keep]]
+    return out
+
+
 def scan(
     xyz: np.ndarray, valid: np.ndarray, mount: GuardMount, settings: GuardSettings, max_height_m: float
 ) -> GuardScan:
@@ -248,6 +273,7 @@ def scan(
     )
     flags = np.empty(h * w, np.uint8)
     _obstacles(xyz32, cell, ground, settings.obstacle_height_m, max_height_m, flags)
+    flags = drop_isolated(flags, xyz32, h, w)
     hit = np.flatnonzero(flags)
     flat = xyz32.reshape(3, -1)
     obstacle_xy = np.stack([flat[0, hit], flat[1, hit]], axis=1).astype(np.float64)

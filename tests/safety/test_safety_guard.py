@@ -221,3 +221,24 @@ def test_a_band_shorter_than_a_missing_run_and_warm_up():
     g = G.scan(xyz, np.zeros_like(valid), mount, SETTINGS, MAX_HEIGHT_M)
     assert len(g.hazard_xy) == 0 and g.blind  # no run of 1 m fits a 0.5 m band; blind says it
     G.warm_up()
+
+
+def test_a_lone_return_in_the_air_is_no_obstacle_but_a_pair_of_neighbours_is():
+    """Dust and raindrops give isolated returns: drop_isolated keeps only flagged pixels with a flagged
+    neighbour within SPECK_GAP_M (the neighbour across the azimuth seam counts; none across a row edge)."""
+    import numpy as np
+
+    from services.safety.guard import SPECK_GAP_M, drop_isolated
+
+    h, w = 4, 8
+    xyz = np.zeros((3, h, w), np.float32)
+    xyz[0] = np.arange(w, dtype=np.float32)  # neighbouring columns 1 m apart: never close by themselves
+    flags = np.zeros(h * w, np.uint8)
+    flags[1 * w + 2] = 1  # a lone speck
+    flags[2 * w + 5] = flags[3 * w + 5] = 1  # two rows of one column, the same point: an obstacle
+    xyz[:, 3, 5] = xyz[:, 2, 5]
+    flags[0 * w + 0] = flags[0 * w + w - 1] = 1  # across the azimuth seam, made close
+    xyz[:, 0, w - 1] = xyz[:, 0, 0] + np.float32(SPECK_GAP_M / 2)
+    flags[3 * w + 1] = 1  # flagged in the bottom row, its only candidate above is too far
+    out = drop_isolated(flags, xyz.reshape(3, -1).reshape(3, h, w), h, w)
+    assert set(np.flatnonzero(out)) == {2 * w + 5, 3 * w + 5, 0, w - 1}
