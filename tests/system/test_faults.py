@@ -118,8 +118,9 @@ def _kill_safety(live, trace) -> float:
 
 
 @pytest.mark.skip(
-    reason="not working yet with the geometric guard: the CPU demo graph stays in STOP (the guard reports "
-    "an obstacle at 0.0 m in the simulated yard), so perception is never fresh and no hang can be timed"
+    reason="not yet adapted to the two-channel safety stage: the commands' capture stamp is their oldest "
+    "input's (the seconds-old labels on this CPU), so 'perception fresh' never holds for the wait before a "
+    "kill, and a hung inference now gives SEMANTICS_STALE rather than STALE_INPUT"
 )
 def test_a_hung_upstream_service_goes_restrictive_within_the_bound_and_recovers_after_restart(
     tmp_path, demo_model
