@@ -1,8 +1,22 @@
-"""The session factory refuses configs that would multicast or listen on every interface."""
+"""The session factory refuses configs that would multicast or listen on every interface.
+
+Pure: the unspecified addresses below are strings handed to the config checks, which refuse them before
+any session exists; a test here that tried to open a socket fails (`no_sockets`).
+"""
+
+import socket
 
 import pytest
 
 from node.session import ZenohSettings, _unspecified_host, build_config
+
+
+@pytest.fixture(autouse=True)
+def no_sockets(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("tests/common/test_bus.py must not open a socket")
+
+    monkeypatch.setattr(socket, "socket", refuse)
 
 
 @pytest.mark.parametrize(
