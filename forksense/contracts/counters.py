@@ -52,6 +52,10 @@ class CounterTable:
         self.counters: tuple[Counter, ...] = tuple(
             c for item in counters for c in ((item,) if isinstance(item, Counter) else item)
         )
+        names = [c.name for c in self.counters]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:  # one name, one kind: a second entry would make the kind depend on the order
+            raise ValueError(f"counter declared twice: {', '.join(twice)}")
         self._exact = {c.name: c.kind for c in self.counters if "{" not in c.name}
         self._templates = [c for c in self.counters if "{" in c.name]
         self._seen: dict[str, int] = {}  # name -> kind, as asked (a service has a few dozen names)

@@ -12,8 +12,6 @@ CAN_RX = CounterTable(
 COUNTERS = CAN_RX + CounterTable(
     Counter("can_tx_encode_error", DROP, "a command that could not be encoded: not sent"),
     Counter("can_tx_send_error", DROP, "a command the bus refused to send"),
-    Counter("bad_frame:{sensor}", REJECT, "a Frame the guard channel cannot use (malformed, wrong shape)"),
-    Counter("deadline_miss", INFO, "decision-loop deadlines missed: a STOP frame was sent for each"),
     Counter("bad_segmentation:{sensor}", REJECT, "a Segmentation that does not fit its frame: none"),
     Counter("bad_frame:{sensor}", REJECT, "a Frame the geometric guard cannot use (payload or shape)"),
     Counter("deadline_miss", DROP, "a 20 ms cycle without a fresh decision: STOP + DEADLINE_MISS sent"),

@@ -76,3 +76,10 @@ def test_every_counter_a_service_counts_is_declared(area):
 def test_the_runtime_declares_its_own():
     names = [n for p in sorted((REPO / "node").glob("*.py")) for _, n in counted_names(p)]
     assert names and not [n for n in names if RUNTIME.kind(n) == UNSPECIFIED]
+
+
+def test_a_name_is_declared_once():
+    with pytest.raises(ValueError, match="counter declared twice: deadline_miss"):
+        CounterTable(Counter("deadline_miss", INFO, "a"), Counter("deadline_miss", DROP, "b"))
+    with pytest.raises(ValueError, match="declared twice"):
+        CounterTable(Counter("x", DROP, "a")) + CounterTable(Counter("x", DROP, "a"))
