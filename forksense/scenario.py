@@ -26,6 +26,7 @@ Example:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -125,6 +126,38 @@ class RouteSpec(_Strict):
         return (x - math.sin(yaw) * p.lateral_m, y + math.cos(yaw) * p.lateral_m)
 
 
+@dataclass
+class Path2D:
+    """A walk or drive: stand at points[0] until start_t_s, then follow the polyline at speed_mps."""
+
+    points: list[tuple[float, float]]
+    speed_mps: float = 0.0
+    start_t_s: float = 0.0
+    loop: bool = False
+    yaw_rad: float | None = None
+
+    def at(self, t_s: float) -> tuple[float, float, float, float]:
+        """(x, y, yaw, distance travelled) at time t."""
+        pts = self.points + ([self.points[0]] if self.loop and len(self.points) > 2 else [])
+        if self.loop and len(self.points) == 2:
+            pts = [self.points[0], self.points[1], self.points[0]]
+        segs = [(a, b, math.dist(a, b)) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        total = sum(s for _, _, s in segs)
+        dist = max(0.0, t_s - self.start_t_s) * self.speed_mps
+        s = dist % total if self.loop and total > 0 else min(dist, total)
+        if not segs:
+            yaw = self.yaw_rad or 0.0
+            return (*pts[0], yaw, 0.0)
+        for a, b, seg in segs:
+            if s <= seg or (a, b, seg) == segs[-1]:
+                f = 0.0 if seg == 0 else min(s / seg, 1.0)
+                yaw = math.atan2(b[1] - a[1], b[0] - a[0]) if self.yaw_rad is None else self.yaw_rad
+                moving = dist < total or self.loop
+                return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), yaw, dist if moving else 0.0)
+            s -= seg
+        raise AssertionError("unreachable")
+
+
 class ActorSpec(_Strict):
     """A scripted actor: waits at path[0] until start_t_s, then follows the path at speed_mps."""
 
@@ -152,6 +185,16 @@ class Scenario(_Strict):
         if uses_route and self.route is None:
             raise ValueError("actors use route_s_m but the scenario has no route")
         return self
+
+
+def track(spec: ActorSpec, route: RouteSpec) -> Path2D:
+    """Where a scripted actor is over time (the yard simulator moves it so; the demo's reaction
+    measurement reads the same)."""
+    pts = [route.place(p) for p in spec.path]
+    yaw = None if spec.yaw_deg is None else math.radians(spec.yaw_deg)
+    if yaw is None and len(pts) == 1:
+        yaw = route.pose_at(spec.path[0].route_s_m or 0.0)[2]
+    return Path2D(pts, spec.speed_mps, spec.start_t_s, spec.loop, yaw)
 
 
 def load_scenario(path: str | Path) -> Scenario:

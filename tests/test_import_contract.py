@@ -191,7 +191,11 @@ def test_no_service_brings_in_another_when_imported():
     bad = []
     for name, r in probe(names, fresh=False).items():
         area = name.split(".")[1]
-        others = sorted(m for m in r["modules"] if crosses(area, m))
+        # the launcher's allowed imports (another area's config or pure checks) load that area's package
+        # too; its glue modules would still show up by their own names
+        others = sorted(
+            m for m in r["modules"] if crosses(area, m) and not (area == LAUNCHER and m.count(".") == 1)
+        )
         if others:
             bad.append(f"importing {name} brings in {', '.join(others)}")
     assert not bad, "\n".join(bad)

@@ -1,9 +1,11 @@
 # Default demo (forksense demo): a loop along the main aisle, out on the right-hand lane (y = -2) and back
-# on the other (y = +2), at 1.5 m/s. A person crosses the main aisle ahead of the truck at t = 10 s and a
-# forklift shuttles up and down the cross aisle at x = 0, crossing the truck's path now and then.
+# on the other (y = +2), at 1.5 m/s planned (the CPU safety profile caps it at 1.0 m/s). Four persons pace
+# back and forth across the truck's lane on the first straight, so the truck meets one every few metres:
+# each crossing into its person stop field is a scripted intrusion whose capture-to-STOP time the demo's
+# summary.json lists under `reactions`. A forklift shuttles up and down the cross aisle at x = 0.
 # Schema: forksense/scenario.py.
 name: default_demo
-description: loop on the main aisle, a person crossing at t=10 s, a forklift in the middle cross aisle
+description: loop on the main aisle, persons pacing across the lane, a forklift in the middle cross aisle
 duration_s: 60
 yard:
   seed: 11
@@ -16,12 +18,26 @@ route:
   planned_speed_mps: 1.5
   loop: true
 actors:
-  # t = 10 s: the truck is at s = 15 m; the person starts 9 m ahead, 6 m to the right, and walks across.
+  # pacing from t = 0, 4.5 m either side of the lane, at walking speeds: a crossing every 6-8 s each
   - kind: person
-    path: [{route_s_m: 24, lateral_m: -6}, {route_s_m: 24, lateral_m: 6}]
+    path: [{route_s_m: 9, lateral_m: -4.5}, {route_s_m: 9, lateral_m: 4.5}]
     speed_mps: 1.4
-    start_t_s: 10
+    loop: true
     vest: true
+  - kind: person
+    path: [{route_s_m: 16, lateral_m: 4.5}, {route_s_m: 16, lateral_m: -4.5}]
+    speed_mps: 1.2
+    loop: true
+  - kind: person
+    path: [{route_s_m: 23, lateral_m: -4.5}, {route_s_m: 23, lateral_m: 4.5}]
+    speed_mps: 1.3
+    loop: true
+    vest: true
+  - kind: person
+    path: [{route_s_m: 30, lateral_m: 4.5}, {route_s_m: 30, lateral_m: -4.5}]
+    speed_mps: 1.1
+    loop: true
+    pose: carry
   - kind: forklift
     path: [{x_m: 1.75, y_m: 22}, {x_m: 1.75, y_m: -22}]
     speed_mps: 1.5

@@ -15,8 +15,10 @@ from pathlib import Path
 from forksense.can import dbc
 from forksense.config import ServiceSettings
 from node.runtime import Service
+from services.launcher import reactions as R
 from services.launcher.graph import Graph
-from services.launcher.monitor import Monitor, summarise
+from services.launcher.monitor import Monitor, Observed, summarise
+from services.launcher.preflight import _config
 from services.launcher.supervisor import Supervisor
 
 CANDUMP_LINE = re.compile(r"^\(\d+\.\d+\)\s+\S+\s+([0-9A-Fa-f]+)#")
@@ -63,6 +65,35 @@ def write_latency(obs, path: Path) -> None:
     path.write_text(json.dumps(raw) + "\n")
 
 
+def run_figures(graph: Graph, obs: Observed) -> dict:
+    """summary.json's `vehicle`, `reactions` and `reaction` (their statistics): how far and fast the
+    simulated truck went, and how the safety stage answered each scripted person stepping into its path
+    (services/launcher/reactions.py). Reactions need a simulated sensor with a scenario and a safety
+    service in the graph; otherwise the list stays empty and `reaction.why` says what was missing."""
+    figures: dict = {"vehicle": R.vehicle_summary(obs.poses), "reactions": []}
+    ingest = next((s for s in graph.services if s.module == "services.ingest.service"), None)
+    safety = next((s for s in graph.services if s.module == "services.safety.service"), None)
+    src = getattr(_config(graph, ingest), "source", None) if ingest else None
+    scenario_path, epoch_ns = getattr(src, "scenario_path", None), getattr(src, "epoch_ns", None)
+    if safety is None or not scenario_path or epoch_ns is None:
+        figures["reaction"] = {"why": "no simulated sensor with a scenario clock, or no safety service"}
+        return figures
+    from forksense.scenario import load_scenario
+
+    entries = R.reactions(
+        load_scenario(scenario_path),
+        epoch_ns,
+        obs.poses,
+        obs.states,
+        _config(graph, safety).policy,
+        int(src.period_ms * 1e6),
+        src.phase_lock,
+        obs.t0_ns,
+    )
+    figures["reactions"], figures["reaction"] = entries, R.reaction_stats(entries)
+    return figures
+
+
 class Demo:
     def __init__(self, graph: Graph, sup: Supervisor, settings: ServiceSettings, out: Path, model: str):
         self.graph, self.sup, self.settings, self.out, self.model = graph, sup, settings, out, model
@@ -105,6 +136,9 @@ class Demo:
         frame_id = dbc.load_database().get_message_by_name("SafetyCommand").frame_id
         can_frames = count_can_frames(self.out / "can.log", frame_id)
         summary = summarise(monitor.obs, self.sensors, can_frames, self.model)
+        summary.update(run_figures(self.graph, monitor.obs))
+        safety_counters = summary["services"].get("safety", {}).get("counters", {})
+        summary["deadline_misses"] = int(safety_counters.get("deadline_miss", 0))
         summary["processes"] = {
             st.spec.name: {
                 "restarts": st.restarts,

@@ -16,6 +16,7 @@ from forksense.contracts import topics
 from forksense.contracts.counters import LOSSES, UNSPECIFIED, kind_name
 from forksense.contracts.messages import Health, SafetyCommand, SafetyState
 from node.runtime import Service
+from services.launcher.reactions import CommandSample, PoseSample
 
 OWN_SESSIONS = ("launcher", "cli")
 STATE_NAMES = {v: SafetyState.Name(v).removeprefix("SAFETY_STATE_") for v in SafetyState.values()}
@@ -36,9 +37,14 @@ class Observed:
     seen_stamps: set[int] = field(default_factory=set)
     speed_mps: float = 0.0
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    poses: list[PoseSample] = field(default_factory=list)  # the simulated truck's run (reactions.py)
+    states: list[CommandSample] = field(default_factory=list)  # every command's state, in order
 
     def command(self, cmd: SafetyCommand, reason_names: dict[int, str]) -> None:
         self.commands += 1
+        self.states.append(
+            CommandSample(cmd.header.publish_ns, cmd.state, reasons(cmd.reason_bits, reason_names))
+        )
         prev = self.last_command
         if prev is None or prev.state != cmd.state:
             self.events.append(
@@ -141,7 +147,7 @@ class Monitor:
         self.listeners: list = []  # called with each SafetyCommand / sim pose (tests/system, bench/)
         self._health = svc.subscriber("health", depth=64)
         self._commands = svc.subscriber("safety_command", depth=256)
-        self._pose = svc.subscriber("sim_pose", depth=4)
+        self._pose = svc.subscriber("sim_pose", depth=64)  # 50 Hz, polled every 20-100 ms: keep them all
 
     def poll(self) -> None:
         while (h := self._health.poll()) is not None:
@@ -153,6 +159,9 @@ class Monitor:
                 fn(c)
         while (p := self._pose.poll()) is not None:
             self.obs.speed_mps, self.obs.pose = p.speed_mps, (p.x_m, p.y_m, p.yaw_rad)
+            self.obs.poses.append(
+                PoseSample(p.header.stamp_ns, p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.steering_angle_rad)
+            )
             for fn in self.listeners:
                 fn(p)
 

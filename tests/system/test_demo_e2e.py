@@ -30,6 +30,10 @@ SUMMARY_KEYS = (
     "drops",
     "safety_events",
     "model",
+    "vehicle",
+    "reactions",
+    "reaction",
+    "deadline_misses",
 )
 
 
@@ -79,7 +83,15 @@ def test_demo_exits_0_and_writes_a_plausible_summary(demo_run):
     assert events and events[0]["state"] == "STOP", events  # the safety stage starts in STOP
     assert all(e["state"] in STATES and isinstance(e["reason"], str) for e in events), events
     assert all(a["t_s"] <= b["t_s"] for a, b in zip(events, events[1:], strict=False))
-    print(f"demo: frames_in {s['frames_in']} segmented {s['frames_segmented']} e2e {e2e}")
+    v = s["vehicle"]
+    assert 0.0 <= v["max_speed_mps"] <= 1.0 + 1e-3 and v["distance_m"] >= 0.0, v  # the CPU profile's cap
+    for r in s["reactions"]:  # persons pace across the lane: each crossing in reach is one entry
+        assert r["t_s"] >= 0 and isinstance(r["cause"], str) and isinstance(r["stopped_before"], bool), r
+        assert r["capture_to_stop_ms"] is None or r["capture_to_stop_ms"] >= 0, r
+    assert s["reaction"]["intrusions"] == len(s["reactions"]), s["reaction"]
+    assert isinstance(s["deadline_misses"], int)
+    print(f"demo: frames_in {s['frames_in']} segmented {s['frames_segmented']} e2e {e2e} vehicle {v}")
+    print(f"demo: reactions {s['reaction']}")
 
 
 def test_raw_latency_samples_add_up(demo_run):

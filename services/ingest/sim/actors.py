@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forksense.contracts.classes import class_id
+from forksense.scenario import Path2D
 from services.ingest.sim.materials import material
 from services.ingest.sim.people import Body, draw_body, person_prims
 from services.ingest.sim.prims import Material, Prim, box, cyl, pose, segment
@@ -151,38 +152,6 @@ def test_piece_parts(kind: str, inst: int) -> list[Prim]:
         return [cyl(0, 0, 0, 0.035, 0.4, cls, inst, mat)]
     # lying: axis across the heading (local y), resting on the ground
     return [Prim("cyl", pose(0, 0, 0.1, roll=math.pi / 2), (0.1, 0.1, 0.3), cls, inst, mat)]
-
-
-@dataclass
-class Path2D:
-    """A walk or drive: stand at points[0] until start_t_s, then follow the polyline at speed_mps."""
-
-    points: list[tuple[float, float]]
-    speed_mps: float = 0.0
-    start_t_s: float = 0.0
-    loop: bool = False
-    yaw_rad: float | None = None
-
-    def at(self, t_s: float) -> tuple[float, float, float, float]:
-        """(x, y, yaw, distance travelled) at time t."""
-        pts = self.points + ([self.points[0]] if self.loop and len(self.points) > 2 else [])
-        if self.loop and len(self.points) == 2:
-            pts = [self.points[0], self.points[1], self.points[0]]
-        segs = [(a, b, math.dist(a, b)) for a, b in zip(pts[:-1], pts[1:], strict=True)]
-        total = sum(s for _, _, s in segs)
-        dist = max(0.0, t_s - self.start_t_s) * self.speed_mps
-        s = dist % total if self.loop and total > 0 else min(dist, total)
-        if not segs:
-            yaw = self.yaw_rad or 0.0
-            return (*pts[0], yaw, 0.0)
-        for a, b, seg in segs:
-            if s <= seg or (a, b, seg) == segs[-1]:
-                f = 0.0 if seg == 0 else min(s / seg, 1.0)
-                yaw = math.atan2(b[1] - a[1], b[0] - a[0]) if self.yaw_rad is None else self.yaw_rad
-                moving = dist < total or self.loop
-                return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), yaw, dist if moving else 0.0)
-            s -= seg
-        raise AssertionError("unreachable")
 
 
 @dataclass

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from forksense.contracts.classes import class_id
-from forksense.scenario import ActorSpec, Place, RouteSpec, Scenario
+from forksense.scenario import ActorSpec, Path2D, Place, RouteSpec, Scenario, track
 from services.ingest.sim import scenery
-from services.ingest.sim.actors import Actor, Path2D, make_actor, rack_parts
+from services.ingest.sim.actors import Actor, make_actor, rack_parts
 from services.ingest.sim.materials import calibration, material
 from services.ingest.sim.prims import Material, Prim, box
 from services.ingest.sim.terrain import GROUND_MATERIALS, MAT, GroundMap, pothole, undulation
@@ -535,9 +535,5 @@ def _footprint_distance(xy: np.ndarray, p: Prim) -> float:
 
 
 def _scripted_actor(b: _Builder, spec: ActorSpec, route: RouteSpec) -> None:
-    pts = [route.place(p) for p in spec.path]
-    yaw = None if spec.yaw_deg is None else math.radians(spec.yaw_deg)
-    if yaw is None and len(pts) == 1:
-        yaw = route.pose_at(spec.path[0].route_s_m or 0.0)[2]
-    path = Path2D(pts, spec.speed_mps, spec.start_t_s, spec.loop, yaw)
+    path = track(spec, route)
     b.actors.append(make_actor(spec.kind, b.inst(), path, b.rng, b.inst, vest=spec.vest, pose_kind=spec.pose))
