@@ -32,6 +32,7 @@ services:
   - name: inference
     module: services.inference.service
     config: deploy/config/inference_cpu.yaml
+    nice: 10  # the labels only add restriction: the geometric path (ingest, preprocess, safety) goes first
     restart: {policy: always}
   - name: safety
     module: services.safety.service

@@ -34,6 +34,10 @@ class ServiceSpec(StrictModel):
     restart: RestartPolicy = RestartPolicy()
     stop_timeout_ms: int = Field(5000, gt=0)
     env: dict[str, str] = {}
+    # CPU priority: > 0 makes the process (its scheduling autogroup, where the kernel has them) yield to
+    # the others. A CPU-only unit gives the network's inference a high value: the labels only add
+    # restriction, the geometric path (ingest, preprocess, safety) must stay fresh.
+    nice: int = Field(0, ge=0, le=19)
 
 
 class RouterSpec(StrictModel):

@@ -52,7 +52,7 @@ def process_specs(graph: Graph, units: list[str] | None, extra: dict[str, dict[s
     for s in graph.services:
         if s.unit in names:
             argv = service_argv(graph, s, (extra or {}).get(s.name))
-            specs.append(ProcessSpec(s.name, argv, s.restart, s.stop_timeout_ms / 1000, s.env))
+            specs.append(ProcessSpec(s.name, argv, s.restart, s.stop_timeout_ms / 1000, s.env, s.nice))
     return specs
 
 

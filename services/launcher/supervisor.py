@@ -29,6 +29,15 @@ CONFIG_ERROR_EXIT = 2  # run_service's exit code for a configuration error: rest
 _ERROR_LINE = re.compile(r"^(?:\S+ \S+ E \[[^\]]*\] (?P<log>.*)|(?P<cli>forksense \S+: .*))$")
 
 
+def lower_priority(pid: int, nice: int) -> None:
+    """`nice` for the process's autogroup (its own session's scheduling group), where the kernel has
+    them: each service leads its own session, so only the autogroup's nice weighs against the other
+    services (a thread's own nice only counts inside its group). Refused: left as is."""
+    if nice > 0:
+        with contextlib.suppress(OSError):
+            Path(f"/proc/{pid}/autogroup").write_text(str(nice))
+
+
 @dataclass
 class ProcessSpec:
     name: str
@@ -36,6 +45,7 @@ class ProcessSpec:
     restart: RestartPolicy = field(default_factory=RestartPolicy)
     stop_timeout_s: float = 5.0
     env: dict[str, str] = field(default_factory=dict)
+    nice: int = 0  # > 0: the process and its autogroup yield the CPU to the others (graph.ServiceSpec)
 
 
 @dataclass
@@ -94,8 +104,9 @@ class Supervisor:
 
     def _spawn(self, st: ProcessState) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **st.spec.env}
+        nice = ["nice", "-n", str(st.spec.nice)] if st.spec.nice else []  # every thread inherits it
         st.popen = subprocess.Popen(
-            [sys.executable, *st.spec.argv],
+            [*nice, sys.executable, *st.spec.argv],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -106,6 +117,7 @@ class Supervisor:
             errors="replace",  # a stray non-UTF-8 byte must never kill the pump (the child would block)
             bufsize=1,
         )
+        lower_priority(st.popen.pid, st.spec.nice)
         st.started_at, st.next_start = time.monotonic(), None
         threading.Thread(target=self._pump, args=(st, st.popen), daemon=True).start()
 

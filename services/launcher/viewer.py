@@ -34,6 +34,7 @@ from urllib.parse import quote
 
 from forksense.config import ConfigError
 from forksense.paths import rerun_cli
+from services.launcher.supervisor import lower_priority
 
 VIEWERS = ("web", "native", "none")
 RECORDER_MODULE = "services.recorder.service"
@@ -105,14 +106,6 @@ def rerun_binary() -> str:
             "--viewer: rerun's executable not found (is rerun-sdk installed in this environment?)"
         )
     return str(found)
-
-
-def lower_priority(pid: int, nice: int) -> None:
-    """`nice` for the process's autogroup (its own session's scheduling group), where the kernel has
-    them: with the recorder's nice 19 the viewer's work waits for the pipeline's. Refused: left as is."""
-    if nice > 0:
-        with contextlib.suppress(OSError):
-            Path(f"/proc/{pid}/autogroup").write_text(str(nice))
 
 
 def start_group(argv: list[str], nice: int = 19) -> subprocess.Popen:

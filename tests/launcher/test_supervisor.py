@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from helpers import wait_for
@@ -65,6 +67,24 @@ def test_a_crashing_process_is_restarted_and_stop_leaves_nothing_behind(tmp_path
     assert not sup.state("sleeper").alive
     assert sup.state("sleeper").popen.returncode in (-15, 0)
     assert (tmp_path / "crasher.log").read_text().count("up") == 3
+
+
+def test_a_niced_process_and_its_autogroup_yield_the_cpu(tmp_path):
+    probe = "import os, threading, time; print('up', flush=True); time.sleep(60)"
+    sup = Supervisor(
+        [ProcessSpec("labels", ["-c", probe], nice=10), ProcessSpec("guard", ["-c", probe])], tmp_path
+    )
+    sup.start()
+    try:
+        assert _wait(lambda: (sup.poll() or True) and "up" in (tmp_path / "labels.log").read_text())
+        niced, plain = sup.state("labels").popen.pid, sup.state("guard").popen.pid
+        assert os.getpriority(os.PRIO_PROCESS, niced) == 10 and os.getpriority(os.PRIO_PROCESS, plain) == 0
+        group = Path(f"/proc/{niced}/autogroup")
+        if group.exists():  # kernels with autogroups: the group's weight is what counts across sessions
+            assert group.read_text().split()[-1] == "10"
+            assert Path(f"/proc/{plain}/autogroup").read_text().split()[-1] == "0"
+    finally:
+        sup.stop()
 
 
 def test_a_process_that_ignores_sigterm_is_killed_after_its_grace_period(tmp_path):
