@@ -102,6 +102,7 @@ services:
     <<: *edge
     restart: always
     depends_on: [router_gpu]
+    cpu_shares: 110    # nice 10's weight (the graph's nice: 10): the labels yield to the geometric path
     command: ["-m", "services.inference.service", "--config", "/opt/forksense/deploy/config/inference_cpu.yaml",
               "--set", "vehicle=\"fk1\"", "--set", "zenoh.mode=\"client\"",
               "--zenoh-connect", "tcp/127.0.0.1:7448"]

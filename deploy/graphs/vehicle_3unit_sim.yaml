@@ -36,8 +36,10 @@ services:
      set: {zenoh.mode: client}, unit: sensor}
   - {name: preprocess_rear_down, module: services.preprocess.service,
      config: deploy/config/preprocess_rear_down.yaml, set: {zenoh.mode: client}, unit: sensor}
+  # nice 10: with every unit on one CPU host the labels (which only add restriction) yield to the
+  # geometric path (ingest, preprocess, safety); compose.yaml gives it nice 10's CPU weight
   - {name: inference, module: services.inference.service, config: deploy/config/inference_cpu.yaml,
-     set: {zenoh.mode: client}, unit: gpu}
+     set: {zenoh.mode: client}, unit: gpu, nice: 10}
   - {name: safety, module: services.safety.service, config: deploy/config/safety_cpu.yaml,
      set: {zenoh.mode: client}, unit: safety}
   - {name: vehicle_sim, module: services.vehicle.service, config: deploy/config/vehicle_sim.yaml,

@@ -226,12 +226,21 @@ def test_systemd_router_template_serves_each_unit(graph: Graph) -> None:
         assert argv[4] == str(unit.router.config)
 
 
-def test_the_recorder_gets_the_lowest_cpu_share_in_both_deployments(compose: dict) -> None:
+NICE_WEIGHT = {10: 110, 19: 15}  # the kernel's CFS weight of a nice value (nice 0: 1024)
+
+
+def test_the_recorder_gets_the_lowest_cpu_share_in_both_deployments(compose: dict, sim_graph: Graph) -> None:
     """Under Docker or systemd the cgroup decides the recorder's CPU share, not the autogroup nice value
-    the service sets itself: both ask for about nice 19's weight against the pipeline's services."""
+    the service sets itself: both ask for about nice 19's weight against the pipeline's services. A
+    graph service's `nice` becomes its container's cpu_shares (the same weight)."""
     assert compose["recorder"]["cpu_shares"] <= 16
     assert compose["safety"]["cpu_shares"] >= 4096  # one host for all units: the 50 Hz sender first
-    assert all("cpu_shares" not in s for name, s in compose.items() if name not in ("recorder", "safety"))
+    niced = {s.name: s.nice for s in sim_graph.services if s.nice}
+    assert niced == {"inference": 10}
+    for name, nice in niced.items():
+        assert compose[name]["cpu_shares"] == NICE_WEIGHT[nice], name
+    shared = ("recorder", "safety", *niced)
+    assert all("cpu_shares" not in s for name, s in compose.items() if name not in shared)
     service = unit_file("forksense-recorder.service")["Service"]
     assert int(service["CPUWeight"]) == 1 and int(service["Nice"]) == 19
     others = [u for u, _ in SYSTEMD_UNITS.values() if u != "forksense-recorder.service"]
