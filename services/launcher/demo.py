@@ -12,6 +12,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from forksense.can import dbc
 from forksense.config import ServiceSettings
 from node.runtime import Service
@@ -21,18 +23,38 @@ from services.launcher.monitor import Monitor, Observed, summarise
 from services.launcher.preflight import _config
 from services.launcher.supervisor import Supervisor
 
-CANDUMP_LINE = re.compile(r"^\(\d+\.\d+\)\s+\S+\s+([0-9A-Fa-f]+)#")
+CANDUMP_LINE = re.compile(r"^\((\d+\.\d+)\)\s+\S+\s+([0-9A-Fa-f]+)#\S*\s*(\S*)")
+
+
+def can_frame_times(path: Path, frame_id: int) -> list[float]:
+    """Timestamps (s) of the frames with `frame_id` the logging process sent ('T') or of every such frame
+    when the log does not say, in file order."""
+    if not path.is_file():
+        return []
+    times = []
+    for line in path.read_text(errors="replace").splitlines():
+        hit = CANDUMP_LINE.match(line)
+        if hit and int(hit.group(2), 16) == frame_id and hit.group(3) in ("T", ""):
+            times.append(float(hit.group(1)))
+    return times
 
 
 def count_can_frames(path: Path, frame_id: int) -> int:
-    if not path.is_file():
-        return 0
-    n = 0
-    for line in path.read_text(errors="replace").splitlines():
-        hit = CANDUMP_LINE.match(line)
-        if hit and int(hit.group(1), 16) == frame_id:
-            n += 1
-    return n
+    return len(can_frame_times(path, frame_id))
+
+
+def can_period_ms(times: list[float]) -> dict:
+    """The cyclic frame's period on the bus side: p50, p99 and the largest gap between two frames."""
+    gaps = np.diff(np.asarray(times)) * 1e3 if len(times) > 1 else np.zeros(0)
+    if not gaps.size:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    pct = np.percentile(gaps, [50, 99])
+    return {
+        "p50": round(float(pct[0]), 2),
+        "p99": round(float(pct[1]), 2),
+        "max": round(float(gaps.max()), 2),
+        "n": int(gaps.size),
+    }
 
 
 def judge(summary: dict, out: Path) -> list[str]:
@@ -134,9 +156,11 @@ class Demo:
 
     def _finish(self, monitor: Monitor) -> int:
         frame_id = dbc.load_database().get_message_by_name("SafetyCommand").frame_id
-        can_frames = count_can_frames(self.out / "can.log", frame_id)
+        can_times = can_frame_times(self.out / "can.log", frame_id)
+        can_frames = len(can_times)
         summary = summarise(monitor.obs, self.sensors, can_frames, self.model)
         summary.update(run_figures(self.graph, monitor.obs))
+        summary["can_period_ms"] = can_period_ms(can_times)
         safety_counters = summary["services"].get("safety", {}).get("counters", {})
         summary["deadline_misses"] = int(safety_counters.get("deadline_miss", 0))
         summary["processes"] = {

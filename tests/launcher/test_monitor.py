@@ -5,7 +5,7 @@ from __future__ import annotations
 from forksense.contracts.counters import INFO
 from forksense.contracts.messages import Health, SafetyCommand, StageStamp, StreamStats
 from services.inference.counters import COUNTERS as INFERENCE
-from services.launcher.demo import count_can_frames, judge
+from services.launcher.demo import can_frame_times, can_period_ms, count_can_frames, judge
 from services.launcher.monitor import Observed, losses, percentiles, reasons, summarise
 from services.preprocess.counters import COUNTERS as PREPROCESS
 from services.recorder.counters import COUNTERS as RECORDER
@@ -93,6 +93,19 @@ def test_can_frames_are_counted_from_a_candump_log(tmp_path):
     )
     assert count_can_frames(log, 0x100) == 2
     assert count_can_frames(tmp_path / "missing.log", 0x100) == 0
+
+
+def test_the_can_period_is_measured_on_the_frames_sent(tmp_path):
+    log = tmp_path / "can.log"
+    lines = [f"({1 + 0.02 * i:.6f}) vcan0 100#00 T" for i in range(50)]
+    lines += ["(2.500000) vcan0 100#00 T", "(2.510000) vcan0 100#00 R", "(2.505000) vcan0 200#00 T"]
+    log.write_text("\n".join(lines) + "\n")
+    times = can_frame_times(log, 0x100)
+    assert len(times) == 51  # a received frame with the same id is not one of ours
+    got = can_period_ms(times)
+    assert got["p50"] == 20.0 and got["n"] == 50
+    assert got["max"] == round((2.5 - 1.98) * 1e3, 2)  # the one gap the sender left
+    assert can_period_ms([1.0])["p99"] is None
 
 
 def test_judge_names_what_went_wrong(tmp_path):

@@ -34,6 +34,7 @@ SUMMARY_KEYS = (
     "reactions",
     "reaction",
     "deadline_misses",
+    "can_period_ms",
 )
 
 
