@@ -30,7 +30,7 @@ from forksense.contracts.messages import Frame, Header, SafetyCommand, Segmentat
 from node.can.interface import CanBusSettings, open_bus
 from node.can.log import FrameLog
 from node.runtime import Service, derive_header, now_ns, run_service, stamp
-from services.safety import policy
+from services.safety import guard, policy
 from services.safety.config import SafetyLimits
 from services.safety.counters import COUNTERS
 
@@ -348,6 +348,12 @@ def body(svc: Service, cfg: SafetyProcessSettings) -> None:
     codec_ = dbc.CanCodec(db)
     frame_log = FrameLog(cfg.can.log_path)
     limits = load_limits(cfg)
+    if limits is not None and any(c.guard for c in limits.sensors.values()):
+        # before the cyclic sender and the loop exist: loading (or compiling) numba's kernels holds the
+        # GIL for seconds, which inside the running loop would be missed deadlines at the first Frame
+        t0 = time.monotonic()
+        guard.warm_up()
+        log.info("guard kernels ready in %.1f s", time.monotonic() - t0)
     bus = open_bus(
         cfg.can, allowlist.receive_allowlist(db, dbc.SAFETY_NODE), session=svc.session, vehicle=svc.vehicle
     )
