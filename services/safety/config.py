@@ -8,7 +8,7 @@ longer fields, lower speed cap, longer staleness bound).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -120,8 +120,23 @@ class GuardMount(_Strict):
 
     origin_xy_m: tuple[float, float]  # the sensor's x, y in the vehicle frame (deploy/config/mounts.yaml)
     self_mask: list[Box] = Field(default_factory=list)  # the truck's body, mast, forks, load: dropped
+    # the truck's self-mask file (deploy/config/self_mask.yaml: what the simulator renders as the ego
+    # body): its boxes, grown by its margin, are added to self_mask, so one file describes the truck
+    self_mask_file: str | None = None
     ground_range_m: tuple[float, float] = (2.0, 8.0)  # the ground must return in this band ...
     ground_azimuth_deg: tuple[float, float] = (-70.0, 70.0)  # ... within these azimuths
+
+    @model_validator(mode="before")
+    @classmethod
+    def _with_mask_file(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or not data.get("self_mask_file"):
+            return data
+        from forksense.lidar.self_mask import load_self_mask  # reads a file: only when one is named
+
+        mask = load_self_mask(data["self_mask_file"])  # SelfMaskError (a ValueError): one line, the file
+        m = mask.margin_m
+        grown = [(b[0] - m, b[1] + m, b[2] - m, b[3] + m, b[4] - m, b[5] + m) for b in mask.boxes().tolist()]
+        return {**data, "self_mask": [*data.get("self_mask", []), *grown]}
 
     @model_validator(mode="after")
     def _ordered(self) -> GuardMount:
