@@ -63,10 +63,11 @@ COPY deploy/graphs ./deploy/graphs
 COPY forksense ./forksense
 COPY node ./node
 COPY services ./services
-# Byte-compile the tree, and compile the numba preprocessing kernels into the image (a first start would
-# take ~5 s more).
+# Byte-compile the tree, and compile the numba kernels of preprocessing and of the safety stage's guard
+# into the image (a first start would take ~5 s more each; the safety stage is off the bus meanwhile).
 RUN python -m compileall -q forksense node services models
 USER forksense
-RUN python -c "from forksense.lidar import kernels; kernels.warm_up()"
+RUN python -c "from forksense.lidar import kernels; kernels.warm_up()" \
+    && python -c "from services.safety import guard; guard.warm_up()"
 ENTRYPOINT ["/opt/forksense/.venv/bin/python"]
 CMD ["-m", "services.cli", "--help"]
