@@ -2,8 +2,8 @@
 
 It gathers the node runtime's parts: node/service.py (Service, run_service), node/pubsub.py (publishers,
 subscribers, their rings and shared memory), node/health.py (stream meters, stage timer, rate-limited
-warnings), node/options.py (the service command-line options) and the header helpers of
-forksense/contracts/messages.py.
+warnings), node/options.py (the service command-line options), node/realtime.py (SCHED_FIFO for
+cyclic loops) and the header helpers of forksense/contracts/messages.py.
 
 A service is `main()` plus one loop. `run_service()` parses the command line (--config, --set,
 --zenoh-connect/--zenoh-listen), validates the config (one-line error, exit 2), logs the effective config,
@@ -45,6 +45,7 @@ from node.options import parse_args as _parse_args
 from node.pubsub import Publisher, Subscriber
 from node.pubsub import Ring as _Ring
 from node.pubsub import ShmOut as _ShmOut
+from node.realtime import ordinary, realtime
 from node.service import Service, run_service, setup_logging
 
 __all__ = [
@@ -59,7 +60,9 @@ __all__ = [
     "_parse_args",
     "derive_header",
     "now_ns",
+    "ordinary",
     "overrides_from",
+    "realtime",
     "run_service",
     "setup_logging",
     "stamp",

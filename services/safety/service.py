@@ -12,7 +12,6 @@ A policy section that fails validation gives FAULT + CONFIG_ERROR frames instead
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -29,7 +28,7 @@ from forksense.contracts import codec, topics
 from forksense.contracts.messages import Frame, Header, SafetyCommand, Segmentation, VehicleState
 from node.can.interface import CanBusSettings, open_bus
 from node.can.log import FrameLog
-from node.runtime import Service, derive_header, now_ns, run_service, stamp
+from node.runtime import Service, derive_header, now_ns, ordinary, realtime, run_service, stamp
 from services.safety import guard, policy
 from services.safety.config import SafetyLimits
 from services.safety.counters import COUNTERS
@@ -319,27 +318,6 @@ class FrameWorker(threading.Thread):
                 self.svc.ratelog.warning(f"frame:{self.sensor}", f"{self.sensor}: frame dropped: {exc}")
                 continue
             self.latest, self.header = frame, msg.header
-
-
-def realtime(priority: int) -> str:
-    """SCHED_FIFO for this thread and the threads it starts from now on, where allowed. Returns what it
-    did, for the log: a box without the privilege runs SCHED_OTHER, and says so."""
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return "real-time scheduling off"
-    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-        return f"already real-time (policy {os.sched_getscheduler(0)}, e.g. from the systemd unit)"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as exc:
-        return f"SCHED_FIFO {priority} not permitted ({exc.strerror}): running SCHED_OTHER"
-    return f"SCHED_FIFO priority {priority}"
-
-
-def ordinary() -> None:
-    """Back to SCHED_OTHER for this thread (always allowed): the guard's 10 ms scans must not run at the
-    sender's real-time priority."""
-    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def body(svc: Service, cfg: SafetyProcessSettings) -> None:

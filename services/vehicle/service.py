@@ -26,7 +26,7 @@ from forksense.contracts.messages import VehicleState
 from forksense.scenario import RouteSpec, load_scenario
 from node.can.interface import CanBusSettings, GuardedSender, open_bus
 from node.can.log import FrameLog
-from node.runtime import Service, derive_header, now_ns, run_service
+from node.runtime import Service, derive_header, now_ns, realtime, run_service
 from services.vehicle import dynamics as D
 from services.vehicle.counters import COUNTERS
 
@@ -42,6 +42,9 @@ class VehicleSimSettings(ServiceSettings):
     accel_mps2: float = Field(0.5, gt=0)
     decel_mps2: float = Field(1.0, gt=0)  # loaded truck
     max_steer_rad: float = Field(1.0, gt=0)
+    # SCHED_FIFO priority of the 50 Hz control loop and the CAN receiver where the OS allows it, below
+    # the safety stage's sender (30): a controller that misses frames goes to its safe state; 0: never ask
+    realtime_priority: int = Field(25, ge=0, le=99)
 
     @model_validator(mode="after")
     def _has_route(self) -> VehicleSimSettings:
@@ -110,6 +113,7 @@ def resolve_route(cfg: VehicleSimSettings) -> RouteSpec:
 
 
 def body(svc: Service, cfg: VehicleSimSettings) -> None:
+    log.info("control loop and CAN receiver: %s", realtime(cfg.realtime_priority))
     route = resolve_route(cfg)
     db = dbc.load_database()
     codec_ = dbc.CanCodec(db)
