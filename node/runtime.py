@@ -45,7 +45,7 @@ from node.options import parse_args as _parse_args
 from node.pubsub import Publisher, Subscriber
 from node.pubsub import Ring as _Ring
 from node.pubsub import ShmOut as _ShmOut
-from node.realtime import ordinary, realtime
+from node.realtime import lower_to, ordinary, realtime
 from node.service import Service, run_service, setup_logging
 
 __all__ = [
@@ -59,6 +59,7 @@ __all__ = [
     "_StageTimer",
     "_parse_args",
     "derive_header",
+    "lower_to",
     "now_ns",
     "ordinary",
     "overrides_from",

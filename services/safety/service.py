@@ -28,12 +28,13 @@ from forksense.contracts import codec, topics
 from forksense.contracts.messages import Frame, Header, SafetyCommand, Segmentation, VehicleState
 from node.can.interface import CanBusSettings, open_bus
 from node.can.log import FrameLog
-from node.runtime import Service, derive_header, now_ns, ordinary, realtime, run_service, stamp
+from node.runtime import Service, derive_header, lower_to, now_ns, realtime, run_service, stamp
 from services.safety import guard, policy
 from services.safety.config import SafetyLimits
 from services.safety.counters import COUNTERS
 
 log = logging.getLogger("forksense")
+GUARD_BELOW_LOOP = 10  # the guard workers' real-time priority under the decision loop's
 
 
 class _SafetyService(ServiceSettings):
@@ -296,15 +297,18 @@ class FrameWorker(threading.Thread):
     (policy.prepare_frame), so the 50 Hz decision loop only reads the result. numba's kernels release
     the GIL: on two cores the scan runs beside the loop, not inside its 20 ms."""
 
-    def __init__(self, svc: Service, name: str, limits: SafetyLimits, timeline: Timeline) -> None:
+    def __init__(
+        self, svc: Service, name: str, limits: SafetyLimits, timeline: Timeline, priority: int = 0
+    ) -> None:
         super().__init__(name=f"guard-{name}", daemon=True)
         self.svc, self.sensor, self.limits, self.timeline = svc, name, limits, timeline
+        self.priority = priority  # below the loop's: the loop pre-empts a 10 ms scan
         self.sub = svc.subscriber("frame", depth=1, sensor=name)
         self.latest: policy.FrameInput | None = None
         self.header: Header | None = None
 
     def run(self) -> None:
-        ordinary()
+        lower_to(self.priority)
         while self.svc.running:
             msg = self.sub.recv(timeout_s=0.2)
             if msg is None:
@@ -348,7 +352,9 @@ def body(svc: Service, cfg: SafetyProcessSettings) -> None:
     sensors = list(limits.sensors) if limits else []
     subs = {name: svc.subscriber("segmentation", sensor=name) for name in sensors}
     workers = {
-        n: FrameWorker(svc, n, limits, timeline) for n in sensors if limits and limits.sensors[n].guard
+        n: FrameWorker(svc, n, limits, timeline, cfg.realtime_priority - GUARD_BELOW_LOOP)
+        for n in sensors
+        if limits and limits.sensors[n].guard
     }
     for w in workers.values():
         w.start()

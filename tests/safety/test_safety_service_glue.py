@@ -118,16 +118,34 @@ def test_unhealthy_upstream_is_restrictive():
     assert d.state is SafetyState.STOP and d.reason & Reason.UPSTREAM_UNHEALTHY
 
 
-def test_realtime_is_asked_for_and_refusal_is_reported():
-    import os
+def test_realtime_is_asked_for_every_thread_and_refusal_is_reported():
+    """Every thread of the process goes real-time (a normal-priority thread holding the GIL would stall
+    the loop on a loaded box); a worker lowers itself; refusal is a line, not an error. Runs in a child
+    process so that the test session's own threads keep their policy."""
+    import subprocess
+    import sys
 
-    from services.safety.service import ordinary, realtime
-
-    assert realtime(0) == "real-time scheduling off"
-    before = os.sched_getscheduler(0)
-    said = realtime(10)
-    assert said.startswith(("SCHED_FIFO", "already real-time")), said
-    if os.sched_getscheduler(0) == os.SCHED_FIFO and before != os.SCHED_FIFO:
-        assert said == "SCHED_FIFO priority 10"
-    ordinary()
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER or before != os.SCHED_OTHER
+    probe = """
+import os, threading, time
+from node.realtime import REALTIME, lower_to, ordinary, policy_of, realtime
+assert realtime(0) == "real-time scheduling off"
+stop = threading.Event()
+early = threading.Thread(target=stop.wait); early.start()   # a thread that exists before the call
+said = realtime(10)
+print(said)
+if said.startswith("SCHED_FIFO"):
+    assert policy_of(early.native_id) == os.SCHED_FIFO, "an earlier thread kept its policy"
+    seen = {}
+    def worker():
+        lower_to(5); seen["prio"] = os.sched_getparam(0).sched_priority; ordinary()
+        seen["after"] = os.sched_getscheduler(0)
+    t = threading.Thread(target=worker); t.start(); t.join()
+    assert seen == {"prio": 5, "after": os.SCHED_OTHER}, seen
+    print("threads real-time, worker lowered")
+else:
+    assert "not permitted" in said or said.startswith("already"), said
+stop.set(); early.join()
+"""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith(("SCHED_FIFO", "already real-time")) or "not permitted" in out.stdout
