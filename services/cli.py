@@ -20,7 +20,7 @@ COMMAND_MODULES = (
     "services.preprocess.commands",  # preprocess
     "services.inference.commands",  # inference, quantize
     "services.safety.commands",  # safety
-    "services.vehicle.commands",  # vehicle-sim
+    "services.vehicle.commands",  # vehicle-sim, can reset
     "services.recorder.commands",  # recorder run, recorder snapshot
     "models.commands",  # train, evaluate, export, models
 )

@@ -1,10 +1,10 @@
 """The CAN interface of forksense, read from proto/forksense.dbc (the only definition of the frames).
 
-Holds the enums shared with the DBC (State, Direction, Reason bit flags: checked against the DBC's value
-tables when it is loaded), and `CanCodec`, which encodes frames through cantools with `strict=True` and
-E2E protection, and decodes received payloads with an explicit range check (cantools does not check
-ranges on decode). Pure: no bus, no clock. cantools is imported when a database is loaded, so the enums
-can be imported by pure modules cheaply.
+Holds the enums shared with the DBC (State, Direction, Reason bit flags, ResetRequest: checked against
+the DBC's value tables when it is loaded), and `CanCodec`, which encodes frames through cantools with
+`strict=True` and E2E protection, and decodes received payloads with an explicit range check (cantools
+does not check ranges on decode). Pure: no bus, no clock. cantools is imported when a database is
+loaded, so the enums can be imported by pure modules cheaply.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ SAFETY_NODE = "forksense_safety"
 VEHICLE_NODE = "vehicle_controller"
 SAFETY_COMMAND = "SafetyCommand"
 VEHICLE_STATE = "VehicleState"
+OPERATOR_RESET = "OperatorReset"
 DIST_NONE_M = 50.8  # NearestObstacleDist / NearestPersonDist value meaning "none within the fields"
 DIST_STEP_M = 0.4
 AGE_MAX_MS = 6300.0  # above every accepted age (the CPU profile's segmentations: 5000 ms)
@@ -41,6 +42,13 @@ class Direction(enum.IntEnum):
     FORWARD = 1
     REVERSE = 2
     STANDSTILL = 3
+
+
+class ResetRequest(enum.IntEnum):
+    """OperatorReset.Request: RESET is two bits away from NONE and from all ones (a stuck nibble)."""
+
+    NONE = 0
+    RESET = 0b1010
 
 
 class Reason(enum.IntFlag):
@@ -84,6 +92,12 @@ class SafetyFrame:
 
 
 @dataclass(frozen=True)
+class ResetFrame:
+    request: ResetRequest
+    counter: int = 0
+
+
+@dataclass(frozen=True)
 class VehicleFrame:
     speed_mps: float
     steering_angle_rad: float
@@ -114,11 +128,13 @@ def load_database(path: str | Path = DBC_PATH) -> Any:
     db: Any = cantools.database.load_file(str(path))  # a DBC file: a cantools.database.can.Database
     safety = db.get_message_by_name(SAFETY_COMMAND)
     vehicle = db.get_message_by_name(VEHICLE_STATE)
-    for message in (safety, vehicle):
+    reset = db.get_message_by_name(OPERATOR_RESET)
+    for message in (safety, vehicle, reset):
         _check_e2e_layout(message)
     _check_choices(safety, "State", SafetyState)
     _check_choices(safety, "Reason", Reason)
     _check_choices(vehicle, "Direction", Direction)
+    _check_choices(reset, "Request", ResetRequest)
     return db
 
 
@@ -138,6 +154,7 @@ class CanCodec:
         self.db = db
         self.safety = db.get_message_by_name(SAFETY_COMMAND)
         self.vehicle = db.get_message_by_name(VEHICLE_STATE)
+        self.reset = db.get_message_by_name(OPERATOR_RESET)
 
     @staticmethod
     def data_id(message: Any) -> int:
@@ -176,6 +193,9 @@ class CanCodec:
         }
         return self._encode(self.vehicle, signals, frame.counter)
 
+    def encode_reset(self, frame: ResetFrame) -> bytes:
+        return self._encode(self.reset, {"Request": int(frame.request)}, frame.counter)
+
     def _decode_checked(self, message: Any, payload: bytes) -> dict[str, float]:
         if len(payload) != message.length:
             raise FrameError(f"{message.name}: length {len(payload)} != {message.length}")
@@ -211,3 +231,11 @@ class CanCodec:
             direction=Direction(int(v["Direction"])),
             counter=int(v["AliveCounter"]),
         )
+
+    def decode_reset(self, payload: bytes) -> ResetFrame:
+        """Only NONE and RESET: any other Request value (a stuck or flipped bit) is a FrameError."""
+        v = self._decode_checked(self.reset, payload)
+        request = int(v["Request"])
+        if request not in {int(r) for r in ResetRequest}:
+            raise FrameError(f"{OPERATOR_RESET}.Request = {request} is neither NONE (0) nor RESET (10)")
+        return ResetFrame(ResetRequest(request), int(v["AliveCounter"]))

@@ -171,11 +171,11 @@ def _decide(
     inputs: Inputs, state: PolicyState, limits: SafetyLimits, now_ns: int
 ) -> tuple[Decision, PolicyState]:
     if state.state is SafetyState.FAULT:
-        if not _reset_allowed(inputs, limits, now_ns):
+        if not reset_allowed(inputs, limits, now_ns):
             return Decision(SafetyState.FAULT, 0.0, state.reason), state
         state = PolicyState(SafetyState.STOP, state.reason, None)
     assessed = _assess(inputs, limits, now_ns)
-    if state.person_latched and not _reset_allowed(inputs, limits, now_ns):
+    if state.person_latched and not reset_allowed(inputs, limits, now_ns):
         # manual release: a person STOP stays until an operator's reset at standstill; what the inputs
         # ask for now is still reported
         kept = replace(state, clear_since_ns=None)
@@ -198,7 +198,8 @@ def _latches(a: _Assessment, limits: SafetyLimits) -> bool:
     )
 
 
-def _reset_allowed(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> bool:
+def reset_allowed(inputs: Inputs, limits: SafetyLimits, now_ns: int) -> bool:
+    """An operator's reset request with the vehicle state fresh, valid and at standstill."""
     vehicle = inputs.vehicle
     return (
         inputs.reset_fault

@@ -1,7 +1,8 @@
 """Safety service: the latest segmentation per sensor + vehicle state from CAN -> decide() -> cyclic CAN.
 
 Streams in: `fk/{vehicle}/perception/{sensor}/segmentation` (10 Hz, per configured sensor),
-`fk/{vehicle}/health/*` (1 Hz, upstream services), VehicleState frames on CAN (50 Hz). Out: the
+`fk/{vehicle}/health/*` (1 Hz, upstream services), VehicleState frames on CAN (50 Hz), OperatorReset
+frames on CAN (while the operator holds the reset button: one reset request per press, reset.py). Out: the
 SafetyCommand frame on CAN every 20 ms from python-can's cyclic sender, whose modifier fills in the
 latest decision, the alive counter and the CRC, so frames keep going (STOP, or FAULT when the decision
 loop stalls) whatever happens upstream; `fk/{vehicle}/safety/command` and `fk/{vehicle}/vehicle/state`
@@ -33,6 +34,7 @@ from node.runtime import Service, derive_header, now_ns, run_service, stamp
 from services.safety import policy
 from services.safety.config import SafetyLimits
 from services.safety.counters import COUNTERS
+from services.safety.reset import ResetRequests
 
 log = logging.getLogger("forksense")
 
@@ -101,13 +103,15 @@ def frame_input(msg: Frame, timeline: Timeline) -> policy.FrameInput:
 
 
 class VehicleStateReceiver(can.Listener):
-    """Notifier thread: E2E check, range-checked decode; everything else is counted and dropped."""
+    """Notifier thread: VehicleState (E2E check, range-checked decode) and OperatorReset (handed to
+    `resets`, its own E2E receiver); everything else is counted and dropped."""
 
     def __init__(self, codec_: dbc.CanCodec, svc: Service, frame_log: FrameLog) -> None:
         self.codec, self.svc, self.log = codec_, svc, frame_log
         msg = codec_.vehicle
         self.e2e = e2e.E2EReceiver(codec_.data_id(msg), msg.length, codec_.timeout_ms(msg) * 1_000_000)
         self.allow = allowlist.receive_allowlist(codec_.db, dbc.SAFETY_NODE)
+        self.resets = ResetRequests(codec_, svc.count)
         self.latest: policy.VehicleInput | None = None
         self.last_frame: dbc.VehicleFrame | None = None
 
@@ -117,6 +121,9 @@ class VehicleStateReceiver(can.Listener):
             self.svc.count("can_rx_unknown_id")
             return
         t = time.monotonic_ns()  # receipt on the decisions' clock (Timeline); E2E timeouts too
+        if msg.arbitration_id == self.resets.frame_id:
+            self.resets.receive(bytes(msg.data), t)
+            return
         status = self.e2e.receive(bytes(msg.data), t)
         if not status.accepted:
             self.svc.count(f"can_rx_{status.value}")
@@ -423,12 +430,18 @@ def loop(
         _read_inputs(svc, subs, io, latest, headers)
         frames = {n: w.latest for n, w in workers.items() if w.latest is not None}
         used = {**headers, **{f"frame:{n}": w.header for n, w in workers.items() if w.header is not None}}
-        inputs = policy.Inputs(dict(latest), receiver.latest, io.upstream.unhealthy(), frames=frames)
+        now = io.timeline.now()
+        reset = receiver.resets.take(now)
+        inputs = policy.Inputs(dict(latest), receiver.latest, io.upstream.unhealthy(), reset, frames)
         with svc.stage("decide") as decide:
             if limits is None:
-                decision, state = policy.fault_decision(dbc.Reason.CONFIG_ERROR)
+                decision, state_after = policy.fault_decision(dbc.Reason.CONFIG_ERROR)
             else:
-                decision, state = policy.decide(inputs, state, limits, io.timeline.now())
+                decision, state_after = policy.decide(inputs, state, limits, now)
+        if reset:
+            allowed = limits is not None and policy.reset_allowed(inputs, limits, now)
+            log_reset(state, state_after, allowed, receiver.latest)
+        state = state_after
         sender.update(decision)
         header = command_header(list(used.values()), decide.start_ns)
         io.commands.put(command_message(decision, sender.counter, receiver.latest, header))
@@ -437,6 +450,24 @@ def loop(
         svc.status = f"{decision.state.name} {_reason_names(int(decision.reason))}{deadline.status()}"
         next_t = max(next_t + period_s, time.monotonic() - period_s)  # no burst after a stall
         svc.wait(max(0.0, next_t - time.monotonic()))
+
+
+def log_reset(
+    before: policy.PolicyState, after: policy.PolicyState, allowed: bool, v: policy.VehicleInput | None
+) -> str:
+    """One line per operator reset press: what it released, or why it did nothing (returned for tests)."""
+    was = "FAULT" if before.state is dbc.SafetyState.FAULT else "person STOP"
+    if before.state is not dbc.SafetyState.FAULT and not before.person_latched:
+        line = f"operator reset: nothing latched ({before.state.name})"
+    elif not allowed:
+        speed = "no vehicle state" if v is None else f"vehicle at {v.speed_mps:.2f} m/s"
+        line = f"operator reset refused: needs a fresh, valid vehicle state at standstill ({speed})"
+    elif after.state is dbc.SafetyState.FAULT or after.person_latched:
+        line = f"operator reset: {was} latched again at once (the cause is still there)"
+    else:
+        line = f"operator reset: {was} released to {after.state.name} (the hold runs from here)"
+    log.info("%s", line)
+    return line
 
 
 class Deadline:

@@ -18,13 +18,14 @@ def msg(can_id: int, extended: bool = False, length: int = 8, **kw) -> can.Messa
 def test_sweep_all_standard_ids():
     allowed = [i for i in range(0x800) if SAFETY_SEND.allows(msg(i))]
     assert allowed == [0x100]
-    assert [i for i in range(0x800) if VEHICLE_SEND.allows(msg(i))] == [0x200]
-    assert [i for i in range(0x800) if SAFETY_RECV.allows(msg(i))] == [0x200]
+    assert [i for i in range(0x800) if VEHICLE_SEND.allows(msg(i))] == [0x200, 0x201]
+    # VehicleState and the operator's OperatorReset: both the truck controller's, both received
+    assert [i for i in range(0x800) if SAFETY_RECV.allows(msg(i))] == [0x200, 0x201]
 
 
 def test_sweep_extended_ids_around_and_equal_to_ids_in_use():
     # the ids of the DBC as 29-bit ids, their neighbours, and a stride over the 29-bit space
-    ids = {i + d for i in (0x100, 0x200) for d in range(-3, 4)} | set(range(0, 1 << 29, 1 << 17))
+    ids = {i + d for i in (0x100, 0x200, 0x201) for d in range(-3, 4)} | set(range(0, 1 << 29, 1 << 17))
     assert not [i for i in ids if SAFETY_SEND.allows(msg(i, extended=True))]
 
 

@@ -9,6 +9,8 @@ from forksense.can.dbc import (
     Direction,
     FrameError,
     Reason,
+    ResetFrame,
+    ResetRequest,
     SafetyFrame,
     SafetyState,
     VehicleFrame,
@@ -36,8 +38,48 @@ def test_messages_ids_and_cycle_times():
     assert [(m.name, m.frame_id, m.length, m.is_extended_frame, m.cycle_time) for m in DB.messages] == [
         ("SafetyCommand", 0x100, 8, False, 20),
         ("VehicleState", 0x200, 8, False, 20),
+        ("OperatorReset", 0x201, 8, False, 20),
     ]
     assert CODEC.timeout_ms(CODEC.safety) == 100
+    assert CODEC.timeout_ms(CODEC.reset) == 100
+    ids = {CODEC.data_id(m) for m in DB.messages}
+    assert len(ids) == 3  # a frame of one message never passes the CRC check of another
+
+
+@pytest.mark.parametrize("request_", list(ResetRequest))
+def test_reset_roundtrip(request_):
+    data = CODEC.encode_reset(ResetFrame(request_, counter=9))
+    assert CODEC.decode_reset(data) == ResetFrame(request_, 9)
+    assert e2e.frame_crc(CODEC.data_id(CODEC.reset), data) == data[0]
+    assert data[1] >> 4 == int(request_) and data[2:] == bytes(6)
+
+
+def raw_reset(request_raw: int) -> bytes:
+    data = bytearray(8)
+    data[1] = (request_raw << 4) | 5
+    return e2e.protect(CODEC.data_id(CODEC.reset), bytes(data))
+
+
+def test_reset_request_needs_two_bit_changes_from_none_and_from_a_stuck_nibble():
+    reset = int(ResetRequest.RESET)
+    for base in (int(ResetRequest.NONE), 0xF):
+        assert bin(reset ^ base).count("1") >= 2
+        for bit in range(4):  # one flipped bit of the idle value, or of all ones
+            assert base ^ (1 << bit) != reset
+
+
+@pytest.mark.parametrize("request_raw", [v for v in range(16) if v not in (0, 10)])
+def test_decode_refuses_every_other_request_value(request_raw):
+    """Stuck-at-one nibble (15), one flipped bit of NONE (1, 2, 4, 8) or of RESET (2, 8, 11, 14), and
+    every other value: neither NONE nor RESET, a FrameError (values above 10 also fail the range)."""
+    with pytest.raises(FrameError, match="Request"):
+        CODEC.decode_reset(raw_reset(request_raw))
+    assert CODEC.decode_reset(raw_reset(10)).request is ResetRequest.RESET
+
+
+def test_reset_frame_of_another_length_is_refused():
+    with pytest.raises(FrameError):
+        CODEC.decode_reset(bytes(2))
 
 
 def test_safety_roundtrip_rounds_conservatively():
@@ -139,6 +181,7 @@ def bad_db(tmp_path, old: str, new: str):
             'SG_ AliveCounter : 48|4@1+ (1,0) [0|14] "" forksense_safety',
         ),
         ('BA_ "E2EDataId" BO_ 512 4354;', ""),
+        ('10 "RESET"', '9 "RESET"'),
     ],
 )
 def test_load_rejects_a_dbc_that_drifted(tmp_path, old, new):

@@ -53,6 +53,7 @@ def test_every_command_module_imports_and_registers():
         "inference",
         "safety",
         "vehicle-sim",
+        "can",
         "recorder",
     } <= commands
 
