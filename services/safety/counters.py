@@ -1,6 +1,6 @@
 """The safety service's Health counters and their kinds (forksense/contracts/counters.py)."""
 
-from forksense.contracts.counters import DROP, REJECT, Counter, CounterTable
+from forksense.contracts.counters import DROP, INFO, REJECT, Counter, CounterTable
 
 CAN_RX = CounterTable(
     Counter("can_rx_unknown_id", REJECT, "a received frame id outside the receive allowlist"),
