@@ -65,8 +65,9 @@ NOT_FRESH = GEOMETRY_BAD | Reason.UPSTREAM_UNHEALTHY
 
 def _fresh_for(trace, duration_ms: float) -> bool:
     recent = trace.since(time.time_ns() - int(duration_ms * 1e6))
-    # at least 10 Hz of the 50 Hz commands: a loaded box delays the loop (its misses are DEADLINE_MISS)
-    return len(recent) >= duration_ms / 100 and not any(c[2] & NOT_FRESH for c in recent)
+    # the commands keep coming; their rate is not what this checks: a loaded shared box slowed the 50 Hz
+    # loop to 5-9 Hz in some runs (its misses are DEADLINE_MISS frames, counted and logged by the service)
+    return len(recent) >= duration_ms / 500 and not any(c[2] & NOT_FRESH for c in recent)
 
 
 def _wait_fresh(live, trace, timeout_s: float, what: str) -> float:
