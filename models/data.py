@@ -12,6 +12,7 @@ them at random (the paper's "treat each of the two sensors separately by randoml
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,23 +60,32 @@ def open_kitti(root: str | Path, split: str | None) -> KittiDataset:
     return ds
 
 
-def _cache_key(ds: KittiDataset, spec: InputSpec) -> dict:
-    files = [[str(f.bin_path), f.bin_path.stat().st_mtime_ns, f.points] for f in ds.frames]
+def _cache_key(ds: KittiDataset, spec: InputSpec, picked: list[int]) -> dict:
+    files = [
+        [str(f.bin_path), f.bin_path.stat().st_mtime_ns, f.points] for f in (ds.frames[i] for i in picked)
+    ]
     root = str(ds.root.resolve())
     return {"version": CACHE_VERSION, "root": root, "normals": normals_settings(spec), "files": files}
 
 
 def build_cache(
-    root: str | Path, split: str | None, cache_dir: str | Path, spec: InputSpec
+    root: str | Path,
+    split: str | None,
+    cache_dir: str | Path,
+    spec: InputSpec,
+    max_frames: int | None = None,
 ) -> list[CachedFrame]:
     """Preprocess every frame of a split once; reuse the cache when the dataset has not changed.
 
-    Only the spec's normals settings matter here (mean/std are applied later, by `pack`).
+    Only the spec's normals settings matter here (mean/std are applied later, by `pack`). With
+    `max_frames`, only every k-th frame (k = ceil(n / max_frames)) is preprocessed and returned: a
+    validation split of hundreds of scans then costs the few it is scored on.
     """
     ds = open_kitti(root, split)
     out = Path(cache_dir) / f"{split or 'all'}_{spec.normals}"
     manifest = out / "manifest.json"
-    key = _cache_key(ds, spec)
+    picked = list(range(0, len(ds), max(1, math.ceil(len(ds) / max_frames)) if max_frames else 1))
+    key = _cache_key(ds, spec, picked)
     if manifest.exists():
         try:
             doc = json.loads(manifest.read_text())
@@ -84,7 +94,7 @@ def build_cache(
         except (OSError, ValueError, KeyError, TypeError):
             pass  # an unreadable manifest is rebuilt, not trusted
     out.mkdir(parents=True, exist_ok=True)
-    entries = [_cache_frame(ds, i, out, spec) for i in range(len(ds))]
+    entries = [_cache_frame(ds, i, out, spec) for i in picked]
     doc = {"key": key, "frames": [_entry_to_json(e) for e in entries]}
     manifest.write_text(json.dumps(doc))
     return entries

@@ -12,7 +12,6 @@ InputSpec with the mean/std computed from the training data, and the training-da
 from __future__ import annotations
 
 import csv
-import math
 import time
 from pathlib import Path
 
@@ -188,9 +187,7 @@ class Trainer:
         cache = cfg.data.cache_dir or Path(cfg.data.root) / ".forksense_cache"
         base = InputSpec(height=cfg.height, width=cfg.width, normals=cfg.data.normals)
         train = build_cache(cfg.data.root, cfg.data.train_split, cache, base)
-        valid = build_cache(cfg.data.root, cfg.data.valid_split, cache, base)
-        if cfg.data.valid_max_frames:
-            valid = valid[:: max(1, math.ceil(len(valid) / cfg.data.valid_max_frames))]
+        valid = build_cache(cfg.data.root, cfg.data.valid_split, cache, base, cfg.data.valid_max_frames)
         if resume_ckpt is not None:
             self.spec = InputSpec.model_validate(resume_ckpt["input_spec"])
         else:

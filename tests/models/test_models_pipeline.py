@@ -45,6 +45,14 @@ def test_cache_and_dataset_items(tiny_kitti, tmp_path):
     assert torch.all(x[:, y == 0] == 0)  # no return: exactly 0 after normalisation
 
 
+def test_cache_max_frames_preprocesses_only_the_picked_frames(tiny_kitti, tmp_path):
+    picked = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC, max_frames=2)
+    assert [e.index for e in picked] == [0, 2]  # every ceil(4 / 2) = 2nd frame
+    assert len(list((tmp_path / "cache" / "train_forward").glob("*_labels.npy"))) == 2
+    full = build_cache(tiny_kitti, "train", tmp_path / "cache", SPEC)
+    assert len(full) == 4  # another pick is another key: rebuilt, not the 2-frame cache
+
+
 def test_missing_label_file_named_before_training(tiny_kitti, tmp_path):
     victim = tiny_kitti / "sequences" / "00" / "labels" / "000002.label"
     victim.unlink()
