@@ -156,15 +156,15 @@ def _print_result(result: dict) -> None:
 
 
 def _export(args) -> int:
+    from models.evaluate import card_metrics
     from models.export import ExportError, export
     from models.train import CheckpointError
 
     metrics = None
     if args.metrics:
         try:
-            doc = json.loads(args.metrics.read_text())
-            metrics = {"test_miou": doc["miou"], **{f"test_iou_{k}": v for k, v in doc["iou"].items()}}
-        except (OSError, ValueError, KeyError) as exc:
+            metrics = card_metrics(json.loads(args.metrics.read_text()))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             return _fail(f"{args.metrics}: not an evaluate --json result ({type(exc).__name__})", "export")
     try:
         widths = None if args.widths == "fixed" else tuple(int(w) for w in args.widths.split(",") if w)

@@ -173,6 +173,34 @@ def seed_summary(results: list[dict]) -> dict:
     }
 
 
+def card_metrics(doc: dict) -> dict[str, float]:
+    """The model card's metrics from an `evaluate --json` result: one test set (test_miou, test_iou_C),
+    several (test_miou_mean / _worst, test_iou_C_mean / _worst) and, with --real, the worst real-data
+    check over every recording and sensor (real_near_ground_min, real_above_non_ground_min,
+    real_person_max). KeyError / TypeError where the document is none of these."""
+    out: dict[str, float] = {}
+    if "summary" in doc:
+        s = doc["summary"]
+        out = {"test_miou_mean": s["miou_mean"], "test_miou_worst": s["miou_worst"]}
+        for name in s["iou_mean"]:
+            out[f"test_iou_{name}_mean"] = s["iou_mean"][name]
+            out[f"test_iou_{name}_worst"] = s["iou_worst"][name]
+    elif "miou" in doc:
+        out = {"test_miou": doc["miou"], **{f"test_iou_{k}": v for k, v in doc["iou"].items()}}
+    checked = [s for r in doc.get("real", []) for s in r.get("sensors", {}).values()]
+    for key, name, pick in (
+        ("near_ground_ground", "real_near_ground_min", min),
+        ("above_non_ground", "real_above_non_ground_min", min),
+        ("person", "real_person_max", max),
+    ):
+        values = [s[key] for s in checked if s.get(key) is not None]
+        if values:
+            out[name] = pick(values)
+    if not out:
+        raise KeyError("miou")
+    return out
+
+
 def write_plots(ev: Evaluation, out_dir: Path, title: str) -> list[Path]:
     """confusion.png (row-normalised over ground truth, ignored class left out) and iou.png."""
     import matplotlib

@@ -11,7 +11,7 @@ import pytest
 
 from forksense.lidar.preprocessing import Preprocessed
 from models import commands
-from models.evaluate import seed_summary
+from models.evaluate import card_metrics, seed_summary
 from models.realcheck import Checks, check_all, fit_plane, levelling
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "ouster"
@@ -73,6 +73,25 @@ def test_seed_summary_mean_and_worst():
     s = seed_summary([a, b])
     assert (s["miou_mean"], s["miou_worst"]) == (70.0, 60.0)
     assert s["iou_mean"] == {"person": 80.0, "car": 70.0} and s["iou_worst"] == {"person": 70.0, "car": 50.0}
+
+
+def test_card_metrics_from_seeds_and_real_checks():
+    a = {"miou": 80.0, "iou": {"person": 70.0}}
+    b = {"miou": 60.0, "iou": {"person": 90.0}}
+    sensor = {"near_ground_ground": 97.5, "above_non_ground": 99.0, "person": 0.2}
+    real = [
+        {"recording": "a.osf", "sensors": {"s0": sensor, "s1": {**sensor, "person": 1.5, "flicker": None}}},
+        {"recording": "b.pcap", "sensors": {"s": {**sensor, "near_ground_ground": 91.0}}},
+        {"recording": "c.pcap", "error": "cannot run"},
+    ]
+    m = card_metrics({"per_data": [a, b], "summary": seed_summary([a, b]), "real": real})
+    assert (m["test_miou_mean"], m["test_miou_worst"]) == (70.0, 60.0)
+    assert (m["test_iou_person_mean"], m["test_iou_person_worst"]) == (80.0, 70.0)
+    real_keys = ("real_near_ground_min", "real_above_non_ground_min", "real_person_max")
+    assert tuple(m[k] for k in real_keys) == (91.0, 99.0, 1.5)
+    assert card_metrics(a) == {"test_miou": 80.0, "test_iou_person": 70.0}
+    with pytest.raises(KeyError):
+        card_metrics({"model": "m"})
 
 
 def test_evaluate_several_datasets_prints_mean_and_worst(tiny_kitti, tmp_path, capsys):
