@@ -178,7 +178,7 @@ def test_deploy_configs_validate(name):
     root = Path(__file__).parents[2]
     cfg = load(InferenceConfig, root / "deploy" / "config" / name)
     # the deploy configs carry the shipped model card's input section (normalisation included)
-    card = ModelCard.load(root / "models" / "shipped" / "forksense_xs.card.json")
+    card = ModelCard.load(card_path(resolve_model_path(None)))
     assert cfg.runtime.providers[-1] == "CPUExecutionProvider" and cfg.input == card.input
 
 

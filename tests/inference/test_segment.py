@@ -12,14 +12,16 @@ import yaml
 from forksense.lidar import ouster_io
 from forksense.lidar.geometry import mount_transform
 from forksense.lidar.preprocessing import NPZ_ARRAYS
+from forksense.paths import SHIPPED_MODELS_DIR
 from services.cli import main
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "shipped" / "forksense_xs.onnx"
+# the one shipped model (the inference service refuses a folder with several), or None
+SHIPPED = next(iter(sorted(SHIPPED_MODELS_DIR.glob("*.onnx"))), None)
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _shipped():
-    if not SHIPPED.is_file():
+    if SHIPPED is None:
         pytest.skip("no shipped model")
 
 
@@ -57,7 +59,7 @@ def test_every_complete_frame_is_written(tmp_path, synthetic_ouster, capsys, kin
     assert abs(float(np.median(d["z"][d["valid"]]))) < 0.3  # the mount levels the synthetic ground
     summary = json.loads((out / "segment.json").read_text())
     assert summary["frames"] == {"front": 3} and summary["sensors"]["front"]["mode"] == f"128x{columns}@10"
-    assert summary["model"].endswith("forksense_xs.onnx")
+    assert summary["model"].endswith(SHIPPED.name)  # no --model: the shipped one
 
 
 def test_rrd_is_written(tmp_path, synthetic_ouster):

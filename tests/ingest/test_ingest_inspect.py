@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from forksense.lidar import kitti, ouster_io
+from forksense.paths import SHIPPED_MODELS_DIR
 from services import cli
 
 
@@ -103,7 +104,8 @@ def test_inspect_says_whether_the_sensor_fits_the_model(
     assert cli.main(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     takes = "the model takes 128 x 512/1024/2048"
-    want = "fits forksense_xs.onnx (takes 128 x 512/1024/2048)" if fits else f"is {rows} x {columns}, {takes}"
+    shipped = sorted(p.name for p in SHIPPED_MODELS_DIR.glob("*.onnx") if not p.stem.endswith("_int8"))
+    want = f"fits {shipped[0]} (takes 128 x 512/1024/2048)" if fits else f"is {rows} x {columns}, {takes}"
     assert want in out
 
 

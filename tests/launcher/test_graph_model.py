@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from forksense.contracts.modelcard import ModelCard, card_path
+from services.inference.runtime import resolve_model_path
 from services.launcher.graph import check_service_configs, load_graph, model_overrides, resolve
 from services.launcher.run import apply_overrides
 
@@ -35,7 +36,7 @@ def test_standalone_configs_match_the_shipped_card(name):
     from services.preprocess.service import CONFIG_MODEL as PREPROCESS
 
     root = Path(__file__).resolve().parents[2]
-    card = ModelCard.load(root / "models" / "shipped" / "forksense_xs.card.json")
+    card = ModelCard.load(card_path(resolve_model_path(None)))
     cfg = load(
         INFERENCE if name.startswith("inference") else PREPROCESS, root / "deploy" / "config" / f"{name}.yaml"
     )
