@@ -53,6 +53,6 @@ optim:
   plateau_patience: 5
   plateau_factor: 0.5
   autocast: none  # bf16 autocast measured 8x slower per step for this network on this CPU
-  max_minutes: 70
+  max_minutes: 45  # ends by the deadline on the shared box (the cache of 2,048 scans takes ~20 min before)
 init:
   checkpoint: runs/sim_edge/best.pt
