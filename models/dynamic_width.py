@@ -8,7 +8,7 @@ drops the stale intermediate shapes. At the traced width the outputs are bit-ide
 the same number); `forksense export` of a current checkpoint needs none of this (models/network.py keeps
 h * w a traced size).
 
-    make_width_dynamic("models/shipped/forksense_xs.onnx", "out.onnx")
+    make_width_dynamic("models/shipped/forksense_edge.onnx", "out.onnx")
 
 Pure: onnx and numpy only (no Zenoh, no torch).
 """

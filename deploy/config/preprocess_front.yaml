@@ -5,10 +5,10 @@ sensor: front
 mounts_file: deploy/config/mounts.yaml   # relative to the repository root
 input:                         # must equal the shipped model card's input and deploy/config/inference.yaml
   channels: [range, reflectivity, x, y, z, nx, ny, nz]
-  # normalisation of the shipped model (models/shipped/forksense_xs.card.json); graphs hand the card's
+  # normalisation of the shipped model (models/shipped/forksense_edge.card.json); graphs hand the card's
   # input section to this service anyway (forksense up / demo), this copy serves standalone runs
-  mean: [10.899425859940452, 0.09315214783836907, 1.3689356176901566, 1.2084183299139108, 1.1101639102019292, 0.053778315542548964, -0.08759765189621564, 0.46802332615082537]
-  std: [10.17932230994064, 0.08641453953473639, 9.978942395480262, 10.876471517146982, 2.062255569505589, 0.4833976582203993, 0.5523381967613539, 0.4510755921014323]
+  mean: [8.53307176426019, 0.04515182835422998, 0.03707374584353725, 0.7697857834013819, 1.2836236902290148, -0.007396325166743938, 0.02124703308449701, 0.4491531744207671]
+  std: [8.159972856968755, 0.04126604570394706, 7.966051820994662, 8.538251424413911, 2.1230438469088404, 0.4570317223533246, 0.5627596696993143, 0.4715637211454703]
   height: 128
   width: 2048
   widths: [512, 1024, 2048]  # every 128-row Ouster mode (the model card's accepted widths)

@@ -6,7 +6,7 @@
 name: demo
 description: closed-loop simulation on one CPU-only machine
 vehicle: fk1
-model: models/shipped/forksense_xs.onnx  # preprocess and inference take their input spec from its card
+model: models/shipped/forksense_edge.onnx  # preprocess and inference take their input spec from its card
 units:
   - name: local
     router: {listen: ["tcp/127.0.0.1:7447"]}

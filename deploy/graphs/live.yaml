@@ -8,7 +8,7 @@
 name: live
 description: two live Ouster sensors through the whole graph on one machine
 vehicle: fk1
-model: models/shipped/forksense_xs.onnx
+model: models/shipped/forksense_edge.onnx
 units:
   - name: local
     router: {listen: ["tcp/127.0.0.1:7447"]}

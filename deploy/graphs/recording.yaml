@@ -8,7 +8,7 @@
 name: recording
 description: recorded Ouster data through the whole graph on one machine
 vehicle: fk1
-model: models/shipped/forksense_xs.onnx  # preprocess and inference take their input spec from its card
+model: models/shipped/forksense_edge.onnx  # preprocess and inference take their input spec from its card
 units:
   - name: local
     router: {listen: ["tcp/127.0.0.1:7447"]}

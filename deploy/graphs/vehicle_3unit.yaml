@@ -11,7 +11,7 @@
 name: vehicle_3unit
 description: three compute units (sensor, gpu, safety), mTLS between routers, access control
 vehicle: fk1
-model: models/shipped/forksense_xs.onnx  # preprocess and inference take their input spec from its card
+model: models/shipped/forksense_edge.onnx  # preprocess and inference take their input spec from its card
 units:
   - name: sensor
     router:

@@ -8,7 +8,7 @@
 name: vehicle_3unit_sim
 description: three compute units in simulation (yard simulator, simulated truck), mTLS, access control
 vehicle: fk1
-model: models/shipped/forksense_xs.onnx  # preprocess and inference take their input spec from its card
+model: models/shipped/forksense_edge.onnx  # preprocess and inference take their input spec from its card
 units:
   - name: sensor
     router:

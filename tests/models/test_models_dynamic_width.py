@@ -21,7 +21,7 @@ from models.network import SegmentationNet
 
 # the old-style exports below trace float(h * w) on purpose: torch's warning about it is the point
 OLD_TRACE = pytest.mark.filterwarnings("ignore:Converting a tensor to a Python float")
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "shipped" / "forksense_xs.onnx"
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "shipped" / "forksense_edge.onnx"
 
 
 def _net() -> SegmentationNet:
