@@ -66,17 +66,20 @@ def vehicle_summary(poses: list[PoseSample]) -> dict[str, float]:
     }
 
 
-def _in_field(person_xy: tuple[float, float], pose: PoseSample, limits: SafetyLimits) -> bool:
-    """Is a person disc at person_xy (yard) inside the person stop field of the truck at `pose`?"""
-    dx, dy = person_xy[0] - pose.x_m, person_xy[1] - pose.y_m
+def _in_field(persons_xy: np.ndarray, pose: PoseSample, limits: SafetyLimits, fields: dict) -> np.ndarray:
+    """Which person discs at persons_xy (P, 2, yard) are inside the person stop field of the truck at
+    `pose`; `fields` caches the field of each speed band over the calls."""
+    dx, dy = persons_xy[:, 0] - pose.x_m, persons_xy[:, 1] - pose.y_m
     c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
-    x, y = np.array([c * dx + s * dy]), np.array([-s * dx + c * dy])
     band = F.band_index(pose.speed_mps, limits)
     bands = limits.fields.speed_bands_mps
-    fs = F.field_set(bands[len(bands) - 1 if band is None else band], limits)
+    band = len(bands) - 1 if band is None else band
+    if band not in fields:
+        fields[band] = F.field_set(bands[band], limits).person_stop.grown(PERSON_RADIUS_M)
     path = F.make_path(limits, pose.steering_rad, +1 if pose.speed_mps >= 0 else -1)
-    sd = F.path_coordinates(path, x, y)
-    return bool(F.inside(*sd, fs.person_stop.grown(PERSON_RADIUS_M))[0])
+    sd = F.path_coordinates(path, c * dx + s * dy, -s * dx + c * dy)
+    inside: np.ndarray = F.inside(*sd, fields[band])
+    return inside
 
 
 def intrusions(
@@ -86,16 +89,17 @@ def intrusions(
     if scenario.route is None:
         return []
     persons = [track(a, scenario.route) for a in scenario.actors if a.kind == "person"]
-    inside = [False] * len(persons)
+    if not persons:
+        return []
+    inside = np.zeros(len(persons), bool)
+    fields: dict = {}
     out = []
     for pose in poses:
         t_s = (pose.t_ns - epoch_ns) / 1e9
-        for i, person in enumerate(persons):
-            x, y, _, _ = person.at(t_s)
-            now = _in_field((x, y), pose, limits)
-            if now and not inside[i]:
-                out.append(Intrusion(pose.t_ns, i))
-            inside[i] = now
+        xy = np.array([person.at(t_s)[:2] for person in persons])
+        now = _in_field(xy, pose, limits, fields)
+        out += [Intrusion(pose.t_ns, int(i)) for i in np.flatnonzero(now & ~inside)]
+        inside = now
     return out
 
 

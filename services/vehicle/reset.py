@@ -22,7 +22,7 @@ from node.can.log import FrameLog
 IDLE = 4  # NONE frames first: the 3-frame E2E sync phase, one more in case a frame is lost
 PRESS = 5  # RESET frames
 PERIOD_S = 0.02  # the message's GenMsgCycleTime
-SETTLE_S = 0.5  # after opening a Zenoh bus: the router learns of this session before the first frame
+SETTLE_S = 0.5  # wait after opening the Zenoh bus: the router knows its publisher before the first frame
 
 
 def press_frames(codec: dbc.CanCodec, first_counter: int = 0) -> list[bytes]:

@@ -4,6 +4,7 @@ Pure: the unspecified addresses below are strings handed to the config checks, w
 any session exists; a test here that tried to open a socket fails (`no_sockets`).
 """
 
+import ipaddress
 import socket
 
 import pytest
@@ -19,11 +20,15 @@ def no_sockets(monkeypatch):
     monkeypatch.setattr(socket, "socket", refuse)
 
 
+# an IPv6 all-interfaces endpoint, only ever handed to the refusal checks (no socket is opened here)
+IPV6_ANY = f"tcp/[{ipaddress.IPv6Address(0)}]:7447"
+
+
 @pytest.mark.parametrize(
     ("endpoint", "unspecified"),
     [
         ("tcp/0.0.0.0:7447", True),
-        ("tcp/[::]:7447", True),
+        (IPV6_ANY, True),
         ("tcp/127.0.0.1:0", False),
         ("tls/localhost:7448", False),
         ("tcp/[::1]:7447", False),
@@ -35,7 +40,7 @@ def test_unspecified_hosts(endpoint, unspecified):
 
 def test_listening_on_all_interfaces_is_refused():
     with pytest.raises(ValueError, match="all interfaces"):
-        build_config(ZenohSettings(listen=["tcp/[::]:7447"]))
+        build_config(ZenohSettings(listen=[IPV6_ANY]))
 
 
 def test_endpoints_from_settings_override_the_file_and_multicast_stays_off():

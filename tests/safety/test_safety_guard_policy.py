@@ -239,16 +239,21 @@ def test_manual_person_release_stays_until_a_reset_at_standstill():
         limits=manual,
     )
     assert d.state is SafetyState.STOP and d.reason & Reason.PERSON_STOP
-    clear = labelled(FAR, GROUND)
-    t = NOW
-    for _ in range(100):  # 2 s of clear inputs: auto would have released after 500 ms
-        t += 20 * MS
-        f = {n: policy.FrameInput(x.xyz_m, x.valid_mask, t - 50 * MS, True) for n, x in frames().items()}
+    clear, clear_frames = labelled(FAR, GROUND), frames()  # the clear yard is cast once
+
+    def clear_at(t: int) -> tuple[dict, dict, policy.VehicleInput]:
+        """Clear labels and Frames captured 50 ms before t, the truck at standstill."""
+        f = {n: policy.FrameInput(x.xyz_m, x.valid_mask, t - 50 * MS, True) for n, x in clear_frames.items()}
         segs = {
             n: policy.SensorInput(x.points_xyz_m, x.labels, x.confidence, t - 50 * MS, True)
             for n, x in clear.items()
         }
-        v = policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, t - 5 * MS, True)
+        return segs, f, policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, t - 5 * MS, True)
+
+    t = NOW
+    for _ in range(100):  # 2 s of clear inputs: auto would have released after 500 ms
+        t += 20 * MS
+        segs, f, v = clear_at(t)
         d, s = decide(policy.Inputs(segs, v, frames=f), s, manual, t)
         assert d.state is SafetyState.STOP and d.reason & Reason.PERSON_STOP
     moving = policy.VehicleInput(0.4, 0.0, Direction.FORWARD, t - 5 * MS, True)
@@ -257,12 +262,7 @@ def test_manual_person_release_stays_until_a_reset_at_standstill():
     d, s = decide(policy.Inputs(segs, v, reset_fault=True, frames=f), s, manual, t)
     assert d.state is SafetyState.STOP and d.reason & Reason.RELEASE_HOLD  # reset: the hold starts
     t += 600 * MS
-    f = {n: policy.FrameInput(x.xyz_m, x.valid_mask, t - 50 * MS, True) for n, x in frames().items()}
-    segs = {
-        n: policy.SensorInput(x.points_xyz_m, x.labels, x.confidence, t - 50 * MS, True)
-        for n, x in clear.items()
-    }
-    v = policy.VehicleInput(0.0, 0.0, Direction.STANDSTILL, t - 5 * MS, True)
+    segs, f, v = clear_at(t)
     d, s = decide(policy.Inputs(segs, v, frames=f), s, manual, t)
     assert d.state is SafetyState.DRIVE
     assert SafetyLimits().release.person_release == "auto"  # the default

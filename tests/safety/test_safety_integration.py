@@ -36,6 +36,23 @@ def start(args: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=REPO, stdout=out, stderr=out)
 
 
+def start_safety_and_vehicle(tmp_path: Path, *safety_set: str) -> tuple:
+    """`forksense safety` (GPU profile, no upstream services; `safety_set`: more `--set` overrides) and
+    `forksense vehicle-sim` as a peer mesh on loopback: safety listens, the vehicle listens and connects to
+    it. Returns (safety_args, safety, vehicle, safety_port, vehicle_port) once both ports answer."""
+    s_port, v_port = free_ports(2)
+    safety_args = ["safety", "--config", "deploy/config/safety_gpu.yaml", "--zenoh-listen", endpoint(s_port)]
+    safety_args += ["--set", "zenoh.connect=[]", "--set", "upstream_services=[]"]
+    for override in safety_set:
+        safety_args += ["--set", override]
+    vehicle_args = ["vehicle-sim", "--config", "deploy/config/vehicle_sim.yaml", "--zenoh-listen"]
+    vehicle_args += [endpoint(v_port), "--zenoh-connect", endpoint(s_port)]
+    safety = start(safety_args, tmp_path / "safety.log")
+    vehicle = start(vehicle_args, tmp_path / "vehicle.log")
+    assert wait_for(lambda: all(port_open(p) for p in (s_port, v_port)), 30)
+    return safety_args, safety, vehicle, s_port, v_port
+
+
 class Observer:
     """The test's own Zenoh peer: publishes segmentations, records CAN frames, poses, vehicle states."""
 
@@ -101,30 +118,7 @@ class Observer:
 
 def test_closed_loop_and_safe_state_when_safety_dies(tmp_path):
     # explicit peer mesh on loopback: safety listens; the vehicle listens and connects; the test joins both
-    s_port, v_port = free_ports(2)
-    safety_args = [
-        "safety",
-        "--config",
-        "deploy/config/safety_gpu.yaml",
-        "--zenoh-listen",
-        endpoint(s_port),
-        "--set",
-        "zenoh.connect=[]",
-        "--set",
-        "upstream_services=[]",
-    ]
-    vehicle_args = [
-        "vehicle-sim",
-        "--config",
-        "deploy/config/vehicle_sim.yaml",
-        "--zenoh-listen",
-        endpoint(v_port),
-        "--zenoh-connect",
-        endpoint(s_port),
-    ]
-    safety = start(safety_args, tmp_path / "safety.log")
-    vehicle = start(vehicle_args, tmp_path / "vehicle.log")
-    assert wait_for(lambda: all(port_open(p) for p in (s_port, v_port)), 30)
+    safety_args, safety, vehicle, s_port, v_port = start_safety_and_vehicle(tmp_path)
     obs = None
     try:
         obs = Observer([s_port, v_port])

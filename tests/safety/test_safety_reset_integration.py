@@ -13,8 +13,8 @@ import time
 
 import pytest
 from guard_scenes import Scene, render
-from helpers import endpoint, free_ports, port_open, stop_all, wait_for
-from test_safety_integration import CLEAR_YARD, REPO, Observer, start
+from helpers import endpoint, stop_all, wait_for
+from test_safety_integration import CLEAR_YARD, REPO, Observer, start_safety_and_vehicle
 
 from forksense.can import dbc
 
@@ -41,15 +41,9 @@ class ResetObserver(Observer):
 
 
 def test_a_manual_person_stop_is_released_by_forksense_can_reset(tmp_path):
-    s_port, v_port = free_ports(2)
-    safety_args = ["safety", "--config", "deploy/config/safety_gpu.yaml", "--zenoh-listen", endpoint(s_port)]
-    safety_args += ["--set", "zenoh.connect=[]", "--set", "upstream_services=[]"]
-    safety_args += ["--set", "policy.release.person_release=manual"]
-    vehicle_args = ["vehicle-sim", "--config", "deploy/config/vehicle_sim.yaml", "--zenoh-listen"]
-    vehicle_args += [endpoint(v_port), "--zenoh-connect", endpoint(s_port)]
-    safety = start(safety_args, tmp_path / "safety.log")
-    vehicle = start(vehicle_args, tmp_path / "vehicle.log")
-    assert wait_for(lambda: all(port_open(p) for p in (s_port, v_port)), 30)
+    _, safety, vehicle, s_port, v_port = start_safety_and_vehicle(
+        tmp_path, "policy.release.person_release=manual"
+    )
     obs = None
     try:
         obs = ResetObserver([s_port, v_port])
